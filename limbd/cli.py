@@ -1,0 +1,82 @@
+"""The ``limbd`` command line: argument parsing and the mapping of errors to exit codes.
+
+Verbs live in ``limbd.commands.<verb>`` and are imported lazily. Exit codes (DESIGN.md):
+0 ok, 2 bad usage or config (one line on stderr, no traceback), 1 runtime failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from limbd import __version__
+from limbd.errors import LimbdError
+
+VERBS: dict[str, str] = {
+    "run": "the daemon: device -> estimator -> Zenoh + MCAP",
+    "demo": "emulated Xbus Master + daemon, with a live one-line summary",
+    "sim": "only the emulated Xbus Master on a pty",
+    "probe": "bring a device up and print what is on the bus",
+    "echo": "subscribe and print live messages",
+    "replay": "republish a recording on Zenoh at its recorded pace",
+    "process": "re-run the estimator over a recording (.mcap or .mtb)",
+    "info": "summary of a recording",
+    "decode": "raw XBus stream / .mtb -> one JSON object per line",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse exits with 2 on bad usage already; keep its message to one line."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser(verbs: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    parser = _Parser(prog="limbd", description="Wearable gait acquisition daemon for Xsens MTx + Xbus Master.")
+    parser.add_argument("--version", action="version", version=f"limbd {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
+    sub.required = True
+    for verb in verbs or VERBS:
+        module = _load(verb)
+        p = sub.add_parser(verb, help=VERBS[verb], description=getattr(module, "__doc__", None))
+        module.add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def _load(verb: str):
+    return importlib.import_module(f"limbd.commands.{verb}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # Only build the sub-parser of the verb asked for: importing every verb would load zenoh
+    # and mcap for a plain `limbd decode`.
+    chosen = next((a for a in argv if a in VERBS), None)
+    parser = build_parser([chosen] if chosen else None)
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2) if args.verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        return int(args._module.run(args) or 0)
+    except LimbdError as exc:
+        print(f"limbd {args.verb}: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        # `limbd decode x.mtb | head` is a normal use; don't print a traceback for it.
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,300 @@
+"""TOML config -> frozen dataclasses, with errors that name the file, the table and the key.
+
+Every key is optional; the defaults live here (and are repeated, commented, in
+``systemd/limbd.toml``). A wrong key or type is a ``ConfigError`` (exit 2, one line), never a
+silent fallback: a typo in ``shank_lenght_m`` must not quietly give a 0.43 m shank.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import socket
+import sys
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Union
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on 3.10 only
+    import tomli as tomllib
+
+from limbd.errors import ConfigError
+from limbd.estimator.config import EstimatorConfig
+
+SEGMENTS = ("thigh", "shank", "foot")
+OUTPUTS = ("calibrated", "raw")
+FORMATS = ("float", "fixed12.20", "fixed16.32")
+SIDES = ("left", "right")
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    """How to reach and configure the Xbus Master."""
+
+    port: str = "/dev/rfcomm0"
+    baudrate: int = 115200
+    sample_rate_hz: float = 100.0
+    output: str = "calibrated"  # "calibrated" (acc, gyr, mag from the firmware) or "raw" (16-bit ADC)
+    data_format: str = "float"  # for calibrated output: float, fixed12.20 or fixed16.32
+    orientation: bool = False  # also ask each MTx for its own quaternion (costs 16 B per sensor)
+    temperature: bool = False
+    timeout_s: float = 0.5  # ack timeout per request
+    stale_after_s: float = 0.5  # no complete frame for this long: the link is considered lost
+
+    def __post_init__(self) -> None:
+        if self.output not in OUTPUTS:
+            raise ValueError(f"output must be one of {', '.join(OUTPUTS)}, not {self.output!r}")
+        if self.data_format not in FORMATS:
+            raise ValueError(f"data_format must be one of {', '.join(FORMATS)}, not {self.data_format!r}")
+        if not 10 <= self.sample_rate_hz <= 512:
+            raise ValueError(f"sample_rate_hz must be within 10..512, not {self.sample_rate_hz}")
+        if self.baudrate <= 0:
+            raise ValueError(f"baudrate must be > 0, not {self.baudrate}")
+        if self.output == "raw" and (self.orientation or self.temperature):
+            raise ValueError("output = 'raw' cannot be combined with orientation or temperature (device rule)")
+
+
+@dataclass(frozen=True)
+class SegmentsConfig:
+    """Which bus device is worn on which segment: a bus id (1..N) or a device id like "0x00321F07".
+
+    A segment set to 0 or "" is not worn. Any subset works: foot alone gives the trajectory.
+    """
+
+    thigh: int | str = 1
+    shank: int | str = 2
+    foot: int | str = 3
+
+    def __post_init__(self) -> None:
+        seen: dict[object, str] = {}
+        for name in SEGMENTS:
+            value = getattr(self, name)
+            if isinstance(value, str) and value:
+                try:
+                    int(value, 16)
+                except ValueError:
+                    raise ValueError(f"{name} must be a bus id or a hex device id, not {value!r}") from None
+            elif isinstance(value, int) and value < 0:
+                raise ValueError(f"{name} must be a bus id >= 1 (or 0 for not worn), not {value}")
+            if value in (0, ""):
+                continue
+            if value in seen:
+                raise ValueError(f"{name} and {seen[value]} are both mapped to {value!r}")
+            seen[value] = name
+        if "foot" not in seen.values() and not seen:
+            raise ValueError("no segment is worn")
+
+    def worn(self) -> dict[str, int | str]:
+        return {n: getattr(self, n) for n in SEGMENTS if getattr(self, n) not in (0, "")}
+
+
+@dataclass(frozen=True)
+class BodyConfig:
+    side: str = "right"
+    shank_length_m: float = 0.43  # L1: ankle -> knee
+    thigh_length_m: float = 0.52  # L2: knee -> hip
+
+    def __post_init__(self) -> None:
+        if self.side not in SIDES:
+            raise ValueError(f"side must be 'left' or 'right', not {self.side!r}")
+        for key in ("shank_length_m", "thigh_length_m"):
+            v = getattr(self, key)
+            if not 0.1 <= v <= 1.5:
+                raise ValueError(f"{key} must be within 0.1..1.5 m, not {v}")
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """Zenoh in peer mode, loopback only and no multicast unless the config says otherwise."""
+
+    key_prefix: str = "limbd/{hostname}/{side}_leg"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    config_file: str = ""  # a zenoh JSON5 config (TLS, access control); listen/connect still apply
+    enabled: bool = True
+    accept_commands: bool = False  # allow the documented commands over Zenoh (see protocol/README.md)
+
+    def __post_init__(self) -> None:
+        if not self.key_prefix or self.key_prefix.startswith("/") or self.key_prefix.endswith("/"):
+            raise ValueError(f"key_prefix must be a relative key like 'limbd/x', not {self.key_prefix!r}")
+        if any(c in self.key_prefix for c in "*$?#"):
+            raise ValueError(f"key_prefix must not contain wildcards: {self.key_prefix!r}")
+
+    def prefix(self, side: str) -> str:
+        return self.key_prefix.format(hostname=socket.gethostname().split(".")[0] or "host", side=side)
+
+
+def _default_recording_dir() -> str:
+    state = os.environ.get("STATE_DIRECTORY")
+    return str(Path(state.split(":")[0]) / "sessions") if state else "/var/lib/limbd/sessions"
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    dir: str = field(default_factory=_default_recording_dir)
+    enabled: bool = True
+    rotate_mb: float = 64.0
+    rotate_minutes: float = 10.0
+    flush_s: float = 1.0
+    fsync_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.rotate_mb <= 0 or self.rotate_minutes <= 0:
+            raise ValueError("rotate_mb and rotate_minutes must be > 0")
+        if not 0 < self.flush_s <= self.fsync_s:
+            raise ValueError("need 0 < flush_s <= fsync_s")
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """Host-side raw -> SI calibration (paper eqs. 12-13) for one sensor; see limbd.xbus.calibration.
+
+    Empty tuples mean "use the documented defaults" of ``limbd.xbus.calibration``.
+    """
+
+    acc_gain: tuple[float, ...] = ()
+    acc_bias: tuple[float, ...] = ()
+    acc_misalignment: tuple[float, ...] = ()  # 9 numbers, row-major
+    gyr_gain: tuple[float, ...] = ()
+    gyr_bias: tuple[float, ...] = ()
+    gyr_misalignment: tuple[float, ...] = ()
+    mag_gain: tuple[float, ...] = ()
+    mag_bias: tuple[float, ...] = ()
+    mag_misalignment: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            want = 9 if f.name.endswith("misalignment") else 3
+            if v and len(v) != want:
+                raise ValueError(f"{f.name} needs {want} numbers, got {len(v)}")
+
+
+@dataclass(frozen=True)
+class Config:
+    device: DeviceConfig = field(default_factory=DeviceConfig)
+    segments: SegmentsConfig = field(default_factory=SegmentsConfig)
+    body: BodyConfig = field(default_factory=BodyConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+    # [calibration.thigh], [calibration.foot], ... (raw output mode only)
+    calibration: dict[str, CalibrationConfig] = field(default_factory=dict)
+    source: str = "<defaults>"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data, for the recording's metadata and the ``info`` queryable."""
+        return dataclasses.asdict(self)
+
+
+_TABLES = {
+    "device": DeviceConfig,
+    "segments": SegmentsConfig,
+    "body": BodyConfig,
+    "estimator": EstimatorConfig,
+    "zenoh": ZenohConfig,
+    "recording": RecordingConfig,
+}
+
+
+def load_config(path: str | os.PathLike[str] | None = None, overrides: dict[str, dict[str, Any]] | None = None) -> Config:
+    """Read a TOML file (or nothing: defaults) and apply ``overrides`` ({table: {key: value}})."""
+    where = str(path) if path is not None else "<defaults>"
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            with open(path, "rb") as f:
+                data = tomllib.load(f)
+        except FileNotFoundError:
+            raise ConfigError(f"config {where}: no such file") from None
+        except OSError as exc:
+            raise ConfigError(f"config {where}: cannot read: {exc.strerror}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config {where}: not valid TOML: {exc}") from None
+    for table, values in (overrides or {}).items():
+        data.setdefault(table, {}).update(values)
+    return config_from_dict(data, where)
+
+
+def config_from_dict(data: dict[str, Any], where: str = "<dict>") -> Config:
+    unknown = sorted(set(data) - set(_TABLES) - {"calibration"})
+    if unknown:
+        raise ConfigError(f"config {where}: unknown table [{unknown[0]}] (known: {', '.join([*_TABLES, 'calibration'])})")
+    kwargs: dict[str, Any] = {"source": where}
+    for name, cls in _TABLES.items():
+        table = data.get(name, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"config {where}: [{name}] must be a table")
+        kwargs[name] = _build(cls, table, f"config {where}: [{name}]")
+    calib = data.get("calibration", {})
+    if not isinstance(calib, dict):
+        raise ConfigError(f"config {where}: [calibration] must be a table of [calibration.<segment>] tables")
+    kwargs["calibration"] = {}
+    for seg, table in calib.items():
+        if seg not in SEGMENTS or not isinstance(table, dict):
+            raise ConfigError(f"config {where}: [calibration.{seg}] must be one of {', '.join(SEGMENTS)} and a table")
+        kwargs["calibration"][seg] = _build(CalibrationConfig, table, f"config {where}: [calibration.{seg}]")
+    cfg = Config(**kwargs)
+    _check_consistency(cfg, where)
+    return cfg
+
+
+def _check_consistency(cfg: Config, where: str) -> None:
+    """Rules that span tables."""
+    if not cfg.segments.worn():
+        raise ConfigError(f"config {where}: [segments] no segment is worn")
+    if cfg.calibration and cfg.device.output != "raw":
+        raise ConfigError(f"config {where}: [calibration] is only used with [device] output = 'raw'")
+
+
+def _build(cls: type, table: dict[str, Any], where: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    kwargs: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in names:
+            raise ConfigError(f"{where} unknown key {key!r} (known: {', '.join(sorted(names))})")
+        kwargs[key] = _coerce(value, hints[key], f"{where} {key}")
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{where} {exc}") from None
+
+
+def _coerce(value: Any, hint: Any, where: str) -> Any:
+    origin = typing.get_origin(hint)
+    if origin in (Union, types.UnionType):
+        for option in typing.get_args(hint):
+            try:
+                return _coerce(value, option, where)
+            except ConfigError:
+                continue
+        names = " or ".join(getattr(a, "__name__", str(a)) for a in typing.get_args(hint))
+        raise ConfigError(f"{where} must be {names}, not {value!r}")
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise ConfigError(f"{where} must be a list, not {value!r}")
+        item = typing.get_args(hint)[0]
+        return tuple(_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value))
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} must be a number, not {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, not {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, not {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, not {value!r}")
+        return value
+    raise ConfigError(f"{where}: unsupported type {hint}")  # pragma: no cover - a bug in a dataclass

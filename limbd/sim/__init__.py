@@ -1,0 +1,1 @@
+"""Hardware-free stand-ins: a synthetic walker with ground truth, an IMU model, the Xbus Master emulator."""

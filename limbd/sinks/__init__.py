@@ -1,0 +1,1 @@
+"""Where results go: Zenoh publishing, MCAP recording and reading, message encoding."""

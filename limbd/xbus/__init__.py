@@ -1,0 +1,1 @@
+"""The legacy Xsens MT / Xbus Master binary protocol, sans-IO: bytes in, frames and messages out."""
