@@ -36,16 +36,20 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser(verbs: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The parser, with full arguments only for ``verbs`` (all others are listed for --help)."""
     parser = _Parser(prog="limbd", description="Wearable gait acquisition daemon for Xsens MTx + Xbus Master.")
     parser.add_argument("--version", action="version", version=f"limbd {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
-    for verb in verbs or VERBS:
-        module = _load(verb)
-        p = sub.add_parser(verb, help=VERBS[verb], description=getattr(module, "__doc__", None))
-        module.add_arguments(p)
-        p.set_defaults(_module=module)
+    for verb in VERBS:
+        if verbs is not None and verb in verbs:
+            module = _load(verb)
+            p = sub.add_parser(verb, help=VERBS[verb], description=module.__doc__)
+            module.add_arguments(p)
+            p.set_defaults(_module=module)
+        else:
+            sub.add_parser(verb, help=VERBS[verb])
     return parser
 
 
@@ -58,7 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Only build the sub-parser of the verb asked for: importing every verb would load zenoh
     # and mcap for a plain `limbd decode`.
     chosen = next((a for a in argv if a in VERBS), None)
-    parser = build_parser([chosen] if chosen else None)
+    parser = build_parser([chosen] if chosen else [])
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2) if args.verbose else logging.INFO,
