@@ -1,0 +1,108 @@
+"""Opening Zenoh sessions the limbd way, for the daemon, the client and the CLI verbs.
+
+Why this exists: Zenoh's defaults suit a robot LAN, not a waist-worn host. A default peer listens
+on every interface and announces itself by multicast; limbd's default is loopback only, no
+multicast (ecosystem.md §1.2). Every key is set with ``insert_json5`` and a JSON-encoded value
+(a bare Python string or bool raises). And a process that leaves a session open can hang at
+interpreter exit (§1.10), so every session opened here is also closed by an ``atexit`` hook.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import logging
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+import zenoh
+
+from limbd.errors import ConfigError, RuntimeFailure
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: connect retry for clients: catch a restarting daemon within ~0.5 s (ecosystem.md §1.8)
+CLIENT_RETRY = {"period_init_ms": 200, "period_max_ms": 500, "period_increase_factor": 2}
+
+
+def build_config(
+    *,
+    mode: str = "peer",
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    multicast_scouting: bool = False,
+    config_file: str = "",
+    retry: dict[str, Any] | None = None,
+) -> zenoh.Config:
+    """A ``zenoh.Config``: the optional JSON5 file first (TLS, access control), our keys on top.
+
+    ``listen=()`` really means "listen nowhere" (the list is set explicitly, so Zenoh's default
+    ``tcp/[::]:0`` on all interfaces never applies).
+    """
+    if config_file:
+        try:
+            cfg = zenoh.Config.from_file(config_file)
+        except Exception as exc:  # zenoh raises ZError for missing files and bad JSON5 alike
+            raise ConfigError(f"[zenoh] config_file {config_file}: {_first_line(exc)}") from None
+    else:
+        cfg = zenoh.Config()
+    try:
+        cfg.insert_json5("mode", json.dumps(mode))
+        cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+        cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        if retry:
+            cfg.insert_json5("connect/retry", json.dumps(retry))
+    except Exception as exc:
+        raise ConfigError(f"[zenoh] {_first_line(exc)}") from None
+    return cfg
+
+
+_open_sessions: set[zenoh.Session] = set()
+_lock = threading.Lock()
+
+
+def open_session(cfg: zenoh.Config, what: str) -> zenoh.Session:
+    """``zenoh.open`` with a one-line error (e.g. the port is taken) and an exit-time close."""
+    try:
+        session = zenoh.open(cfg)
+    except Exception as exc:
+        raise RuntimeFailure(f"zenoh: cannot open a session for {what}: {_first_line(exc)}") from None
+    with _lock:
+        _open_sessions.add(session)
+    return session
+
+
+def close_session(session: zenoh.Session | None) -> None:
+    """Close and forget; never raises (closing twice is harmless in zenoh 1.10)."""
+    if session is None:
+        return
+    with _lock:
+        _open_sessions.discard(session)
+    try:
+        session.close()
+    except Exception as exc:  # pragma: no cover - defensive
+        log.debug("zenoh session close: %s", exc)
+
+
+@atexit.register
+def _close_all() -> None:
+    """Whatever a caller forgot to close: a left-open callback subscriber hangs the exit."""
+    with _lock:
+        left = list(_open_sessions)
+        _open_sessions.clear()
+    for s in left:
+        try:
+            s.close()
+        except Exception:  # pragma: no cover - defensive
+            pass
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip() or type(exc).__name__
+    line = text.splitlines()[0]
+    # zenoh appends " at /root/.cargo/.../file.rs:NN." source locations: noise for a user
+    cut = line.find(" at /")
+    return line[:cut] if cut > 0 else line
