@@ -1,0 +1,104 @@
+"""What each MTx is asked to output: ``[device]`` config -> output mode + output settings words.
+
+Kept apart from the session so the link budget can be computed (and a bad plan refused) without a
+device. The bit values are the legacy protocol's (xbus-protocol.md §4.1, §4.2); the block length
+comes from ``limbd.xbus.config.block_length`` so that the encoder, the decoder and the budget can
+never disagree about sizes.
+
+Per-sensor sample counters are always **off** (timestamp bits 1-0 cleared): on an Xbus Master the
+XM puts one counter in front of all blocks, and a sensor that adds its own makes its block 2 bytes
+longer than the decoders expect (MTComm example ``doMtSettings``; CMT3 ``setDeviceMode2``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+# Output mode (u16, SetOutputMode 0xD0)
+MODE_TEMPERATURE = 0x0001
+MODE_CALIBRATED = 0x0002
+MODE_ORIENTATION = 0x0004
+MODE_RAW = 0x4000
+
+# Output settings (u32, SetOutputSettings 0xD2)
+SETTINGS_TIMESTAMP_MASK = 0x00000003  # 01 = sample counter: must stay 00 on an Xbus Master
+SETTINGS_ORIENTATION_QUATERNION = 0x00000000  # bits 3-2 = 00
+SETTINGS_FORMAT_MASK = 0x00000300
+FORMAT_BITS = {"float": 0x000, "fixed12.20": 0x100, "fixed16.32": 0x200}
+VALUE_SIZE = {"float": 4, "fixed12.20": 4, "fixed16.32": 6}
+
+
+def clear_timestamp(settings: int) -> int:
+    """Output settings with the sensor's own sample-counter / timestamp bits removed."""
+    return settings & ~SETTINGS_TIMESTAMP_MASK & 0xFFFFFFFF
+
+
+@dataclass(frozen=True)
+class OutputPlan:
+    """The same output for every MTx on the bus (their blocks may differ in principle; ours don't).
+
+    ``output`` is ``"calibrated"`` (acc + gyr + mag from the firmware's temperature-compensated
+    calibration; optional quaternion and temperature) or ``"raw"`` (the 16-bit ADC words incl.
+    temperature, calibrated on the host; cannot be combined with other outputs, device rule).
+    """
+
+    output: str = "calibrated"
+    data_format: str = "float"
+    orientation: bool = False
+    temperature: bool = False
+
+    def __post_init__(self) -> None:
+        if self.output not in ("calibrated", "raw"):
+            raise ValueError(f"output must be 'calibrated' or 'raw', not {self.output!r}")
+        if self.data_format not in FORMAT_BITS:
+            raise ValueError(f"data_format must be one of {', '.join(FORMAT_BITS)}, not {self.data_format!r}")
+        if self.output == "raw" and (self.orientation or self.temperature):
+            raise ValueError("output 'raw' cannot be combined with orientation or temperature (device rule)")
+
+    @classmethod
+    def from_device_config(cls, device: Any) -> OutputPlan:
+        """From a ``limbd.config.DeviceConfig`` (duck-typed: anything with the four fields)."""
+        return cls(output=device.output, data_format=device.data_format,
+                   orientation=bool(device.orientation), temperature=bool(device.temperature))
+
+    @property
+    def mode(self) -> int:
+        """The SetOutputMode word."""
+        if self.output == "raw":
+            return MODE_RAW
+        mode = MODE_CALIBRATED
+        if self.orientation:
+            mode |= MODE_ORIENTATION
+        if self.temperature:
+            mode |= MODE_TEMPERATURE
+        return mode
+
+    @property
+    def settings(self) -> int:
+        """The SetOutputSettings word: chosen format, quaternion, all of acc/gyr/mag, no counter."""
+        if self.output == "raw":
+            return 0
+        return clear_timestamp(FORMAT_BITS[self.data_format] | SETTINGS_ORIENTATION_QUATERNION)
+
+    @property
+    def block_length(self) -> int:
+        """Bytes of one sensor's block in MTData (the protocol module's own arithmetic)."""
+        from limbd.xbus.config import block_length
+
+        return int(block_length(self.mode, self.settings))
+
+    def describe(self) -> str:
+        """Short human form, e.g. ``calibrated+orientation float``."""
+        if self.output == "raw":
+            return "raw"
+        parts = ["calibrated"]
+        if self.orientation:
+            parts.append("orientation")
+        if self.temperature:
+            parts.append("temperature")
+        return f"{'+'.join(parts)} {self.data_format}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"output": self.output, "data_format": self.data_format, "orientation": self.orientation,
+                "temperature": self.temperature, "mode": self.mode, "settings": self.settings}
