@@ -87,7 +87,7 @@ def decode(payload: bytes | bytearray | memoryview | str) -> Any:
     return json.loads(bytes(payload) if not isinstance(payload, str) else payload)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def schema_text(name: str) -> bytes:
     """The JSON Schema text of ``name`` exactly as shipped in ``protocol/schemas/``.
 
@@ -106,7 +106,7 @@ def schema(name: str) -> dict[str, Any]:
     return json.loads(schema_text(name))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def keys_contract() -> dict[str, Any]:
     """``protocol/keys.json``: the key expressions as data."""
     return json.loads(files("limbd.protocol").joinpath("keys.json").read_bytes())

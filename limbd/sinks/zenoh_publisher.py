@@ -99,12 +99,16 @@ class ZenohPublisher:
                 express=True,
             )
             self._stride_pub = s.declare_publisher(
-                self.keys["stride"], encoding=self._encoding(m.STRIDE),
-                congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA,
+                self.keys["stride"],
+                encoding=self._encoding(m.STRIDE),
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA,
             )
             self._status_pub = s.declare_publisher(
-                self.keys["status"], encoding=self._encoding(m.STATUS),
-                congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA,
+                self.keys["status"],
+                encoding=self._encoding(m.STATUS),
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA,
             )
             self._token = s.liveliness().declare_token(self.keys["alive"])
             self._serve(self.keys["info"], self._answer_info)
@@ -138,8 +142,10 @@ class ZenohPublisher:
             if self._closed:
                 return b""
             pub = self._imu[segment] = self._session.declare_publisher(
-                f"{self.prefix}/imu/{segment}", encoding=self._encoding(m.IMU_SAMPLE),
-                congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA_HIGH,
+                f"{self.prefix}/imu/{segment}",
+                encoding=self._encoding(m.IMU_SAMPLE),
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA_HIGH,
             )
         data = payload if payload is not None else self._encode(msg)
         att = m.pack_attachment(msg.get("seq", 0), msg.get("stamp_ns") or time.time_ns(), self.replay)
@@ -152,7 +158,8 @@ class ZenohPublisher:
             msg = {**msg, "replay": True}
             payload = None
         data = payload if payload is not None else self._encode(msg)
-        self._put(self._status_pub, data, m.pack_attachment(0, msg.get("stamp_ns") or time.time_ns(), self.replay))
+        att = m.pack_attachment(0, msg.get("stamp_ns") or time.time_ns(), self.replay)
+        self._put(self._status_pub, data, att)
         return data
 
     def set_info(self, info: Mapping[str, Any]) -> None:
@@ -257,10 +264,12 @@ class ZenohPublisher:
         enc = zenoh.Encoding.APPLICATION_JSON
         if name not in COMMANDS:
             known = ", ".join(sorted(COMMANDS))
-            query.reply_err(m.encode({"ok": False, "error": f"unknown command {name!r} (accepted: {known})"}), encoding=enc)
+            err = {"ok": False, "error": f"unknown command {name!r} (accepted: {known})"}
+            query.reply_err(m.encode(err), encoding=enc)
             return
         if self._on_command is None:
-            query.reply_err(m.encode({"ok": False, "error": "commands are not handled by this process"}), encoding=enc)
+            err = {"ok": False, "error": "commands are not handled by this process"}
+            query.reply_err(m.encode(err), encoding=enc)
             return
         try:
             result = self._on_command(name, args)

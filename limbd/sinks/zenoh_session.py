@@ -10,6 +10,7 @@ interpreter exit (§1.10), so every session opened here is also closed by an ``a
 from __future__ import annotations
 
 import atexit
+import contextlib
 import json
 import logging
 import threading
@@ -94,10 +95,8 @@ def _close_all() -> None:
         left = list(_open_sessions)
         _open_sessions.clear()
     for s in left:
-        try:
+        with contextlib.suppress(Exception):
             s.close()
-        except Exception:  # pragma: no cover - defensive
-            pass
 
 
 def _first_line(exc: BaseException) -> str:

@@ -1,0 +1,596 @@
+"""Session recording to MCAP: raw Xbus frames, limbd messages and Foxglove views in one file.
+
+Why it is built this way (ecosystem.md §2):
+- ``/xbus/raw`` keeps every received frame, so a session can be re-processed exactly later;
+  the JSON channels carry the schema text from ``protocol/schemas/`` so any MCAP tool decodes them.
+- Crash safety: the writer ``flush()``es (closes the chunk) every ``flush_s`` and fsyncs every
+  ``fsync_s``; a killed daemon leaves ``NAME.mcap.part`` that :func:`recover` rewrites into a
+  readable ``NAME.mcap`` losing at most the last flush interval. Only a finished file is renamed
+  to ``.mcap``, so a ``.mcap`` is always complete.
+- Rotation by size or time keeps files small enough to copy and bounds the loss on a corrupt
+  file; every file repeats schemas, channels and metadata so it stands alone.
+- A full disk (or any ``OSError``) stops the recording, logs one line and shows in
+  :meth:`McapRecorder.status`; no write method raises after that, because live publishing must
+  go on. All writes take one lock: the raw frames may come from the port-reader thread.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import logging
+import os
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from limbd import __version__
+from limbd.sinks import foxglove as fx
+from limbd.sinks import messages as m
+
+log = logging.getLogger(__name__)
+
+PART = ".part"
+RAW_TOPIC = "/xbus/raw"
+RAW_ENCODING = "xbus"  # schema-less channel: each message is one complete Xbus frame
+#: topic -> schema name (all ``message_encoding: json`` with ``jsonschema`` schemas)
+JSON_TOPICS: dict[str, str] = {
+    "/limb/pose": m.LIMB_POSE,
+    "/limb/stride": m.STRIDE,
+    "/limb/imu": m.IMU_SAMPLE,
+    "/limb/status": m.STATUS,
+    "/tf": m.FRAME_TRANSFORMS,
+    "/leg/scene": m.SCENE_UPDATE,
+    "/log": m.LOG,
+}
+GAP_LOG_NAME = "limbd.gap"
+SCENE_PERIOD_NS = 1_000_000_000
+
+OK, DISABLED, DISK_FULL, ERROR = "ok", "disabled", "stopped_disk_full", "error"
+
+
+class McapRecorder:
+    """Writes one session into ``directory`` as ``limbd-<UTC start>-<NNN>.mcap`` files.
+
+    ``metadata``: ``{record name: {key: value}}`` written into every file (values that are not
+    strings are stored as JSON), e.g. ``{"device": {...}, "config": {...}}``. Sizes/times:
+    rotate after ``rotate_bytes`` or ``rotate_s``; ``flush_s`` bounds the loss on a crash.
+    The constructor never raises for I/O problems either: check :meth:`status`.
+    """
+
+    def __init__(
+        self,
+        directory: str | os.PathLike[str],
+        metadata: Mapping[str, Mapping[str, Any]] | None = None,
+        rotate_bytes: int = 64 * 1024 * 1024,
+        rotate_s: float = 600.0,
+        flush_s: float = 1.0,
+        fsync_s: float = 5.0,
+        *,
+        name: str = "limbd",
+        foxglove: bool = True,
+        chunk_size: int = 1024 * 1024,
+        compression: str = "zstd",
+        clock_ns: Callable[[], int] = time.time_ns,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.directory = Path(directory)
+        self.rotate_bytes = int(rotate_bytes)
+        self.rotate_s = float(rotate_s)
+        self.flush_s = float(flush_s)
+        self.fsync_s = float(fsync_s)
+        self.foxglove = foxglove
+        self._name = name
+        self._chunk_size = chunk_size
+        self._compression = {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }[compression]
+        self._clock_ns = clock_ns
+        self._mono = monotonic
+        self._lock = threading.RLock()
+        self._metadata: dict[str, dict[str, str]] = {}
+        for key, value in (metadata or {}).items():
+            self._metadata[key] = _strings(value)
+        self._session = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(clock_ns() / 1e9))
+        self._index = 0
+        self.state = OK
+        self.error: str | None = None
+        self.messages = 0
+        self.files: list[Path] = []  # finished files
+        self.gaps = 0
+        self.last_gap: dict[str, Any] | None = None
+        self._writer: Writer | None = None
+        self._file: Any = None
+        self._path: Path | None = None
+        self._channels: dict[str, int] = {}
+        self._next_scene_ns = 0
+        self._bytes = 0
+        self._closed = False
+        self._opened = self._next_flush = self._next_fsync = 0.0
+        with self._lock:
+            self._open()
+
+    @classmethod
+    def from_config(
+        cls, rc: Any, metadata: Mapping[str, Mapping[str, Any]] | None = None, **kwargs: Any
+    ) -> McapRecorder | DisabledRecorder:
+        """From a ``limbd.config.RecordingConfig``; a :class:`DisabledRecorder` if not enabled."""
+        if not rc.enabled:
+            return DisabledRecorder()
+        return cls(
+            rc.dir,
+            metadata,
+            rotate_bytes=int(rc.rotate_mb * 1024 * 1024),
+            rotate_s=rc.rotate_minutes * 60.0,
+            flush_s=rc.flush_s,
+            fsync_s=rc.fsync_s,
+            **kwargs,
+        )
+
+    # ------------------------------------------------------------------ public writes
+
+    @property
+    def path(self) -> Path | None:
+        """The file being written (``.mcap.part``), ``None`` when stopped."""
+        return self._path
+
+    @property
+    def ok(self) -> bool:
+        return self.state == OK
+
+    def write_raw(
+        self, frame_bytes: bytes, log_time_ns: int, sequence: int, publish_time_ns: int | None = None
+    ) -> None:
+        """One received Xbus frame: ``log_time`` host receive time, ``publish_time`` sensor time."""
+        self._add(
+            RAW_TOPIC,
+            bytes(frame_bytes),
+            log_time_ns,
+            log_time_ns if publish_time_ns is None else publish_time_ns,
+            sequence,
+        )
+
+    def write_pose(
+        self, msg: Mapping[str, Any], payload: bytes | None = None, log_time_ns: int | None = None
+    ) -> None:
+        """A ``limbd.LimbPose`` on ``/limb/pose``, plus ``/tf`` and (1 Hz) ``/leg/scene``."""
+        if self.state != OK:
+            return
+        stamp = int(msg.get("stamp_ns") or 0) or self._clock_ns()
+        t = log_time_ns if log_time_ns is not None else stamp
+        seq = int(msg.get("seq", 0))
+        with self._lock:
+            self._add("/limb/pose", payload if payload is not None else m.encode(msg), t, stamp, seq)
+            if self.foxglove and self.state == OK:
+                try:
+                    tf = fx.frame_transforms(msg, stamp)
+                    if tf is not None:
+                        self._add("/tf", m.encode(tf), t, stamp, seq)
+                    if stamp >= self._next_scene_ns:
+                        scene = fx.scene_update(msg, stamp)
+                        if scene is not None:
+                            self._add("/leg/scene", m.encode(scene), t, stamp, seq)
+                            self._next_scene_ns = stamp + SCENE_PERIOD_NS
+                except (KeyError, TypeError, ValueError, IndexError) as exc:  # a malformed pose
+                    log.debug("no /tf for pose %s: %s", seq, exc)
+
+    def write_stride(
+        self, msg: Mapping[str, Any], payload: bytes | None = None, log_time_ns: int | None = None
+    ) -> None:
+        """A ``limbd.Stride`` on ``/limb/stride``."""
+        self._json("/limb/stride", msg, payload, log_time_ns, int(msg.get("index", 0)))
+
+    def write_imu(
+        self,
+        segment: str,
+        msg: Mapping[str, Any],
+        payload: bytes | None = None,
+        log_time_ns: int | None = None,
+    ) -> None:
+        """A ``limbd.ImuSample`` of ``segment`` on ``/limb/imu`` (one channel, ``segment`` field)."""
+        if "segment" not in msg:
+            msg, payload = {**msg, "segment": segment}, None
+        self._json("/limb/imu", msg, payload, log_time_ns, int(msg.get("seq", 0)))
+
+    def write_status(
+        self, msg: Mapping[str, Any], payload: bytes | None = None, log_time_ns: int | None = None
+    ) -> None:
+        """A ``limbd.Status`` on ``/limb/status``; also the 1 Hz tick for flush/fsync/rotation."""
+        self._json("/limb/status", msg, payload, log_time_ns, 0)
+        self.poll()
+
+    def write_log(
+        self,
+        level: int | str,
+        message: str,
+        t_ns: int | None = None,
+        name: str = "limbd",
+        file: str = "",
+        line: int = 0,
+    ) -> None:
+        """A ``foxglove.Log`` line on ``/log`` (calibration, link events, ...)."""
+        t = t_ns if t_ns is not None else self._clock_ns()
+        self._add("/log", m.encode(fx.log_message(t, level, message, name, file, line)), t, t, 0)
+
+    def mark_gap(self, t_ns: int, reason: str, **detail: Any) -> None:
+        """Mark a link drop (or any hole in the data) inside the session's recording.
+
+        Written as a ``/log`` warning named ``limbd.gap`` (``message = "gap: <reason> {json}"``),
+        counted in :meth:`status`, and listed by ``limbd info``.
+        """
+        with self._lock:
+            self.gaps += 1
+            self.last_gap = {"t_ns": int(t_ns), "reason": reason, **detail}
+            text = f"gap: {reason}" + (
+                f" {json.dumps(detail, sort_keys=True, default=str)}" if detail else ""
+            )
+            self.write_log("warning", text, t_ns, name=GAP_LOG_NAME)
+            self._flush_now()  # a gap is exactly when a crash is likely next
+
+    def set_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """Add a metadata record now (e.g. the device configuration after bring-up) and to every
+        later file."""
+        with self._lock:
+            self._metadata[name] = _strings(data)
+            if self.state == OK and self._writer is not None:
+                self._guard(lambda: self._writer.add_metadata(name, self._metadata[name]))
+
+    def status(self) -> dict[str, Any]:
+        """The ``recording`` object of ``limbd.Status``."""
+        return {
+            "state": self.state,
+            "file": str(self._path) if self._path else None,
+            "bytes": self._bytes,
+            "messages": self.messages,
+            "files": len(self.files),
+            "gaps": self.gaps,
+            "error": self.error,
+        }
+
+    def poll(self) -> None:
+        """Periodic duties (flush, fsync, rotation); called by every write, call it when idle too."""
+        if self.state != OK:
+            return
+        now = self._mono()
+        if now < self._next_flush:
+            return
+        with self._lock:
+            if self.state != OK or self._writer is None:
+                return
+            self._flush_now()
+            if self.state != OK:
+                return
+            if now >= self._next_fsync:
+                self._guard(lambda: os.fsync(self._file.fileno()))
+                self._next_fsync = now + self.fsync_s
+            if self.state == OK and (self._bytes >= self.rotate_bytes or now - self._opened >= self.rotate_s):
+                self.rotate()
+
+    def rotate(self) -> None:
+        """Finish the current file and start the next one of the same session."""
+        with self._lock:
+            if self.state != OK or self._closed:
+                return
+            self._finish()
+            if self.state == OK:
+                self._index += 1
+                self._open()
+
+    def close(self) -> None:
+        """Finish the file (``.part`` → ``.mcap``). Idempotent; never raises."""
+        with self._lock:
+            if self.state == OK and not self._closed:
+                self._finish()
+            self._closed = True
+            self._drop_file()
+
+    def __enter__(self) -> McapRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ internals
+
+    def _json(
+        self, topic: str, msg: Mapping[str, Any], payload: bytes | None, log_time_ns: int | None, seq: int
+    ) -> None:
+        if self.state != OK:
+            return
+        stamp = int(msg.get("stamp_ns") or 0) or self._clock_ns()
+        self._add(
+            topic,
+            payload if payload is not None else m.encode(msg),
+            log_time_ns if log_time_ns is not None else stamp,
+            stamp,
+            seq,
+        )
+
+    def _add(self, topic: str, data: bytes, log_time: int, publish_time: int, seq: int) -> None:
+        if self.state != OK:
+            return
+        with self._lock:
+            w = self._writer
+            if w is None or self.state != OK:
+                return
+            try:
+                w.add_message(
+                    self._channels[topic],
+                    log_time=int(log_time),
+                    data=data,
+                    publish_time=int(publish_time),
+                    sequence=int(seq) & 0xFFFFFFFF,
+                )
+            except Exception as exc:
+                self._fail(exc)
+                return
+            self.messages += 1
+        if self._mono() >= self._next_flush:
+            self.poll()
+
+    def _guard(self, fn: Callable[[], Any]) -> None:
+        try:
+            fn()
+        except Exception as exc:
+            self._fail(exc)
+
+    def _flush_now(self) -> None:
+        if self._writer is None or self.state != OK:
+            return
+        try:
+            self._writer.flush()
+            self._bytes = self._file.tell()
+        except Exception as exc:
+            self._fail(exc)
+            return
+        self._next_flush = self._mono() + self.flush_s
+
+    def _open(self) -> None:
+        stem = f"{self._name}-{self._session}-{self._index:03d}"
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            path = self.directory / f"{stem}.mcap{PART}"
+            n = 1
+            while path.exists() or path.with_suffix("").exists():
+                path = self.directory / f"{stem}-{n}.mcap{PART}"
+                n += 1
+            self._file = open(path, "wb")  # noqa: SIM115 - owned until _finish/_drop_file
+            self._path = path
+            w = Writer(self._file, chunk_size=self._chunk_size, compression=self._compression)
+            w.start(profile="", library=f"limbd/{__version__}")
+            self._channels = {}
+            sid = 0
+            self._channels[RAW_TOPIC] = w.register_channel(
+                RAW_TOPIC,
+                RAW_ENCODING,
+                sid,
+                {
+                    "format": "one complete Xbus frame per message: FA BID MID LEN [EXTLEN] DATA CS",
+                    "sequence": "frame index",
+                    "log_time": "host receive time",
+                    "publish_time": "sensor time",
+                },
+            )
+            schema_ids: dict[str, int] = {}
+            for topic, schema_name in JSON_TOPICS.items():
+                if schema_name not in schema_ids:
+                    schema_ids[schema_name] = w.register_schema(
+                        schema_name, "jsonschema", m.schema_text(schema_name)
+                    )
+                self._channels[topic] = w.register_channel(topic, "json", schema_ids[schema_name])
+            w.add_metadata(
+                "limbd",
+                {
+                    "version": __version__,
+                    "session": self._session,
+                    "file_index": str(self._index),
+                    "started_ns": str(self._clock_ns()),
+                },
+            )
+            for key, value in self._metadata.items():
+                w.add_metadata(key, value)
+            self._writer = w
+            self._writer.flush()  # header, schemas, channels, metadata on disk at once
+            self._bytes = self._file.tell()
+        except Exception as exc:
+            self._fail(exc)
+            return
+        now = self._mono()
+        self._opened = now
+        self._next_flush = now + self.flush_s
+        self._next_fsync = now + self.fsync_s
+        self._next_scene_ns = 0
+
+    def _finish(self) -> None:
+        w, f, path = self._writer, self._file, self._path
+        if w is None or f is None or path is None:
+            return
+        try:
+            w.finish()
+            f.flush()
+            os.fsync(f.fileno())
+            f.close()
+            final = path.with_name(path.name[: -len(PART)])
+            os.replace(path, final)
+            _fsync_dir(final.parent)
+        except Exception as exc:
+            self._fail(exc)
+            return
+        self._writer, self._file, self._path = None, None, None
+        self.files.append(final)
+        log.info("recording finished: %s", final)
+
+    def _fail(self, exc: BaseException) -> None:
+        if self.state != OK or self._closed:
+            return
+        full = isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+        self.state = DISK_FULL if full else ERROR
+        self.error = f"{type(exc).__name__}: {exc}"
+        where = self._path or self.directory
+        if full:
+            log.error("recording stopped, disk full: %s (%s); live publishing continues", where, exc)
+        else:
+            log.error("recording stopped: %s: %s; live publishing continues", where, self.error)
+        self._drop_file()
+
+    def _drop_file(self) -> None:
+        """Let go of the file without finishing it; a ``.part`` left behind is for :func:`recover`."""
+        f = self._file
+        self._writer, self._file = None, None
+        if f is not None:
+            with contextlib.suppress(Exception):
+                f.close()
+            # Closing flushes Python's buffer: on a full disk that fails too; drop it for good.
+            with contextlib.suppress(Exception):
+                f.close()
+
+
+class DisabledRecorder:
+    """Same methods as :class:`McapRecorder`, doing nothing: ``[recording] enabled = false``."""
+
+    state = DISABLED
+    ok = False
+    path = None
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "state": DISABLED,
+            "file": None,
+            "bytes": 0,
+            "messages": 0,
+            "files": 0,
+            "gaps": 0,
+            "error": None,
+        }
+
+    def _noop(self, *args: Any, **kwargs: Any) -> None:
+        return None
+
+    write_raw = write_pose = write_stride = write_imu = write_status = write_log = _noop
+    mark_gap = set_metadata = poll = rotate = close = _noop
+
+
+def _strings(data: Mapping[str, Any]) -> dict[str, str]:
+    return {
+        str(k): v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)
+        for k, v in data.items()
+    }
+
+
+def _fsync_dir(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+# ---------------------------------------------------------------------- recovery
+
+
+@dataclass(frozen=True)
+class Recovered:
+    """One ``.part`` turned into a readable file: ``messages`` kept, ``clean`` if it ended well."""
+
+    source: Path
+    output: Path | None
+    messages: int
+    clean: bool
+
+
+def recover_file(part: str | os.PathLike[str], output: str | os.PathLike[str] | None = None) -> Recovered:
+    """Re-write a ``.part`` left by a killed writer into a finished MCAP (linear read, §2.5).
+
+    Everything up to the first damaged or missing record is kept: with the recorder's 1 s flush
+    that is all but the last second. The output is written next to the source as
+    ``NAME.mcap``; the ``.part`` is deleted only once the output is fsynced.
+    """
+    src = Path(part)
+    out = Path(output) if output is not None else src.with_name(src.name.removesuffix(PART))
+    if out == src:
+        out = src.with_name(src.name + ".recovered.mcap")
+    if out.exists():
+        out = out.with_name(out.stem + ".recovered.mcap")
+    tmp = out.with_name(out.name + ".recovering")
+    count, records, clean = 0, 0, True
+    with open(src, "rb") as f_in, open(tmp, "wb") as f_out:
+        w = Writer(f_out, compression=CompressionType.ZSTD)
+        w.start(profile="", library=f"limbd/{__version__} recover")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        try:
+            for r in _records(f_in):
+                records += 1
+                if isinstance(r, Schema) and r.id not in schemas:
+                    schemas[r.id] = w.register_schema(r.name, r.encoding, r.data)
+                elif isinstance(r, Channel) and r.id not in channels:
+                    channels[r.id] = w.register_channel(
+                        r.topic, r.message_encoding, schemas.get(r.schema_id, 0), r.metadata
+                    )
+                elif isinstance(r, Message) and r.channel_id in channels:
+                    w.add_message(channels[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence)
+                    count += 1
+                elif isinstance(r, Metadata):
+                    w.add_metadata(r.name, r.metadata)
+                elif isinstance(r, Attachment):
+                    w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
+        except Exception as exc:  # EndOfFile, a torn chunk, a bad CRC: the end of the good data
+            clean = False
+            log.debug("recover %s: stopped at %s", src, exc)
+        w.add_metadata("limbd.recovered", {"source": src.name, "messages": str(count), "clean": str(clean)})
+        w.finish()
+        f_out.flush()
+        os.fsync(f_out.fileno())
+    if records == 0:  # not even a header: not ours to delete
+        tmp.unlink()
+        return Recovered(src, None, 0, False)
+    os.replace(tmp, out)
+    _fsync_dir(out.parent)
+    src.unlink()
+    return Recovered(src, out, count, clean)
+
+
+def _records(stream: Any) -> Iterable[Any]:
+    yield from StreamReader(stream, skip_magic=False).records
+
+
+def recover(directory: str | os.PathLike[str]) -> list[Recovered]:
+    """Recover every ``*.mcap.part`` in ``directory`` (call at start-up, before recording).
+
+    Never raises for a bad file: an empty or hopeless ``.part`` is reported with ``output=None``
+    and left in place for a human to look at.
+    """
+    d = Path(directory)
+    results: list[Recovered] = []
+    if not d.is_dir():
+        return results
+    for part in sorted(d.glob(f"*.mcap{PART}")):
+        try:
+            if part.stat().st_size == 0:
+                part.unlink()
+                results.append(Recovered(part, None, 0, False))
+                continue
+            res = recover_file(part)
+            log.warning(
+                "recovered %s -> %s (%d messages%s)",
+                part.name,
+                res.output.name if res.output else "-",
+                res.messages,
+                "" if res.clean else ", truncated",
+            )
+            results.append(res)
+        except Exception as exc:
+            log.error("cannot recover %s: %s", part, exc)
+            results.append(Recovered(part, None, 0, False))
+    return results
