@@ -1,9 +1,8 @@
 """What each MTx is asked to output: ``[device]`` config -> output mode + output settings words.
 
 Kept apart from the session so the link budget can be computed (and a bad plan refused) without a
-device. The bit values are the legacy protocol's (xbus-protocol.md §4.1, §4.2); the block length
-comes from ``limbd.xbus.config.block_length`` so that the encoder, the decoder and the budget can
-never disagree about sizes.
+device. The bit values (xbus-protocol.md §4.1, §4.2) and the block length come from
+``limbd.xbus.config``, so the encoder, the decoder and the budget can never disagree about sizes.
 
 Per-sensor sample counters are always **off** (timestamp bits 1-0 cleared): on an Xbus Master the
 XM puts one counter in front of all blocks, and a sensor that adds its own makes its block 2 bytes
@@ -15,18 +14,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-# Output mode (u16, SetOutputMode 0xD0)
-MODE_TEMPERATURE = 0x0001
-MODE_CALIBRATED = 0x0002
-MODE_ORIENTATION = 0x0004
-MODE_RAW = 0x4000
+from limbd.xbus.config import MODE_CALIB as MODE_CALIBRATED
+from limbd.xbus.config import MODE_ORIENT as MODE_ORIENTATION
+from limbd.xbus.config import (
+    MODE_RAW,
+    SET_FORMAT_FLOAT,
+    SET_FORMAT_FP1220,
+    SET_FORMAT_FP1632,
+    SET_ORIENT_QUAT,
+    block_length,
+)
+from limbd.xbus.config import MODE_TEMP as MODE_TEMPERATURE
+from limbd.xbus.config import SET_TIMESTAMP_MASK as SETTINGS_TIMESTAMP_MASK
 
-# Output settings (u32, SetOutputSettings 0xD2)
-SETTINGS_TIMESTAMP_MASK = 0x00000003  # 01 = sample counter: must stay 00 on an Xbus Master
-SETTINGS_ORIENTATION_QUATERNION = 0x00000000  # bits 3-2 = 00
-SETTINGS_FORMAT_MASK = 0x00000300
-FORMAT_BITS = {"float": 0x000, "fixed12.20": 0x100, "fixed16.32": 0x200}
-VALUE_SIZE = {"float": 4, "fixed12.20": 4, "fixed16.32": 6}
+__all__ = ["MODE_CALIBRATED", "MODE_ORIENTATION", "MODE_RAW", "MODE_TEMPERATURE", "SETTINGS_TIMESTAMP_MASK",
+           "OutputPlan", "clear_timestamp"]
+
+#: ``[device] data_format`` -> output settings format bits (§4.2)
+FORMAT_BITS = {"float": SET_FORMAT_FLOAT, "fixed12.20": SET_FORMAT_FP1220, "fixed16.32": SET_FORMAT_FP1632}
 
 
 def clear_timestamp(settings: int) -> int:
@@ -79,13 +84,11 @@ class OutputPlan:
         """The SetOutputSettings word: chosen format, quaternion, all of acc/gyr/mag, no counter."""
         if self.output == "raw":
             return 0
-        return clear_timestamp(FORMAT_BITS[self.data_format] | SETTINGS_ORIENTATION_QUATERNION)
+        return clear_timestamp(FORMAT_BITS[self.data_format] | SET_ORIENT_QUAT)
 
     @property
     def block_length(self) -> int:
         """Bytes of one sensor's block in MTData (the protocol module's own arithmetic)."""
-        from limbd.xbus.config import block_length
-
         return int(block_length(self.mode, self.settings))
 
     def describe(self) -> str:

@@ -1,0 +1,76 @@
+"""Bring a device up in Config state and print what is on the bus.
+
+Reads, does not reconfigure: device IDs, bus ids, firmware, product codes, output modes and
+settings, period and rate, data lengths, battery, and the link budget of the current
+configuration at the given baud rate (with 1 and with 2 stop bits). A device that was measuring
+is put back into Measurement afterwards unless --stay-in-config. Exit 2 for a missing or unusable
+port, 1 if the device never answers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from limbd.link.budget import DEVICE_TX_STOP_BITS, link_budget
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("port", metavar="PORT",
+                        help="device path (/dev/rfcomm0, /dev/ttyUSB0) or socket://host:port")
+    parser.add_argument("--baudrate", type=int, default=115200,
+                        help="the device's baud rate (default 115200)")
+    parser.add_argument("--timeout", type=float, default=0.5, help="ack timeout per request, s (default 0.5)")
+    parser.add_argument("--json", action="store_true", help="one JSON object instead of text")
+    parser.add_argument("--stay-in-config", action="store_true",
+                        help="leave the device in Config state even if it was measuring")
+
+
+def run(args: argparse.Namespace) -> int:
+    from limbd.link.port import open_port
+    from limbd.link.session import DeviceSession
+
+    if args.baudrate <= 0:
+        from limbd.errors import UsageError
+
+        raise UsageError(f"--baudrate must be > 0, not {args.baudrate}")
+    port = open_port(args.port, args.baudrate)
+    with DeviceSession(port, timeout=args.timeout) as session:
+        info = session.bring_up(None, configure=False, measure=False, info=True, baudrate=args.baudrate)
+        restored = False
+        if info.was_measuring and not args.stay_in_config:
+            session.go_to_measurement()
+            restored = True
+    data = info.to_dict()
+    data["state_after"] = "measurement" if restored else "config"
+    other = link_budget(info.configuration, info.rate_hz or 1.0, args.baudrate,
+                        2 if DEVICE_TX_STOP_BITS == 1 else 1)
+    data["budget_alt_stop_bits"] = other.to_dict()
+    if args.json:
+        print(json.dumps(data))
+    else:
+        sys.stdout.write(_text(data, info.budget.summary(), other.summary()))
+    return 0
+
+
+def _text(d: dict[str, Any], budget: str, alt: str) -> str:
+    lines = [
+        f"port        {d['port']} at {d['baudrate']} baud, {d['stop_bits']:g} stop bit(s) on the host side",
+        f"master      {d['master_id']}{'' if d['xbus_master'] else ' (not an Xbus Master type id)'}"
+        f"  firmware {d['firmware'] or '-'}  product {d['product_code'] or '-'}"
+        f"  battery {d['battery'] if d['battery'] is not None else '-'}",
+        f"period      {d['period']} ticks = {d['rate_hz']:.2f} Hz",
+        f"devices     {len(d['devices'])}",
+    ]
+    for dev in d["devices"]:
+        lines.append(
+            f"  bus id {dev['bid']}  {dev['device_id']}  mode {dev['output_mode']}"
+            f"  settings {dev['output_settings']}  data {dev['data_length']} B"
+            f"  firmware {dev['firmware'] or '-'}  product {dev['product_code'] or '-'}"
+        )
+    lines.append(f"link budget {budget}  [device sends {DEVICE_TX_STOP_BITS} stop bit]")
+    lines.append(f"  if 8N2     {alt}")
+    lines.append(f"state       left in {d['state_after']}{' (was measuring)' if d['was_measuring'] else ''}")
+    return "\n".join(lines) + "\n"
