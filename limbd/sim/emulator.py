@@ -1,0 +1,351 @@
+"""The emulated Xbus Master on a pty: a fake serial device limbd (or any client) opens by path.
+
+``XbusMasterEmulator`` wraps the sans-IO ``limbd.sim.device.XbusMasterDevice`` with a pty and one
+thread. Why a pty and not a socket: limbd's link code opens serial *paths*; a pty exercises the
+very same open/termios/read path as ``/dev/rfcomm0`` (see ``shared/reference/ecosystem.md`` §5.3).
+
+pty rules followed here (each one was a real failure):
+
+* ``tty.setraw`` on the slave at creation — otherwise bytes written before the client opens are
+  echoed back and ONLCR-mangled;
+* the emulator keeps its own slave fd open, so a client closing and reopening the port does not
+  hang up the master;
+* the master is non-blocking: with no reader the kernel buffer fills at ~22 KB. In real time the
+  emulator then *drops* samples (counted in ``stats.backpressure_dropped``, the counter moves on,
+  like a device whose host stopped reading); in fast mode it waits for the reader;
+* closing the master is what a USB unplug or an rfcomm hangup looks like to the client (EIO on
+  read/write), so that is how a link drop is injected.
+
+Paths: ``.path`` is the current pty slave (``/dev/pts/N``) and changes at every link drop;
+``link`` (``--link PATH``) is a stable symlink to it, created atomically (``symlink`` to a
+temporary name + ``rename``), **removed while the link is down** and re-pointed at the new pty
+when it comes back — the ``rfcomm`` reconnect story: the client reopens the same path. The
+symlink is removed on ``stop()``.
+
+Pacing: in real time, sample k of a measurement goes out at ``t0 + k·period/speed`` (absolute
+deadlines: no drift; when the thread falls behind it catches up in a burst). With
+``realtime=False`` samples are produced as fast as the reader takes them (tests). While the link
+is down the device keeps measuring in real time; those samples are lost (``samples_lost_link``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import logging
+import os
+import select
+import threading
+import time
+import tty
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from limbd.sim.device import XbusMasterDevice
+from limbd.sim.faults import FaultInjector, FaultSpec, Stats
+from limbd.sim.sources import ReplaySource, SyntheticSource
+
+__all__ = ["XbusMasterEmulator"]
+
+log = logging.getLogger(__name__)
+
+#: Real time: pending output above this (on top of the kernel's ~22 KB) means nobody reads.
+BACKLOG_LIMIT = 8192
+#: Fast mode: keep about this much queued ahead of the reader.
+FAST_FILL = 4096
+#: Upper bound of samples produced in one loop turn (keeps commands answered during catch-up).
+MAX_SAMPLES_PER_TURN = 500
+IDLE_WAKE_S = 0.05
+
+
+class XbusMasterEmulator:
+    """An Xbus Master with ``n_devices`` MTx on a pty, measuring ``source``.
+
+    ``source``: a ``SyntheticSource``, a ``ReplaySource`` or a ``SimRecording`` (wrapped in a
+    looping ``SyntheticSource``). ``link``: optional stable symlink path. ``speed`` scales the
+    sample rate in real time. ``rate_hz`` sets the power-up period (default 100 Hz; the host can
+    change it with SetPeriod). ``baudrate`` is what the device believes its link runs at (for
+    the Error 0x29 budget). Use as a context manager, or ``start()`` / ``stop()``.
+    """
+
+    def __init__(
+        self,
+        source: Any,
+        n_devices: int = 3,
+        link: str | os.PathLike[str] | None = None,
+        realtime: bool = True,
+        faults: FaultSpec | None = None,
+        *,
+        speed: float = 1.0,
+        rate_hz: float | None = None,
+        baudrate: int = 115200,
+        **device_options: Any,
+    ) -> None:
+        if speed <= 0:
+            raise ValueError("speed must be > 0")
+        if not isinstance(source, (SyntheticSource, ReplaySource)):
+            source = SyntheticSource(source, loop=True)
+        self.faults = faults or FaultSpec()
+        self.injector = FaultInjector(self.faults)
+        if rate_hz is not None:
+            device_options.setdefault("period", max(1, round(115200 / rate_hz)))
+        self.device = XbusMasterDevice(
+            source, n_devices, faults=self.injector, baudrate=baudrate, **device_options
+        )
+        self.link = Path(link) if link is not None else None
+        self.realtime = realtime
+        self.speed = speed
+        self.path: str | None = None
+        self.error: BaseException | None = None
+        self.link_up = threading.Event()
+        self._master = -1
+        self._slave = -1
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._requests: list[Callable[[float], bytes]] = []
+        self._out = bytearray()
+        self._burst: list[bytes] = []
+        self._deadline: float | None = None
+        self._drops_left = self.faults.drops if self.faults.drop_after else 0
+        self._drop_at: float | None = None
+        self._up_at: float | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def stats(self) -> Stats:
+        """Counters of what was sent and injected (see ``limbd.sim.faults.Stats``)."""
+        return self.injector.stats
+
+    def start(self) -> XbusMasterEmulator:
+        """Create the pty (and link), power the device up, start the thread; returns self."""
+        if self._thread is not None:
+            raise RuntimeError("emulator already started")
+        self._open_pty(time.monotonic())
+        self._out += self.device.power_up(time.monotonic())
+        self._thread = threading.Thread(target=self._run, name="xbus-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop the thread, close the pty, remove the link. Idempotent."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        self._close_pty()
+        self.path = None
+
+    def __enter__(self) -> XbusMasterEmulator:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        """True while the emulator thread runs."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def power_cycle(self) -> None:
+        """Switch the device off and on (WakeUp procedure again), from any thread."""
+        self._request(lambda now: self.device.power_up(now))
+
+    def wait_for(self, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
+        """Poll ``predicate`` until true or ``timeout``; a helper for tests and ``limbd sim``."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if predicate():
+                return True
+            if self.error is not None:
+                raise RuntimeError("emulator thread failed") from self.error
+            time.sleep(0.01)
+        return predicate()
+
+    def _request(self, fn: Callable[[float], bytes]) -> None:
+        with self._lock:
+            self._requests.append(fn)
+
+    # ------------------------------------------------------------------ pty
+    def _open_pty(self, now: float) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave
+        self.path = os.ttyname(slave)
+        if self.link is not None:
+            tmp = self.link.with_name(f".{self.link.name}.{os.getpid()}.tmp")
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+            os.symlink(self.path, tmp)
+            os.replace(tmp, self.link)
+        self.link_up.set()
+        if self._drops_left > 0:
+            self._drop_at = now + float(self.faults.drop_after or 0.0)
+
+    def _close_pty(self) -> None:
+        self.link_up.clear()
+        if self.link is not None:
+            with contextlib.suppress(OSError):
+                if os.path.islink(self.link) and os.readlink(self.link) == self.path:
+                    self.link.unlink()
+        for fd in (self._master, self._slave):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._master = self._slave = -1
+
+    def _drop(self, now: float) -> None:
+        """Hang up (close the master): the client sees EIO, like an rfcomm/USB loss."""
+        self.stats.drops += 1
+        self._drops_left -= 1
+        self._drop_at = None
+        self.stats.bytes_discarded += len(self._out) + sum(len(b) for b in self._burst)
+        self._out.clear()
+        self._burst.clear()
+        self._close_pty()
+        self._up_at = now + self.faults.drop_for
+        log.info("emulator: link dropped, back in %.1f s", self.faults.drop_for)
+
+    def _reconnect(self, now: float) -> None:
+        self._up_at = None
+        self._open_pty(now)
+        self.stats.reconnects += 1
+        log.info("emulator: link back on %s", self.path)
+
+    # ------------------------------------------------------------------ thread
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self._turn()
+        except BaseException as exc:  # the thread must not die silently
+            self.error = exc
+            log.exception("emulator thread failed")
+        finally:
+            self.link_up.clear()
+
+    def _turn(self) -> None:
+        dev = self.device
+        now = time.monotonic()
+        with self._lock:
+            requests, self._requests = self._requests, []
+        for fn in requests:
+            self._emit(fn(now))
+        if self._drop_at is not None and now >= self._drop_at:
+            self._drop(now)
+        if self._up_at is not None and now >= self._up_at:
+            self._reconnect(now)
+        up = self._master >= 0
+        if up:
+            self._read_input(now)
+        self._emit(dev.poll(now))
+        self._produce(now, up)
+        if up:
+            self._write()
+        self._wait(now, up)
+
+    def _read_input(self, now: float) -> None:
+        while True:
+            try:
+                data = os.read(self._master, 4096)
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                if exc.errno == errno.EIO:
+                    return
+                raise
+            if not data:
+                return
+            self._emit(self.device.receive(data, now))
+
+    def _emit(self, data: bytes) -> None:
+        """Queue non-sample output (replies, WakeUp, Configuration) after pending bursts."""
+        if data:
+            self._flush_burst()
+            self._out += data
+
+    def _produce(self, now: float, up: bool) -> None:
+        dev = self.device
+        if not dev.measuring or dev.ended:
+            self._deadline = None
+            self._flush_burst()
+            return
+        step = dev.sample_period_s / self.speed
+        if self._deadline is None:
+            self._deadline = now + step
+            if self.realtime or not up:
+                return
+        produced = 0
+        if self.realtime or not up:
+            while self._deadline <= now and produced < MAX_SAMPLES_PER_TURN and dev.measuring:
+                self._deadline += step
+                produced += 1
+                if not up:
+                    dev.discard_sample()
+                    self.stats.samples_lost_link += 1
+                elif len(self._out) > BACKLOG_LIMIT:
+                    dev.discard_sample()
+                    self.stats.backpressure_dropped += 1
+                else:
+                    self._sample(dev.next_sample())
+        else:
+            while len(self._out) < FAST_FILL and produced < MAX_SAMPLES_PER_TURN and dev.measuring:
+                produced += 1
+                self._sample(dev.next_sample())
+                if dev.ended:
+                    break
+            self._deadline = now
+        if not dev.measuring:
+            self._flush_burst()
+
+    def _sample(self, frame: bytes) -> None:
+        if not frame:
+            return
+        burst = self.faults.burst
+        if burst:
+            self._burst.append(frame)
+            if len(self._burst) >= burst:
+                self._flush_burst()
+        else:
+            self._out += frame
+
+    def _flush_burst(self) -> None:
+        if self._burst:
+            self.stats.bursts += 1
+            self._out += b"".join(self._burst)
+            self._burst.clear()
+
+    def _write(self) -> None:
+        while self._out:
+            try:
+                n = os.write(self._master, self._out)
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                if exc.errno in (errno.EIO, errno.EAGAIN):
+                    return
+                raise
+            del self._out[:n]
+
+    def _wait(self, now: float, up: bool) -> None:
+        dev = self.device
+        deadlines = [now + IDLE_WAKE_S]
+        if self._deadline is not None and (self.realtime or not up):
+            deadlines.append(self._deadline)
+        if dev.timer_deadline is not None:
+            deadlines.append(dev.timer_deadline)
+        for t in (self._drop_at, self._up_at):
+            if t is not None:
+                deadlines.append(t)
+        timeout = max(0.0, min(deadlines) - time.monotonic())
+        if not up:
+            self._stop.wait(timeout)
+            return
+        fast_hungry = not self.realtime and dev.measuring and not dev.ended
+        writers = [self._master] if self._out or fast_hungry else []
+        if fast_hungry and not self._out:
+            timeout = 0.0
+        try:
+            select.select([self._master], writers, [], timeout)
+        except (OSError, ValueError):
+            self._stop.wait(timeout)

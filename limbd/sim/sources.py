@@ -1,0 +1,222 @@
+"""What the emulated Xbus Master measures: a synthetic walker, or a recording replayed.
+
+Two kinds, because they need different things from the device:
+
+* ``SyntheticSource`` gives *physical* readings (SI acc/gyr, mag in a.u., the sensor's own
+  orientation quaternion, temperature) for any time ``t``; the device encodes them in whatever
+  output mode and format the host configured, at whatever period the host set. Time is looked
+  up by nearest sample, so a host asking for 50 Hz from a 100 Hz walk gets every second sample.
+* ``ReplaySource`` gives recorded *frames*: a ``.mtb`` log (raw concatenated Xbus frames) or a
+  limbd ``.mcap`` (the ``/xbus/raw`` channel). The device announces the recording's own
+  Configuration and re-sends the recorded MTData payloads verbatim (counter included) at the
+  recorded period. It does not re-encode: a host that asks for another output mode gets its
+  Set acknowledged and keeps receiving the recorded layout (and the re-read Configuration says
+  so), which is what a read-only replay can honestly do.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from limbd.errors import UsageError
+
+if TYPE_CHECKING:
+    from limbd.xbus.config import Configuration
+
+__all__ = ["ReplaySource", "SensorReading", "SyntheticSource", "load_replay", "scenario_source"]
+
+MID_CONFIGURATION = 0x0D
+MID_MTDATA = 0x32
+MID_ERROR = 0x42
+
+
+@dataclass(frozen=True)
+class SensorReading:
+    """One sensor's physical reading at one instant (SI; quaternion [w, x, y, z] sensor→world)."""
+
+    acc: tuple[float, float, float]
+    gyr: tuple[float, float, float]
+    mag: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    temp: float
+
+
+class SyntheticSource:
+    """Readings from a ``SimRecording`` (``limbd.sim.generate``), looked up by time.
+
+    Device ``i`` (BID ``i + 1``) wears segment ``segments[i % len(segments)]`` — thigh, shank,
+    foot for three sensors, matching the default ``[segments]`` mapping of the config.
+    """
+
+    kind = "synthetic"
+
+    def __init__(self, recording: Any, *, loop: bool = True, temperature_c: float = 25.0) -> None:
+        self.recording = recording
+        self.loop = loop
+        self.temperature_c = temperature_c
+        self.rate_hz = float(recording.rate_hz)
+        self.segments: tuple[str, ...] = tuple(recording.segments)
+        self.n_samples = len(recording.t)
+        # Plain lists of tuples: the lookups happen per sample in the emulator thread and numpy
+        # scalar access per element would cost more than the whole encoding.
+        self._data = {
+            seg: (
+                _rows(recording.acc[seg]),
+                _rows(recording.gyr[seg]),
+                _rows(recording.mag[seg]),
+                _rows(recording.q_sensor[seg]),
+            )
+            for seg in self.segments
+        }
+        temp = getattr(recording, "temp", None)
+        self._temp = {seg: [float(v) for v in temp[seg]] for seg in self.segments} if temp else None
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the recording (one loop)."""
+        return self.n_samples / self.rate_hz
+
+    def index(self, t: float) -> int | None:
+        """The recording's sample index for time ``t`` (s), or None once a non-looping source ended."""
+        i = math.floor(t * self.rate_hz + 0.5)
+        if i >= self.n_samples:
+            if not self.loop:
+                return None
+            i %= self.n_samples
+        return max(i, 0)
+
+    def segment_of(self, device_index: int) -> str:
+        """The segment the device at ``device_index`` (0-based) is strapped to."""
+        return self.segments[device_index % len(self.segments)]
+
+    def readings(self, t: float, n_devices: int) -> list[SensorReading] | None:
+        """One reading per device at time ``t``, or None when the source has ended."""
+        i = self.index(t)
+        if i is None:
+            return None
+        out = []
+        for d in range(n_devices):
+            seg = self.segment_of(d)
+            acc, gyr, mag, q = self._data[seg]
+            temp = self._temp[seg][i] if self._temp else self.temperature_c
+            out.append(SensorReading(acc[i], gyr[i], mag[i], q[i], temp))  # type: ignore[arg-type]
+        return out
+
+
+def _rows(array: Any) -> list[tuple[float, ...]]:
+    return [tuple(float(v) for v in row) for row in array]
+
+
+def scenario_source(
+    name: str, rate_hz: float = 100.0, *, seed: int = 0, loop: bool = True
+) -> SyntheticSource:
+    """A ``SyntheticSource`` for scenario ``name``; an unknown name is a ``UsageError``."""
+    from limbd import sim
+
+    scenarios = getattr(sim, "SCENARIOS", None)
+    if scenarios is not None and name not in scenarios:
+        raise UsageError(f"unknown scenario {name!r} (known: {', '.join(scenarios)})")
+    try:
+        recording = sim.generate(name, rate_hz=rate_hz, seed=seed)  # type: ignore[attr-defined]
+    except (KeyError, ValueError) as exc:
+        raise UsageError(f"scenario {name!r}: {exc}") from None
+    return SyntheticSource(recording, loop=loop)
+
+
+@dataclass(frozen=True)
+class RecordedFrame:
+    """A frame the replay sends in the stream (MTData, or an Error the device had sent)."""
+
+    bid: int
+    mid: int
+    data: bytes
+
+
+class ReplaySource:
+    """Recorded frames with the Configuration that describes them.
+
+    ``configuration`` is the first Configuration (MID 0x0D) in the file; ``frames`` are the
+    MTData and Error frames after it, in order. The device streams them one per period.
+    """
+
+    kind = "replay"
+
+    def __init__(self, configuration: Configuration, frames: Sequence[RecordedFrame], *, loop: bool = False,
+                 name: str = "") -> None:
+        if not frames:
+            raise UsageError(f"replay {name}: no MTData frames after the Configuration")
+        self.configuration = configuration
+        self.frames = list(frames)
+        self.loop = loop
+        self.name = name
+        self._pos = 0
+
+    @property
+    def period(self) -> int:
+        """The recorded sample period in ticks of 115200 Hz."""
+        return int(self.configuration.period)
+
+    def rewind(self) -> None:
+        """Start again from the first recorded frame."""
+        self._pos = 0
+
+    def next_frame(self) -> RecordedFrame | None:
+        """The next recorded frame, or None at the end of a non-looping replay."""
+        if self._pos >= len(self.frames):
+            if not self.loop:
+                return None
+            self._pos = 0
+        frame = self.frames[self._pos]
+        self._pos += 1
+        return frame
+
+
+def _frames_from_chunks(chunks: Iterable[bytes]) -> Iterator[Any]:
+    from limbd.xbus.frame import Frame, FrameReader
+
+    reader = FrameReader()
+    for chunk in chunks:
+        for item in reader.feed(chunk):
+            if isinstance(item, Frame):
+                yield item
+
+
+def _read_chunks(path: Path, size: int = 1 << 16) -> Iterator[bytes]:
+    with path.open("rb") as fh:
+        while chunk := fh.read(size):
+            yield chunk
+
+
+def load_replay(path: str | os.PathLike[str], *, loop: bool = False) -> ReplaySource:
+    """Load a ``.mtb`` or limbd ``.mcap`` recording; unreadable input is a ``UsageError``."""
+    from limbd.xbus.messages import parse_configuration
+
+    p = Path(path)
+    if not p.is_file() or not os.access(p, os.R_OK):
+        raise UsageError(f"replay {p}: not a readable file")
+    if p.suffix == ".mcap" or p.name.endswith(".mcap.part"):
+        try:
+            from limbd.sinks.mcap_reader import iter_raw_frames
+        except ImportError:
+            raise UsageError(f"replay {p}: .mcap replay needs limbd.sinks.mcap_reader") from None
+        chunks: Iterable[bytes] = iter_raw_frames(p)
+    else:
+        chunks = _read_chunks(p)
+    configuration = None
+    frames: list[RecordedFrame] = []
+    try:
+        for frame in _frames_from_chunks(chunks):
+            if frame.mid == MID_CONFIGURATION and configuration is None:
+                configuration = parse_configuration(frame.data)
+            elif configuration is not None and frame.mid in (MID_MTDATA, MID_ERROR):
+                frames.append(RecordedFrame(frame.bid, frame.mid, bytes(frame.data)))
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"replay {p}: {exc}") from None
+    if configuration is None:
+        raise UsageError(f"replay {p}: no Configuration (0x0D) frame, so the data cannot be described")
+    return ReplaySource(configuration, frames, loop=loop, name=str(p))

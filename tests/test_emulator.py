@@ -1,0 +1,244 @@
+"""The emulated Xbus Master through a real pty, opened by path with pyserial."""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+import serial
+from test_emulator_device import fake_recording
+
+from limbd.sim.device import DeviceState
+from limbd.sim.emulator import XbusMasterEmulator
+from limbd.sim.faults import FaultSpec
+from limbd.sim.sources import SyntheticSource
+from limbd.xbus.config import DeviceSetup, block_length
+from limbd.xbus.frame import Frame, FrameReader, encode_frame
+from limbd.xbus.mid import MID
+from limbd.xbus.mtdata import decode_mtdata
+
+
+@pytest.fixture
+def make(request: pytest.FixtureRequest) -> Iterator[Callable[..., XbusMasterEmulator]]:
+    """Start emulators; every one is stopped (thread joined, fds closed) at teardown."""
+    started: list[XbusMasterEmulator] = []
+
+    def factory(*args, **kwargs) -> XbusMasterEmulator:
+        kwargs.setdefault("realtime", False)
+        if not args:
+            args = (SyntheticSource(fake_recording()),)
+        emu = XbusMasterEmulator(*args, **kwargs).start()
+        started.append(emu)
+        return emu
+
+    yield factory
+    for emu in started:
+        emu.stop()
+        assert emu.error is None, emu.error
+
+
+@pytest.fixture
+def ports() -> Iterator[Callable[[str], serial.Serial]]:
+    """Open serial ports by path; all closed at teardown."""
+    opened: list[serial.Serial] = []
+
+    def open_port(path: str) -> serial.Serial:
+        s = serial.Serial(path, 460800, timeout=0.05)
+        opened.append(s)
+        return s
+
+    yield open_port
+    for s in opened:
+        s.close()
+
+
+class Client:
+    """A minimal host: FrameReader over a pyserial port, request/ack by MID."""
+
+    def __init__(self, port: serial.Serial) -> None:
+        self.port = port
+        self.reader = FrameReader()
+        self.frames: list[Frame] = []
+        self.anomalies: list = []
+
+    def pump(self, seconds: float = 0.05) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            data = self.port.read(self.port.in_waiting or 1)
+            for item in self.reader.feed(data):
+                (self.frames if isinstance(item, Frame) else self.anomalies).append(item)
+            if time.monotonic() >= end:
+                return
+
+    def wait(self, pred: Callable[[Frame], bool], timeout: float = 2.0) -> Frame:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for i, f in enumerate(self.frames):
+                if pred(f):
+                    del self.frames[: i + 1]
+                    return f
+            self.pump(0.01)
+        raise AssertionError(f"no matching frame within {timeout} s; have {self.frames[-5:]}")
+
+    def request(self, mid: int, data: bytes = b"", bid: int = 0xFF) -> Frame:
+        self.frames = [f for f in self.frames if f.mid != MID.MTData]
+        self.port.write(encode_frame(bid, mid, data))
+        return self.wait(lambda f: f.mid in (mid + 1, MID.Error))
+
+    def mtdata(self, n: int, timeout: float = 5.0) -> list[Frame]:
+        out: list[Frame] = []
+        end = time.monotonic() + timeout
+        while len(out) < n and time.monotonic() < end:
+            self.pump(0.01)
+            out += [f for f in self.frames if f.mid == MID.MTData]
+            self.frames = [f for f in self.frames if f.mid != MID.MTData]
+        assert len(out) >= n, f"only {len(out)} MTData of {n}"
+        return out
+
+
+def bring_up(c: Client, n: int, setups: list[tuple[int, int]], period: int = 1152) -> None:
+    """GoToConfig, InitBus, period, per-BID mode/settings, GoToMeasurement."""
+    assert c.request(MID.GoToConfig).mid == MID.GoToConfigAck
+    assert len(c.request(MID.InitBus).data) == 4 * n
+    assert c.request(MID.SetPeriod, struct.pack(">H", period)).mid == MID.SetPeriodAck
+    for bid, (mode, settings) in enumerate(setups, 1):
+        assert c.request(MID.SetOutputMode, struct.pack(">H", mode), bid).mid == MID.SetOutputModeAck
+        ack = c.request(MID.SetOutputSettings, struct.pack(">I", settings), bid)
+        assert ack.mid == MID.SetOutputSettingsAck
+    f = c.request(MID.GoToMeasurement)
+    assert f.mid == MID.GoToMeasurementAck, f
+
+
+def test_pyserial_opens_pty_and_wakeup_handshake(make, ports) -> None:
+    emu = make()
+    c = Client(ports(emu.path))
+    emu.power_cycle()  # the port is open now, so the WakeUp is seen
+    c.wait(lambda f: f.mid == MID.WakeUp)
+    c.port.write(encode_frame(0xFF, MID.WakeUpAck))
+    assert emu.wait_for(lambda: emu.device.state is DeviceState.CONFIG, 1.0)
+    f = c.request(MID.ReqDID)
+    assert f.mid == MID.DeviceID and struct.unpack(">I", f.data)[0] & 0x00F00000 == 0x00100000
+    time.sleep(0.6)
+    assert emu.device.state is DeviceState.CONFIG  # acked: stays in Config
+
+
+def test_unacked_wakeup_streams_by_itself(make, ports) -> None:
+    emu = make()
+    c = Client(ports(emu.path))
+    emu.power_cycle()
+    c.wait(lambda f: f.mid == MID.WakeUp)
+    cfg = c.wait(lambda f: f.mid == MID.Configuration, 1.5)
+    assert len(cfg.data) == 98 + 3 * 20
+    assert len(c.mtdata(20)) >= 20
+
+
+def _expected_quant(settings: int) -> float:
+    fmt = settings & 0x0300
+    return {0x0000: 1e-5, 0x0100: 2.0**-20, 0x0200: 2.0**-32}[fmt]
+
+
+MODES = [
+    (0x0002, 0x0000),  # calibrated, float
+    (0x0006, 0x0000),  # calibrated + quaternion
+    (0x0006, 0x0104),  # calib + Euler, fixed 12.20
+    (0x0005, 0x0208),  # temp + matrix, fixed 16.32
+    (0x0006, 0x0260),  # acc + quaternion (gyr, mag disabled), fixed 16.32
+    (0x0003, 0x0050),  # temp + calib with acc and mag disabled (gyr only)
+    (0x0004, 0x0100),  # quaternion only, 12.20
+    (0x4000, 0x0000),  # raw 10 x u16
+]
+
+
+@pytest.mark.parametrize(("mode", "settings"), MODES, ids=[f"{m:04x}-{s:04x}" for m, s in MODES])
+def test_streaming_decodes_and_matches_source(make, ports, mode: int, settings: int) -> None:
+    rec = fake_recording()
+    emu = make(SyntheticSource(rec), 3, baudrate=921600)
+    c = Client(ports(emu.path))
+    # all three devices in this mode, except BID 2 stays calibrated float: blocks may differ
+    setups = [(mode, settings), (0x0002, 0x0000), (mode, settings)]
+    bring_up(c, 3, setups)
+    frames = c.mtdata(60)[:60]
+    devices = [DeviceSetup(0, block_length(m, s), m, s) for m, s in setups]
+    tol = _expected_quant(settings)
+    from limbd.sim.device import quat_to_euler_deg, quat_to_matrix
+
+    for f in frames:
+        md = decode_mtdata(f.data, devices)
+        k = md.counter % len(rec.t)  # counter and source restart on entering Measurement
+        for bid, seg in ((1, "thigh"), (3, "foot")):
+            sd = md.sensors[bid]
+            acc, gyr, mag, q = rec.acc[seg][k], rec.gyr[seg][k], rec.mag[seg][k], rec.q_sensor[seg][k]
+            if mode & 0x4000:
+                assert sd.raw is not None and len(sd.raw) == 10
+                assert sd.acc is None
+                continue
+            if mode & 0x0002:
+                for name, ref, bit in (("acc", acc, 0x10), ("gyr", gyr, 0x20), ("mag", mag, 0x40)):
+                    got = getattr(sd, name)
+                    if settings & bit:
+                        assert got is None
+                    else:
+                        np.testing.assert_allclose(got, ref, atol=max(tol * 2, 1e-6 * 10), rtol=1e-6)
+            if mode & 0x0001:
+                assert sd.temp == pytest.approx(25.0, abs=1e-5)
+            if mode & 0x0004:
+                orient = settings & 0x000C
+                if orient == 0:
+                    np.testing.assert_allclose(sd.quat, q, atol=max(tol * 2, 1e-6))
+                elif orient == 4:
+                    np.testing.assert_allclose(sd.euler, quat_to_euler_deg(q), atol=max(tol * 2, 1e-4))
+                else:
+                    np.testing.assert_allclose(sd.matrix, quat_to_matrix(q), atol=max(tol * 2, 1e-6))
+        np.testing.assert_allclose(md.sensors[2].acc, rec.acc["shank"][k], rtol=1e-6)
+
+
+def test_realtime_pacing_roughly_right(make, ports) -> None:
+    emu = make(realtime=True, baudrate=921600)
+    c = Client(ports(emu.path))
+    bring_up(c, 3, [(0x0006, 0)] * 3)
+    c.pump(0.3)
+    c.frames.clear()
+    c.pump(1.0)
+    n = sum(1 for f in c.frames if f.mid == MID.MTData)
+    assert 90 <= n <= 110, n
+
+
+def test_speed_factor(make, ports) -> None:
+    emu = make(realtime=True, speed=2.0, baudrate=921600)
+    c = Client(ports(emu.path))
+    bring_up(c, 3, [(0x0002, 0)] * 3, period=2304)  # 50 Hz x 2 = 100 frames/s
+    c.pump(0.3)
+    c.frames.clear()
+    c.pump(1.0)
+    n = sum(1 for f in c.frames if f.mid == MID.MTData)
+    assert 85 <= n <= 115, n
+
+
+def test_counter_wraps_on_the_wire(make, ports) -> None:
+    emu = make(faults=FaultSpec.parse("wrap_at=65530"), baudrate=921600)
+    c = Client(ports(emu.path))
+    bring_up(c, 3, [(0x0002, 0)] * 3)
+    counters = [struct.unpack_from(">H", f.data)[0] for f in c.mtdata(12)[:12]]
+    assert counters == [(65530 + i) % 65536 for i in range(12)]
+
+
+def test_link_symlink_replaced_and_removed(make, ports, tmp_path) -> None:
+    link = tmp_path / "rfcomm0"
+    link.symlink_to("/nonexistent")  # a stale link from a previous run is replaced
+    emu = make(link=link)
+    assert os.readlink(link) == emu.path
+    Client(ports(str(link))).request(MID.GoToConfig)
+    emu.stop()
+    assert not os.path.lexists(link)
+
+
+def test_backpressure_drops_samples_in_realtime(make) -> None:
+    # nobody reads: the kernel buffer fills (~22 KB), then samples are dropped, never blocking
+    emu = make(realtime=True, speed=20.0, baudrate=921600)
+    assert emu.wait_for(lambda: emu.stats.backpressure_dropped > 10, 6.0)
+    assert emu.running and math.isfinite(emu.stats.samples_lost)

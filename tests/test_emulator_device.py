@@ -1,0 +1,286 @@
+"""The sans-IO Xbus Master state machine, byte by byte (no pty, no thread, no clock)."""
+
+from __future__ import annotations
+
+import math
+import struct
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from limbd.sim.device import (
+    DEFAULT_MASTER_ID,
+    DeviceState,
+    ErrorCode,
+    XbusMasterDevice,
+    quat_to_euler_deg,
+    quat_to_matrix,
+)
+from limbd.sim.faults import FaultInjector, FaultSpec
+from limbd.sim.sources import SyntheticSource
+from limbd.xbus.config import block_length
+from limbd.xbus.frame import Frame, FrameReader, encode_frame
+from limbd.xbus.mid import MID
+
+
+def fake_recording(n: int = 400, rate_hz: float = 100.0) -> SimpleNamespace:
+    """A tiny deterministic 'walk': smooth signals that differ per segment and per axis."""
+    t = np.arange(n) / rate_hz
+    segs = ("thigh", "shank", "foot")
+    acc, gyr, mag, q = {}, {}, {}, {}
+    for k, seg in enumerate(segs):
+        ph = 2 * math.pi * t * (1 + 0.3 * k)
+        acc[seg] = np.stack([np.sin(ph), np.cos(ph) * 2, 9.81 + 0.5 * np.sin(2 * ph)], axis=1)
+        gyr[seg] = np.stack([0.5 * np.cos(ph), -0.3 * np.sin(ph), 0.1 * k + 0 * ph], axis=1)
+        mag[seg] = np.stack([0.4 + 0 * ph, 0.1 * np.sin(ph), -0.8 + 0 * ph], axis=1)
+        half = 0.3 * np.sin(ph) / 2
+        q[seg] = np.stack([np.cos(half), 0 * ph, np.sin(half) * 0.6, np.sin(half) * 0.8], axis=1)
+    return SimpleNamespace(rate_hz=rate_hz, t=t, segments=segs, acc=acc, gyr=gyr, mag=mag, q_sensor=q)
+
+
+def frames(data: bytes) -> list[Frame]:
+    out = [f for f in FrameReader().feed(data) if isinstance(f, Frame)]
+    return out
+
+
+def one(data: bytes) -> Frame:
+    fs = frames(data)
+    assert len(fs) == 1, fs
+    return fs[0]
+
+
+def error_code(data: bytes) -> int:
+    f = one(data)
+    assert f.mid == MID.Error, f
+    return f.data[0]
+
+
+@pytest.fixture
+def dev() -> XbusMasterDevice:
+    """A device in Config state with its bus initialised."""
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 3)
+    assert one(d.power_up(0.0)).mid == MID.WakeUp
+    d.receive(encode_frame(0xFF, MID.WakeUpAck), 0.1)
+    assert d.state is DeviceState.CONFIG
+    one(d.receive(encode_frame(0xFF, MID.InitBus), 0.2))
+    return d
+
+
+def cmd(d: XbusMasterDevice, mid: int, data: bytes = b"", bid: int = 0xFF) -> bytes:
+    return d.receive(encode_frame(bid, mid, data), 1.0)
+
+
+def test_wakeup_ack_within_500ms_gives_config() -> None:
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 3)
+    assert d.power_up(10.0) == bytes.fromhex("FAFF3E00C3")
+    assert d.state is DeviceState.WAKEUP
+    assert d.poll(10.4) == b""
+    assert d.receive(bytes.fromhex("FAFF3F00C2"), 10.45) == b""
+    assert d.state is DeviceState.CONFIG
+    assert d.poll(11.0) == b""
+    assert d.state is DeviceState.CONFIG
+
+
+def test_no_wakeup_ack_goes_to_measurement_with_configuration_first() -> None:
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 3)
+    d.power_up(0.0)
+    assert d.poll(0.49) == b""
+    out = frames(d.poll(0.5))
+    assert [f.mid for f in out] == [MID.Configuration]
+    assert len(out[0].data) == 98 + 20 * 3
+    assert d.state is DeviceState.MEASUREMENT
+    assert one(d.next_sample()).mid == MID.MTData
+
+
+def test_gotoconfig_during_wakeup_is_acked() -> None:
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 3)
+    d.power_up(0.0)
+    assert d.receive(bytes.fromhex("FAFF3000D1"), 0.1) == bytes.fromhex("FAFF3100D0")
+    assert d.state is DeviceState.CONFIG
+    assert d.poll(1.0) == b""
+
+
+def test_other_commands_ignored_while_waking_up() -> None:
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 3)
+    d.power_up(0.0)
+    assert d.receive(encode_frame(0xFF, MID.ReqDID), 0.1) == b""
+
+
+def test_reqdid_and_initbus(dev: XbusMasterDevice) -> None:
+    f = one(cmd(dev, MID.ReqDID))
+    assert (f.bid, f.mid) == (0xFF, MID.DeviceID)
+    (did,) = struct.unpack(">I", f.data)
+    assert did == DEFAULT_MASTER_ID and did & 0x00F00000 == 0x00100000
+    f = one(cmd(dev, MID.InitBus))
+    assert f.mid == MID.InitBusResults
+    ids = struct.unpack(">3I", f.data)
+    assert all(i & 0x00FF0000 == 0x00320000 for i in ids) and len(set(ids)) == 3
+    f = one(cmd(dev, MID.ReqDID, bid=2))
+    assert (f.bid, f.mid, struct.unpack(">I", f.data)[0]) == (2, MID.DeviceID, ids[1])
+
+
+@pytest.mark.parametrize("n", [1, 3, 8])
+def test_configuration_length_and_data_lengths(n: int) -> None:
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), n)
+    d.power_up(0)
+    d.receive(encode_frame(0xFF, MID.GoToConfig) + encode_frame(0xFF, MID.InitBus), 0.1)
+    cmd(d, MID.SetOutputMode, struct.pack(">H", 0x0006), bid=1)
+    f = one(cmd(d, MID.ReqConfiguration))
+    assert f.mid == MID.Configuration and len(f.data) == 98 + 20 * n
+    (count,) = struct.unpack_from(">H", f.data, 96)
+    assert count == n
+    _did, dlen, mode, settings = struct.unpack_from(">IHHI", f.data, 98)
+    assert (dlen, mode, settings) == (52, 0x0006, 0)
+    raw = f.to_bytes()
+    if n == 8:
+        assert raw[3] == 0xFF  # extended length above 254
+
+
+def test_period_req_set_and_invalid(dev: XbusMasterDevice) -> None:
+    assert one(cmd(dev, MID.ReqPeriod)).data == b"\x04\x80"
+    assert cmd(dev, MID.SetPeriod, b"\x09\x00") == encode_frame(0xFF, MID.SetPeriodAck)
+    assert one(cmd(dev, MID.ReqPeriod)).data == b"\x09\x00"
+    assert error_code(cmd(dev, MID.SetPeriod, b"\x00\x10")) == ErrorCode.INVALID_PERIOD
+    assert error_code(cmd(dev, MID.SetPeriod, b"\x04")) == ErrorCode.INVALID_MESSAGE
+    assert dev.period == 0x0900
+
+
+def test_output_mode_and_settings_per_bid(dev: XbusMasterDevice) -> None:
+    assert cmd(dev, MID.SetOutputMode, b"\x00\x02", bid=2) == encode_frame(2, MID.SetOutputModeAck)
+    f = one(cmd(dev, MID.ReqOutputMode, bid=2))
+    assert (f.bid, f.mid, f.data) == (2, MID.ReqOutputModeAck, b"\x00\x02")
+    assert one(cmd(dev, MID.ReqOutputMode, bid=1)).data == b"\x00\x06"  # default calib + orient
+    assert cmd(dev, MID.SetOutputSettings, bytes.fromhex("00000104"), bid=3) == encode_frame(
+        3, MID.SetOutputSettingsAck
+    )
+    f = one(cmd(dev, MID.ReqOutputSettings, bid=3))
+    assert (f.bid, f.data) == (3, bytes.fromhex("00000104"))
+    f = one(cmd(dev, MID.ReqDataLength, bid=3))
+    assert struct.unpack(">H", f.data)[0] == block_length(0x0006, 0x0104) == 48
+    f = one(cmd(dev, MID.ReqDataLength))
+    assert struct.unpack(">H", f.data)[0] == 2 + 52 + 36 + 48
+
+
+@pytest.mark.parametrize(
+    ("mid", "data", "bid", "code"),
+    [
+        (MID.SetOutputMode, b"\x40\x02", 1, ErrorCode.INVALID_PARAMETER),  # raw + calibrated
+        (MID.SetOutputMode, b"\x00\x08", 1, ErrorCode.INVALID_PARAMETER),  # aux: no AIN on an MTx
+        (MID.SetOutputMode, b"\x00\x02\x00", 1, ErrorCode.INVALID_MESSAGE),  # bad length
+        (MID.SetOutputSettings, bytes.fromhex("0000000C"), 1, ErrorCode.INVALID_PARAMETER),
+        (MID.SetOutputSettings, bytes.fromhex("00000300"), 1, ErrorCode.INVALID_PARAMETER),  # double
+        (MID.SetOutputSettings, b"\x00\x00", 1, ErrorCode.INVALID_MESSAGE),
+        (MID.SetOutputMode, b"\x00\x02", 4, ErrorCode.INVALID_PARAMETER),  # no BID 4 on the bus
+        (MID.SetBaudrate, b"\x55", 0xFF, ErrorCode.INVALID_BAUDRATE),
+        (MID.SetBaudrate, b"\x02\x00", 0xFF, ErrorCode.INVALID_MESSAGE),
+        (0x77, b"", 0xFF, ErrorCode.INVALID_MESSAGE),  # unknown MID
+        (MID.ReqData, b"", 0xFF, ErrorCode.INVALID_MESSAGE),  # not on an XM
+        (MID.SetOutputMode, b"\x00\x02", 0xFF, ErrorCode.INVALID_MESSAGE),  # the XM has no mode
+        (MID.ReqBatLevel, b"", 1, ErrorCode.INVALID_MESSAGE),  # an MTx has no battery
+    ],
+)
+def test_malformed_commands_get_error_codes(
+    dev: XbusMasterDevice, mid: int, data: bytes, bid: int, code: int
+) -> None:
+    assert error_code(cmd(dev, mid, data, bid)) == code
+
+
+def test_bad_checksum_is_ignored(dev: XbusMasterDevice) -> None:
+    bad = bytearray(encode_frame(0xFF, MID.ReqDID))
+    bad[-1] ^= 0x01
+    assert dev.receive(bytes(bad), 1.0) == b""
+    assert dev.stats.commands_ignored >= 1
+    assert one(cmd(dev, MID.ReqDID)).mid == MID.DeviceID
+
+
+def test_fw_product_battery_baudrate(dev: XbusMasterDevice) -> None:
+    assert len(one(cmd(dev, MID.ReqFWRev)).data) == 3
+    assert one(cmd(dev, MID.ReqFWRev, bid=1)).bid == 1
+    pc = one(cmd(dev, MID.ReqProductCode)).data
+    assert len(pc) == 20 and pc.decode().strip().startswith("XM")
+    assert one(cmd(dev, MID.ReqProductCode, bid=2)).data.decode().strip().startswith("MTx")
+    assert one(cmd(dev, MID.ReqBatLevel)).data == bytes([87])
+    assert one(cmd(dev, MID.ReqBaudrate)).data == b"\x02"  # 115200
+    assert cmd(dev, MID.SetBaudrate, b"\x00") == encode_frame(0xFF, MID.SetBaudrateAck)
+    assert one(cmd(dev, MID.ReqBaudrate)).data == b"\x02"  # only after Reset
+    out = frames(cmd(dev, MID.Reset))
+    assert [f.mid for f in out] == [MID.ResetAck, MID.WakeUp]
+    assert dev.state is DeviceState.WAKEUP and not dev.bus_initialised
+    dev.receive(encode_frame(0xFF, MID.WakeUpAck), 1.1)
+    assert one(cmd(dev, MID.ReqBaudrate)).data == b"\x00"  # 460800 now
+
+
+def test_measurement_before_initbus_is_error_02() -> None:
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 3)
+    d.power_up(0)
+    d.receive(encode_frame(0xFF, MID.WakeUpAck), 0.1)
+    assert error_code(cmd(d, MID.GoToMeasurement)) == ErrorCode.BUS_NOT_INITIALISED
+    assert error_code(cmd(d, MID.ReqOutputMode, bid=1)) == ErrorCode.BUS_NOT_INITIALISED
+    assert d.state is DeviceState.CONFIG
+
+
+def test_payload_over_254_is_error_1a() -> None:
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 5, baudrate=921600)
+    d.power_up(0)
+    d.receive(encode_frame(0xFF, MID.GoToConfig) + encode_frame(0xFF, MID.InitBus), 0.1)
+    for bid in range(1, 6):  # temp + calib + matrix = 76 bytes each: 2 + 380 > 254
+        cmd(d, MID.SetOutputMode, b"\x00\x07", bid)
+        cmd(d, MID.SetOutputSettings, bytes.fromhex("00000008"), bid)
+    cmd(d, MID.SetPeriod, struct.pack(">H", 11520))
+    assert error_code(cmd(d, MID.GoToMeasurement)) == ErrorCode.TOO_MUCH_DATA
+    assert d.state is DeviceState.CONFIG
+
+
+def test_over_baud_budget_is_error_29(dev: XbusMasterDevice) -> None:
+    # 3 x calib+quat (52) at 100 Hz = 163 B/frame = 163 kbit/s > 115200
+    assert error_code(cmd(dev, MID.GoToMeasurement)) == ErrorCode.OVER_BUDGET
+    for bid in (1, 2, 3):
+        cmd(dev, MID.SetOutputMode, b"\x00\x02", bid)  # 3 x 36: 115 B/frame fits
+    assert cmd(dev, MID.GoToMeasurement) == encode_frame(0xFF, MID.GoToMeasurementAck)
+    assert dev.state is DeviceState.MEASUREMENT
+
+
+def test_measurement_state_accepts_only_gotoconfig_reset(dev: XbusMasterDevice) -> None:
+    cmd(dev, MID.SetPeriod, struct.pack(">H", 2304))
+    assert one(cmd(dev, MID.GoToMeasurement)).mid == MID.GoToMeasurementAck
+    assert error_code(cmd(dev, MID.ReqPeriod)) == ErrorCode.INVALID_MESSAGE
+    assert one(cmd(dev, MID.GoToMeasurement)).mid == MID.GoToMeasurementAck
+    assert cmd(dev, MID.GoToConfig) == bytes.fromhex("FAFF3100D0")
+    assert dev.state is DeviceState.CONFIG
+    assert cmd(dev, MID.GoToConfig) == bytes.fromhex("FAFF3100D0")  # valid in Config too
+
+
+def test_counter_increments_and_wraps() -> None:
+    inj = FaultInjector(FaultSpec.parse("wrap_at=65534"))
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 1, faults=inj)
+    d.power_up(0)
+    d.poll(1.0)
+    counters = [struct.unpack_from(">H", one(d.next_sample()).data)[0] for _ in range(4)]
+    assert counters == [65534, 65535, 0, 1]
+
+
+def test_sample_values_follow_source() -> None:
+    rec = fake_recording()
+    d = XbusMasterDevice(SyntheticSource(rec), 3)
+    d.power_up(0)
+    d.poll(1.0)  # default: calibrated + quaternion, float
+    for k in range(3):
+        f = one(d.next_sample())
+        assert len(f.data) == 2 + 3 * 52
+        vals = struct.unpack_from(">13f", f.data, 2 + 52 * 2)  # BID 3 = foot
+        np.testing.assert_allclose(vals[0:3], rec.acc["foot"][k], rtol=1e-6)
+        np.testing.assert_allclose(vals[9:13], rec.q_sensor["foot"][k], rtol=1e-6, atol=1e-7)
+
+
+def test_euler_and_matrix_helpers_agree() -> None:
+    q = (math.cos(0.2), 0.1, math.sin(0.2) * 0.6, 0.3)
+    n = math.sqrt(sum(v * v for v in q))
+    q = tuple(v / n for v in q)
+    roll, pitch, yaw = (math.radians(a) for a in quat_to_euler_deg(q))
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    np.testing.assert_allclose(np.array(quat_to_matrix(q)).reshape(3, 3), rz @ ry @ rx, atol=1e-12)
