@@ -76,7 +76,6 @@ class PeerScript:
     stream_frames: int = 5  # MTData frames sent after GoToMeasurement (None: until stopped)
     stream_interval: float = 0.01
     measuring_at_start: bool = False  # already streaming MTData before the host says anything
-    wakeup_at_start: bool = False  # announce with WakeUp right after start()
 
 
 class ScriptedPeer:
@@ -114,8 +113,6 @@ class ScriptedPeer:
     # -- control ---------------------------------------------------------------------------
     def start(self) -> ScriptedPeer:
         self._thread.start()
-        if self.script.wakeup_at_start:
-            self._send(MASTER, 0x3E)
         return self
 
     def stop(self) -> None:
@@ -124,6 +121,11 @@ class ScriptedPeer:
         self.close_master()
         with contextlib.suppress(OSError):
             os.close(self._slave)
+
+    def wake_up(self) -> None:
+        """Announce a (re)start with WakeUp, as after power-up or Reset; WakeUpAck -> Config."""
+        self.state = "config"
+        self._send(MASTER, 0x3E)
 
     def close_master(self) -> None:
         """Hang up, as an rfcomm link or a USB adapter does when it goes away."""
