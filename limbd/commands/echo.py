@@ -1,0 +1,98 @@
+"""Subscribe to limbd's Zenoh keys and print every message as one JSON line (like `ros2 topic echo`).
+
+Each line is {"key", "encoding", "seq", "stamp_ns", "replay", "value"}; --raw prints only the
+payload. Stops after --count messages or --timeout seconds without one; Ctrl-C or SIGTERM ends
+it cleanly (the Zenoh session is closed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from typing import Any
+
+from limbd.errors import RuntimeFailure, UsageError
+
+
+class _Terminated(Exception):
+    """Raised from the SIGTERM handler: a blocked wait must end, not just see a flag."""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("keyexpr", nargs="?", default="limbd/**", help="key expression (default: limbd/**)")
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="EP",
+        help="Zenoh endpoint of the daemon (repeatable; default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument("--count", type=int, metavar="N", help="exit after N messages (exit 1 if fewer arrive)")
+    p.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds without a message")
+    p.add_argument("--raw", action="store_true", help="print only the payload")
+    p.add_argument(
+        "--liveliness", action="store_true", help="watch liveliness tokens instead (e.g. limbd/**/alive)"
+    )
+
+
+def _line(r: Any, raw: bool) -> str:
+    value = r.value()
+    if isinstance(value, bytes):
+        value = value.hex()
+    if raw:
+        return json.dumps(value, separators=(",", ":"), ensure_ascii=False)
+    att = r.attachment
+    out = {
+        "key": r.key,
+        "kind": r.kind,
+        "encoding": r.encoding,
+        "seq": att.seq if att else None,
+        "stamp_ns": att.stamp_ns if att else None,
+        "replay": att.replay if att else False,
+        "value": value,
+    }
+    if r.kind == "put":
+        del out["kind"]
+    return json.dumps(out, separators=(",", ":"), ensure_ascii=False)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.count is not None and args.count <= 0:
+        raise UsageError("--count must be > 0")
+    if args.timeout is not None and args.timeout <= 0:
+        raise UsageError("--timeout must be > 0")
+    import zenoh
+
+    from limbd.client import DEFAULT_ENDPOINT, Client
+
+    try:
+        zenoh.KeyExpr(args.keyexpr)
+    except Exception as exc:
+        raise UsageError(
+            f"not a valid key expression: {args.keyexpr!r} ({str(exc).split(' at /')[0]})"
+        ) from None
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise _Terminated()
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    n = 0
+    client = None
+    try:
+        client = Client(args.connect or [DEFAULT_ENDPOINT])
+        for r in client.subscribe(
+            args.keyexpr, timeout=args.timeout, count=args.count, liveliness=args.liveliness
+        ):
+            sys.stdout.write(_line(r, args.raw) + "\n")
+            sys.stdout.flush()
+            n += 1
+    except (KeyboardInterrupt, _Terminated):
+        return 0
+    finally:
+        if client is not None:
+            client.close()
+        signal.signal(signal.SIGTERM, previous)
+    if args.count is not None and n < args.count:
+        raise RuntimeFailure(f"received {n} of {args.count} messages before the timeout")
+    return 0

@@ -1,0 +1,158 @@
+"""Republish a recording's poses, strides, IMU data and status on Zenoh at the recorded pace.
+
+Messages go out on the same key expressions as from the daemon, marked as a replay: the
+attachment's replay flag is set and every JSON payload carries "replay": true (payload times
+stay as recorded). The key prefix comes from --prefix, else --config, else the recording's own
+config metadata. The replay listens on [zenoh] listen (default tcp/127.0.0.1:7447; use --listen
+when a daemon already holds that port). Ctrl-C or SIGTERM stops it cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import time
+from dataclasses import replace
+from typing import Any
+
+from limbd.errors import UsageError
+
+log = logging.getLogger(__name__)
+
+TOPICS = ("/limb/pose", "/limb/stride", "/limb/imu", "/limb/status")
+
+
+class _Terminated(Exception):
+    """Raised from the SIGTERM handler so a sleep ends at once."""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", help="an MCAP recording (.mcap, or a .part left by a killed daemon)")
+    p.add_argument(
+        "--speed", type=float, default=1.0, metavar="X", help="playback speed factor (0: as fast as possible)"
+    )
+    p.add_argument("--loop", action="store_true", help="start over at the end, until interrupted")
+    p.add_argument("--config", metavar="CFG", help="limbd TOML config for [zenoh] and [body] side")
+    p.add_argument("--prefix", help="key prefix to publish under (default: from the config or the recording)")
+    p.add_argument("--listen", action="append", metavar="EP", help="Zenoh listen endpoint (repeatable)")
+    p.add_argument(
+        "--connect", action="append", metavar="EP", help="Zenoh endpoint to connect to (repeatable)"
+    )
+    p.add_argument(
+        "--wait",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="wait up to S seconds for a pose subscriber before starting",
+    )
+
+
+def _recorded_prefix(meta: dict[str, dict[str, str]]) -> str | None:
+    """The prefix the recording daemon used, if its metadata tells."""
+    for rec in meta.values():
+        if "prefix" in rec:
+            return rec["prefix"]
+    cfg = meta.get("config", {})
+    try:
+        zen = json.loads(cfg["zenoh"]) if "zenoh" in cfg else None
+        body = json.loads(cfg["body"]) if "body" in cfg else {}
+    except (ValueError, KeyError):
+        return None
+    if isinstance(zen, dict) and zen.get("key_prefix"):
+        from limbd.config import ZenohConfig
+
+        return ZenohConfig(key_prefix=zen["key_prefix"]).prefix((body or {}).get("side", "right"))
+    return None
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.speed < 0:
+        raise UsageError("--speed must be >= 0")
+    from limbd.config import load_config
+    from limbd.sinks.mcap_reader import check_file, iter_messages, read_metadata
+    from limbd.sinks.zenoh_publisher import ZenohPublisher
+
+    path = check_file(args.file)
+    meta = read_metadata(path)
+    cfg = load_config(args.config) if args.config else load_config()
+    zc = cfg.zenoh
+    if args.listen:
+        zc = replace(zc, listen=tuple(args.listen))
+    if args.connect:
+        zc = replace(zc, connect=tuple(args.connect))
+    zc = replace(zc, accept_commands=False)  # a replay takes no commands
+    if args.prefix:
+        prefix = args.prefix
+    elif args.config:
+        prefix = zc.prefix(cfg.body.side)
+    else:
+        prefix = _recorded_prefix(meta) or zc.prefix(cfg.body.side)
+
+    info: dict[str, Any] = {"replay": True, "recording": str(path)}
+    for name in ("device", "info"):
+        for k, v in meta.get(name, {}).items():
+            try:
+                info.setdefault(k, json.loads(v))
+            except ValueError:
+                info.setdefault(k, v)
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise _Terminated()
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    pub = None
+    sent = 0
+    started = time.monotonic()
+    try:
+        pub = ZenohPublisher(zc, prefix, info, replay=True)
+        if args.wait > 0:
+            deadline = time.monotonic() + args.wait
+            while not pub.matching_pose_subscribers and time.monotonic() < deadline:
+                time.sleep(0.05)
+        while True:
+            sent += _play(pub, path, args.speed, iter_messages)
+            if not args.loop:
+                break
+    except (KeyboardInterrupt, _Terminated):
+        pass
+    finally:
+        if pub is not None:
+            pub.close()
+        signal.signal(signal.SIGTERM, previous)
+    print(f"limbd replay: {sent} messages on {prefix} in {time.monotonic() - started:.1f} s", file=sys.stderr)
+    return 0
+
+
+def _play(pub: Any, path: Any, speed: float, iter_messages: Any) -> int:
+    """One pass over the file, paced by the recorded log times."""
+    t0_rec = None
+    t0 = time.monotonic()
+    n = 0
+    for rec in iter_messages(path, TOPICS):
+        if speed > 0:
+            if t0_rec is None:
+                t0_rec = rec.log_time_ns
+            due = t0 + (rec.log_time_ns - t0_rec) / 1e9 / speed
+            delay = due - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        try:
+            msg = json.loads(rec.data)
+        except ValueError:
+            continue
+        if not isinstance(msg, dict):
+            continue
+        msg["replay"] = True
+        if rec.topic == "/limb/pose":
+            pub.publish_pose(msg)
+        elif rec.topic == "/limb/stride":
+            pub.publish_stride(msg)
+        elif rec.topic == "/limb/imu":
+            pub.publish_imu(str(msg.get("segment", "unknown")), msg)
+        else:
+            pub.publish_status(msg)
+        n += 1
+    return n
