@@ -2,20 +2,97 @@
 
 Field types are limited to float, int, bool, str and tuple[float, ...] so that ``limbd.config``
 can type-check the TOML generically. Validation errors are ``ValueError`` with the key's name.
+
+Windows (``window_m``, ``window_n``) are in samples *at the paper's 100 Hz*; the estimator scales
+them to the actual rate (``round(window * rate / 100)``), so the same config works at 10-512 Hz.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+
+FORWARD_MODES = ("first_stride", "sensor_x")
 
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    beta_marg: float = 0.041  # Madgwick gain ζ (eq. 10), MARG
-    beta_imu: float = 0.033  # Madgwick gain ζ, IMU-only
+    # --- orientation (Madgwick gradient descent, eqs. 6-10) ---
+    beta_marg: float = 0.041  # Madgwick gain ζ (eq. 10), MARG, shank/thigh
+    beta_imu: float = 0.033  # Madgwick gain ζ, IMU-only (no/disturbed magnetometer), shank/thigh
+    beta_stance: float = 0.1  # foot gain while the foot is flat (stance-gated gain; 0 in swing)
     use_magnetometer: bool = True
+    acc_reject: float = 0.15  # skip the gravity correction when |‖a‖/g - 1| exceeds this (swing)
+    mag_norm_tol: float = 0.15  # field disturbed if ‖m‖ deviates from the aligned norm by this fraction
+    mag_dip_tol_deg: float = 8.0  # ... or the dip angle by this many degrees
+    bias_still_s: float = 1.0  # re-estimate a sensor's gyro bias after this long perfectly still
+    bias_gyro_max: float = 0.05  # rad/s: "perfectly still" for the bias estimate (after bias removal)
+    # --- initial alignment (eqs. 1-3) ---
+    align_time_s: float = 0.5  # standstill needed before tracking starts
+    align_gyro_max: float = 0.2  # rad/s: max ‖ω‖ during the alignment standstill
+    align_acc_dev: float = 0.4  # m/s²: max change of the acceleration during it
+    forward: str = "first_stride"  # world x: direction of the first stride, or the foot sensor's x axis
+    gravity: float = 0.0  # m/s²; 0 = the foot's mean ‖a‖ at alignment
+    # --- stance / ZUPT detection (eqs. 16-18) ---
+    lambda_acc: float = 0.003  # threshold on the moving variance of ‖a‖/g (eq. 17)
+    lambda_gyro: float = 1600.0  # threshold on the angular-rate energy (eq. 18), in units of σ_ω²
+    window_m: int = 5  # eq. 17 window, samples at 100 Hz
+    window_n: int = 5  # eq. 18 window, samples at 100 Hz
+    sigma_omega: float = 0.01  # σ_ω, gyro noise (rad/s) normalising eq. 18
+    hysteresis: float = 2.0  # leave stance only when a statistic exceeds hysteresis × λ
+    min_stance_s: float = 0.03  # a stance must last this long (ZUPT and stride boundary)
+    min_swing_s: float = 0.25  # shorter swings are glitches inside one stance
+    phase_gyro_threshold: float = 0.6  # rad/s on the foot's sagittal rate for toe-off / heel-strike
+    # --- trajectory (strapdown eqs. 14-15 + ZUPT Kalman filter) ---
+    sigma_acc: float = 0.5  # m/s², process noise of the velocity random walk
+    sigma_zupt: float = 0.01  # m/s, zero-velocity pseudo-measurement noise
+    max_gap_s: float = 1.0  # longer gaps: no acceleration integrated across, velocity zeroed
+    # --- kinematic chain (§III-D) ---
+    ankle_offset_m: tuple[float, ...] = (
+        -0.08,
+        0.0,
+        0.06,
+    )  # foot sensor -> ankle, foot frame (x fwd, y left, z up)
 
     def __post_init__(self) -> None:
-        for key in ("beta_marg", "beta_imu"):
-            if not 0 <= getattr(self, key) <= 5:
-                raise ValueError(f"{key} must be within 0..5, not {getattr(self, key)}")
+        ranges = {
+            "beta_marg": (0.0, 5.0),
+            "beta_imu": (0.0, 5.0),
+            "beta_stance": (0.0, 5.0),
+            "acc_reject": (0.0, 10.0),
+            "mag_norm_tol": (0.0, 1.0),
+            "mag_dip_tol_deg": (0.0, 90.0),
+            "bias_still_s": (0.0, 600.0),
+            "bias_gyro_max": (0.0, 10.0),
+            "align_time_s": (0.0, 60.0),
+            "align_gyro_max": (0.0, 10.0),
+            "align_acc_dev": (0.0, 20.0),
+            "gravity": (0.0, 20.0),
+            "lambda_acc": (0.0, 1e6),
+            "lambda_gyro": (0.0, 1e12),
+            "sigma_omega": (1e-9, 10.0),
+            "hysteresis": (1.0, 100.0),
+            "min_stance_s": (0.0, 10.0),
+            "min_swing_s": (0.0, 10.0),
+            "phase_gyro_threshold": (0.0, 50.0),
+            "sigma_acc": (1e-9, 100.0),
+            "sigma_zupt": (1e-9, 10.0),
+            "max_gap_s": (0.0, 3600.0),
+        }
+        for key, (lo, hi) in ranges.items():
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise ValueError(f"{key} must be a number within {lo:g}..{hi:g}, not {v!r}")
+        for key in ("window_m", "window_n"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 1000:
+                raise ValueError(f"{key} must be an integer within 1..1000, not {v!r}")
+        if self.forward not in FORWARD_MODES:
+            raise ValueError(f"forward must be one of {', '.join(FORWARD_MODES)}, not {self.forward!r}")
+        if len(self.ankle_offset_m) != 3:
+            raise ValueError(f"ankle_offset_m needs 3 numbers (x, y, z), got {len(self.ankle_offset_m)}")
+        if not isinstance(self.use_magnetometer, bool):
+            raise ValueError(f"use_magnetometer must be true or false, not {self.use_magnetometer!r}")
+
+    @classmethod
+    def keys(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))

@@ -1,0 +1,652 @@
+"""``LimbEstimator``: the causal per-sample estimator of one instrumented leg.
+
+Per sample and O(1): for every worn segment a Madgwick step (``madgwick.py``) on the
+bias-corrected gyro; for the foot, the ZUPT detector (``stance.py``), strapdown integration
+(eqs. 14-15, trapezoidal) with a zero-velocity Kalman filter (``trajectory.py``), the gait phase
+and the stride builder; then the kinematic chain (ankle, knee, hip) and the joint angles.
+
+Frames. Each sensor is integrated in a *nav* frame (z up; x = magnetic north when the
+magnetometers are used at alignment, else the sensor's own x heading at alignment). The world
+frame of the messages is nav rotated about z so that world x is the subject's forward direction
+at alignment: the direction of the first stride (``forward = "first_stride"``, the default; until
+it is known, poses carry ``frame_provisional = True`` and use the foot sensor's x heading) or the
+foot sensor's x axis (``forward = "sensor_x"``). The origin is the foot sensor at alignment.
+
+Segments. Each segment's anatomical frame is defined to coincide with the world frame at the
+alignment standstill (standing upright, facing forward): this removes the sensor misplacement
+(paper eq. 2, R_trans) and makes the segment long axis the gravity direction while standing.
+Without magnetometers the yaw between the sensors' nav frames is unknown at alignment; it is
+found at the first stride from the direction in which the shank/thigh long axes swing (they move
+from "knee ahead" to "ankle ahead" during every swing, i.e. against the walking direction).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+from limbd.estimator.alignment import StillRun, initial_orientation
+from limbd.estimator.config import EstimatorConfig
+from limbd.estimator.madgwick import madgwick_imu, madgwick_marg
+from limbd.estimator.quat import IDENTITY, Quat, qconj, qmul, qz, yaw_of
+from limbd.estimator.stance import StanceDetector
+from limbd.estimator.trajectory import ZuptKalman
+from limbd.estimator.types import SEGMENTS, ImuReading, LimbPose, Stride, Update
+
+_RAD2DEG = 180.0 / math.pi
+_HEEL_STRIKE, _FOOT_FLAT, _HEEL_OFF, _SWING = "heel_strike", "foot_flat", "heel_off", "swing"
+
+
+class _Segment:
+    """Orientation state of one sensor/segment."""
+
+    __slots__ = (
+        "bx",
+        "by",
+        "bz",
+        "eps",
+        "mag_dip_sin",
+        "mag_dip_tol",
+        "mag_norm",
+        "mag_used",
+        "name",
+        "q",
+        "q0",
+        "q_post",
+        "q_pre",
+        "still_n",
+        "still_s",
+        "u_h0",
+        "u_s",
+        "w",
+    )
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.q: Quat = IDENTITY  # sensor -> nav
+        self.q0: Quat = IDENTITY  # sensor -> nav at alignment
+        self.bx = self.by = self.bz = 0.0
+        self.mag_norm = 0.0  # 0: no usable reference field
+        self.mag_dip_sin = 0.0
+        self.mag_dip_tol = 0.0
+        self.mag_used = False
+        self.q_pre: Quat = IDENTITY
+        self.q_post: Quat = IDENTITY
+        self.eps = 0.0  # yaw of this sensor's nav frame relative to the foot's nav frame
+        self.u_s = (0.0, 0.0, 1.0)  # long axis in the sensor frame (gravity while standing)
+        self.u_h0: tuple[float, float] | None = None  # long axis (nav, horizontal) at heel-off
+        self.still_n = 0
+        self.still_s = [0.0, 0.0, 0.0]
+        self.w: Quat = IDENTITY  # segment -> world, this sample
+
+
+def _col_x(q: Quat) -> tuple[float, float, float]:
+    w, x, y, z = q
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y))
+
+
+def _col_z(q: Quat) -> tuple[float, float, float]:
+    w, x, y, z = q
+    return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
+class LimbEstimator:
+    """Causal estimator for any subset of thigh, shank and foot (see the module docstring).
+
+    ``update()`` returns ``Update(pose, stride)``: ``pose`` is ``None`` while aligning (the
+    subject must stand still for ``align_time_s`` first), ``stride`` is set on the sample where a
+    stride is completed (the next stance has been confirmed, ``min_stance_s`` after its onset).
+    """
+
+    def __init__(
+        self,
+        config: EstimatorConfig,
+        segments: Sequence[str],
+        rate_hz: float,
+        shank_length_m: float = 0.43,
+        thigh_length_m: float = 0.52,
+    ) -> None:
+        segs = tuple(s for s in SEGMENTS if s in segments)
+        unknown = sorted(set(segments) - set(SEGMENTS))
+        if unknown:
+            raise ValueError(f"segments: unknown segment {unknown[0]!r} (known: {', '.join(SEGMENTS)})")
+        if not segs:
+            raise ValueError("segments: at least one of thigh, shank, foot is needed")
+        if not 1.0 <= rate_hz <= 2000.0:
+            raise ValueError(f"rate_hz must be within 1..2000, not {rate_hz}")
+        if not 0.0 < shank_length_m < 2.0 or not 0.0 < thigh_length_m < 2.0:
+            raise ValueError("shank_length_m and thigh_length_m must be within 0..2 m")
+        self.config = config
+        self.segment_names = segs
+        self.rate_hz = float(rate_hz)
+        self.dt = 1.0 / self.rate_hz
+        self.l1 = float(shank_length_m)
+        self.l2 = float(thigh_length_m)
+        self._segs = {s: _Segment(s) for s in segs}
+        self._foot = self._segs.get("foot")
+        self._shank = self._segs.get("shank")
+        self._thigh = self._segs.get("thigh")
+        c = config
+        self._stance = StanceDetector(
+            self.rate_hz,
+            c.lambda_acc,
+            c.lambda_gyro,
+            c.window_m,
+            c.window_n,
+            c.sigma_omega,
+            c.hysteresis,
+            c.min_stance_s,
+            c.min_swing_s,
+        )
+        self._kf = ZuptKalman(c.sigma_acc, c.sigma_zupt)
+        self._runs = {s: StillRun(c.align_gyro_max, c.align_acc_dev) for s in segs}
+        self._align_n = max(2, round(c.align_time_s * self.rate_hz))
+        self._state = "aligning"
+        self._realign = False
+        self._seq = 0
+        self._t_prev: float | None = None
+        self.g = 9.81
+        # world = Rz(-psi) nav (foot nav)
+        self._psi = 0.0
+        self._cw = 1.0
+        self._sw = 0.0
+        self._provisional = True
+        self._mag_nav = False
+        # foot strapdown state (nav frame)
+        self._a_prev = (0.0, 0.0, 0.0)
+        self._lat = (0.0, 1.0, 0.0)  # foot lateral axis in the foot sensor frame
+        self._off = tuple(float(v) for v in c.ankle_offset_m)
+        # gait phases and strides
+        self._phase: str | None = _FOOT_FLAT if self._foot else None
+        self._w_sign = 0
+        self._t_zero = 0.0  # last sign change of the sagittal rate
+        self._t_onset = 0.0  # onset of the current/last stance
+        self._t_ho = 0.0
+        self._t_sw: float | None = None
+        self._t_hs: float | None = None
+        self._has_stance = False
+        self._p_stance: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._stride_index = 0
+        self._swing_buf: list[tuple[float, float, float, float]] = []
+        self._swing_cap = max(8, round(10.0 * self.rate_hz))
+        self._first_stride_done = False
+        self._bias_n = max(2, round(c.bias_still_s * self.rate_hz))
+        self._beta_seg = c.beta_marg
+        self._mag_ok = c.use_magnetometer
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def state(self) -> str:
+        """``"aligning"`` until the initial standstill has been seen, then ``"tracking"``."""
+        return self._state
+
+    @property
+    def segments(self) -> tuple[str, ...]:
+        return self.segment_names
+
+    def realign(self) -> None:
+        """Re-level all sensors, re-estimate gyro biases and segment axes at the next standstill.
+
+        Tracking continues meanwhile; position and heading stay continuous. The subject should
+        stand upright facing forward (the segments' anatomical frames are re-defined then, with
+        x = the foot's current heading).
+        """
+        self._realign = True
+        for r in self._runs.values():
+            r.reset()
+
+    def update(
+        self,
+        t: float,
+        readings: Mapping[str, ImuReading],
+        missing: int = 0,
+        stamp_ns: int | None = None,
+    ) -> Update:
+        """Process one sample of every worn sensor (sensor frame, SI units).
+
+        ``missing`` = samples lost just before this one (counter gap): the gap is bridged by
+        integrating over ``(missing + 1) / rate_hz`` and inflating the trajectory covariance; the
+        pose reports it. A segment absent from ``readings`` keeps its previous orientation.
+        """
+        dt = self.dt * (1 + missing) if missing > 0 else self.dt
+        if self._t_prev is not None:
+            d = t - self._t_prev
+            if 0.0 < d < 10.0 * dt and missing == 0 and abs(d - dt) > 0.5 * dt:
+                dt = d  # trust the given timestamps when they disagree with the nominal rate
+        self._t_prev = t
+        if self._state == "aligning":
+            return Update(self._align_step(t, readings), None)
+        if self._realign:
+            self._realign_step(t, readings)
+        return self._track(t, readings, dt, missing, stamp_ns)
+
+    # ------------------------------------------------------------------ alignment
+    def _align_step(self, t: float, readings: Mapping[str, ImuReading]) -> None:
+        ready = True
+        for name in self.segment_names:
+            r = readings.get(name)
+            run = self._runs[name]
+            if r is None:
+                ready = False
+                continue
+            run.push(r.acc, r.gyr, r.mag)
+            if run.n < self._align_n:
+                ready = False
+        foot = readings.get("foot")
+        if foot is not None:
+            ax, ay, az = foot.acc
+            gx, gy, gz = foot.gyr
+            self._stance.update(t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz)
+        if ready:
+            self._do_align(t)
+        return None
+
+    def _do_align(self, t: float) -> None:
+        c = self.config
+        means = {s: self._runs[s].means() for s in self.segment_names}
+        ref = "foot" if self._foot else self.segment_names[0]
+        acc0 = means[ref][0]
+        self.g = c.gravity if c.gravity > 0 else math.sqrt(sum(v * v for v in acc0))
+        self._stance.g = self.g
+        all_mag = True
+        for name, seg in self._segs.items():
+            acc, gyr, mag = means[name]
+            q, used = initial_orientation(acc, mag, c.use_magnetometer)
+            all_mag = all_mag and used
+            seg.q = seg.q0 = q
+            seg.bx, seg.by, seg.bz = gyr
+            an = math.sqrt(sum(v * v for v in acc))
+            seg.u_s = (acc[0] / an, acc[1] / an, acc[2] / an)
+            seg.mag_norm = 0.0
+            if mag is not None and c.use_magnetometer:
+                mn = math.sqrt(sum(v * v for v in mag))
+                if mn > 0.0:
+                    seg.mag_norm = mn
+                    rz = _col_z_row(q)
+                    sin_dip = (rz[0] * mag[0] + rz[1] * mag[1] + rz[2] * mag[2]) / mn
+                    seg.mag_dip_sin = sin_dip
+                    dip = math.asin(max(-1.0, min(1.0, sin_dip)))
+                    seg.mag_dip_tol = max(1e-3, math.cos(dip) * math.radians(c.mag_dip_tol_deg))
+            seg.eps = 0.0
+        self._mag_nav = all_mag
+        if not all_mag:
+            # nav frames differ per sensor: nobody may use the magnetometer in the update
+            # (the yaw offsets are estimated from the first stride instead)
+            for seg in self._segs.values():
+                q, _ = initial_orientation(means[seg.name][0], None, False)
+                seg.q = seg.q0 = q
+        self._set_heading(self._initial_heading())
+        self._kf.reset()
+        self._a_prev = (0.0, 0.0, 0.0)
+        self._has_stance = self._stance.stance
+        self._t_onset = t
+        self._p_stance = (0.0, 0.0, 0.0)
+        self._phase = _FOOT_FLAT if self._foot else None
+        self._state = "tracking"
+        self._provisional = self._foot is not None and c.forward == "first_stride"
+
+    def _initial_heading(self) -> float:
+        seg = self._foot or self._segs[self.segment_names[0]]
+        cx = _col_x(seg.q)
+        if math.hypot(cx[0], cx[1]) < 0.3:
+            return 0.0
+        return yaw_of(seg.q)
+
+    def _set_heading(self, psi: float) -> None:
+        """World = Rz(-psi) nav; re-derive every segment's mounting rotation (anatomical = world at t0)."""
+        self._psi = psi
+        self._cw = math.cos(psi)
+        self._sw = math.sin(psi)
+        qw = qz(-psi)
+        for seg in self._segs.values():
+            seg.q_pre = qmul(qw, qz(seg.eps))
+            seg.q_post = qconj(qmul(seg.q_pre, seg.q0))
+        if self._foot is not None:
+            qp = self._foot.q_post  # anatomical -> sensor
+            # foot lateral axis (anatomical y) in the sensor frame
+            self._lat = _rot(qp, (0.0, 1.0, 0.0))
+
+    def _realign_step(self, t: float, readings: Mapping[str, ImuReading]) -> None:
+        ready = True
+        for name in self.segment_names:
+            r = readings.get(name)
+            if r is None:
+                ready = False
+                continue
+            run = self._runs[name]
+            run.push(r.acc, r.gyr, r.mag)
+            if run.n < self._align_n:
+                ready = False
+        if not ready:
+            return
+        self._realign = False
+        # anatomical frames re-defined: upright, facing the foot's current heading (world)
+        ref = self._foot or self._segs[self.segment_names[0]]
+        alpha = yaw_of(qmul(ref.q_pre, qmul(ref.q, ref.q_post)))
+        for name, seg in self._segs.items():
+            acc, gyr, _mag = self._runs[name].means()
+            yaw = yaw_of(seg.q)
+            q, _ = initial_orientation(acc, None, False)
+            q = qmul(qz(yaw - yaw_of(q)), q)
+            seg.q = q
+            seg.bx, seg.by, seg.bz = gyr
+            an = math.sqrt(sum(v * v for v in acc))
+            seg.u_s = (acc[0] / an, acc[1] / an, acc[2] / an)
+            # q_post such that q_pre ⊗ q ⊗ q_post = Rz(alpha)
+            seg.q_post = qmul(qconj(qmul(seg.q_pre, q)), qz(alpha))
+        if self._foot is not None:
+            self._lat = _rot(self._foot.q_post, (0.0, 1.0, 0.0))
+        for r in self._runs.values():
+            r.reset()
+
+    # ------------------------------------------------------------------ tracking
+    def _orient(self, seg: _Segment, r: ImuReading, dt: float, beta_gate: float | None) -> None:
+        """One orientation step of one segment (bias removal, gain schedule, mag gating)."""
+        gx = r.gyr[0] - seg.bx
+        gy = r.gyr[1] - seg.by
+        gz = r.gyr[2] - seg.bz
+        ax, ay, az = r.acc
+        an = math.sqrt(ax * ax + ay * ay + az * az)
+        c = self.config
+        if beta_gate is None:
+            beta = self._beta_seg if abs(an / self.g - 1.0) < c.acc_reject else 0.0
+        else:
+            beta = beta_gate
+        # gyro bias re-estimation while perfectly still
+        if gx * gx + gy * gy + gz * gz < c.bias_gyro_max * c.bias_gyro_max and abs(an / self.g - 1.0) < 0.02:
+            s = seg.still_s
+            s[0] += r.gyr[0]
+            s[1] += r.gyr[1]
+            s[2] += r.gyr[2]
+            seg.still_n += 1
+            if seg.still_n >= self._bias_n:
+                n = seg.still_n
+                seg.bx, seg.by, seg.bz = s[0] / n, s[1] / n, s[2] / n
+                seg.still_n = 0
+                s[0] = s[1] = s[2] = 0.0
+        elif seg.still_n:
+            seg.still_n = 0
+            s = seg.still_s
+            s[0] = s[1] = s[2] = 0.0
+        m = r.mag
+        used = False
+        if m is not None and seg.mag_norm > 0.0 and self._mag_nav and beta > 0.0:
+            mx, my, mz = m
+            mn = math.sqrt(mx * mx + my * my + mz * mz)
+            if mn > 0.0 and abs(mn / seg.mag_norm - 1.0) < c.mag_norm_tol:
+                w, x, y, z = seg.q
+                sd = (
+                    2.0 * (x * z - w * y) * mx
+                    + 2.0 * (y * z + w * x) * my
+                    + (1.0 - 2.0 * (x * x + y * y)) * mz
+                ) / mn
+                if abs(sd - seg.mag_dip_sin) < seg.mag_dip_tol:
+                    used = True
+        if used:
+            b = beta if beta_gate is not None else (c.beta_marg if beta > 0.0 else 0.0)
+            seg.q = madgwick_marg(seg.q, gx, gy, gz, ax, ay, az, m[0], m[1], m[2], b, dt)
+        else:
+            b = beta if beta_gate is not None else (c.beta_imu if beta > 0.0 else 0.0)
+            seg.q = madgwick_imu(seg.q, gx, gy, gz, ax, ay, az, b, dt)
+        seg.mag_used = used
+
+    def _track(
+        self, t: float, readings: Mapping[str, ImuReading], dt: float, missing: int, stamp_ns: int | None
+    ) -> Update:
+        c = self.config
+        stride: Stride | None = None
+        foot = self._foot
+        fr = readings.get("foot") if foot is not None else None
+        event = 0
+        if foot is not None and fr is not None:
+            gx = fr.gyr[0] - foot.bx
+            gy = fr.gyr[1] - foot.by
+            gz = fr.gyr[2] - foot.bz
+            ax, ay, az = fr.acc
+            event = self._stance.update(
+                t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz
+            )
+            stance = self._stance.stance
+            self._orient(foot, fr, dt, c.beta_stance if stance else 0.0)
+            # strapdown: nav-frame specific force minus gravity (eq. 14), trapezoidal (eq. 15)
+            w, x, y, z = foot.q
+            anx = (1.0 - 2.0 * (y * y + z * z)) * ax + 2.0 * (x * y - w * z) * ay + 2.0 * (x * z + w * y) * az
+            any_ = (
+                2.0 * (x * y + w * z) * ax + (1.0 - 2.0 * (x * x + z * z)) * ay + 2.0 * (y * z - w * x) * az
+            )
+            anz = (
+                2.0 * (x * z - w * y) * ax
+                + 2.0 * (y * z + w * x) * ay
+                + (1.0 - 2.0 * (x * x + y * y)) * az
+                - self.g
+            )
+            kf = self._kf
+            if dt > c.max_gap_s:
+                kf.bridge(dt)
+                self._a_prev = (0.0, 0.0, 0.0)
+            else:
+                kf.propagate(self._a_prev, (anx, any_, anz), dt, inflate=missing > 0)
+                self._a_prev = (anx, any_, anz)
+            if stance:
+                p_before = (kf.px, kf.py, kf.pz)
+                kf.zupt()
+            else:
+                p_before = None
+                if len(self._swing_buf) < self._swing_cap:
+                    self._swing_buf.append((t, kf.px, kf.py, kf.pz))
+            # gait phase from the foot's sagittal rate (anatomical y)
+            lx, ly, lz = self._lat
+            wl = lx * gx + ly * gy + lz * gz
+            sgn = 1 if wl > 0.0 else -1
+            if sgn != self._w_sign:
+                self._w_sign = sgn
+                self._t_zero = t
+            thr = c.phase_gyro_threshold
+            if event == 1 or event == 3:
+                if event == 1:
+                    stride = self._stance_onset(t, p_before)
+                self._phase = _FOOT_FLAT
+            elif event == 2:
+                self._phase = _HEEL_OFF
+                self._t_ho = t
+                self._t_sw = None
+                self._t_hs = None
+                self._p_stance = (kf.px, kf.py, kf.pz)
+                self._swing_buf.clear()
+                self._record_heel_off()
+            elif not stance:
+                ph = self._phase
+                if ph in (_HEEL_OFF, _HEEL_STRIKE):
+                    if wl < -thr:
+                        self._phase = _SWING
+                        if ph == _HEEL_OFF:
+                            self._t_sw = self._t_zero
+                        self._t_hs = None
+                elif ph == _SWING and wl > thr:
+                    self._phase = _HEEL_STRIKE
+                    self._t_hs = self._t_zero
+        # shank and thigh
+        for seg in (self._shank, self._thigh):
+            if seg is not None:
+                r = readings.get(seg.name)
+                if r is not None:
+                    self._orient(seg, r, dt, None)
+        return Update(self._pose(t, missing, stamp_ns), stride)
+
+    def _record_heel_off(self) -> None:
+        if self._first_stride_done:
+            return
+        for seg in (self._shank, self._thigh):
+            if seg is not None:
+                u = _rot(seg.q, seg.u_s)
+                seg.u_h0 = (u[0], u[1])
+
+    def _stance_onset(self, t: float, p_before: tuple[float, float, float] | None) -> Stride | None:
+        """A new stance was confirmed: close the stride that started at the previous stance."""
+        kf = self._kf
+        onset = self._stance.onset
+        end = (kf.px, kf.py, kf.pz)
+        stride = None
+        if self._has_stance:
+            start = self._p_stance
+            if not self._first_stride_done:
+                self._first_stride(start, end)
+            t_sw = self._t_sw if self._t_sw is not None else onset
+            t_hs = self._t_hs if self._t_hs is not None else onset
+            t_sw = min(max(t_sw, self._t_ho), onset)
+            t_hs = min(max(t_hs, t_sw), onset)
+            phases = (onset - t_hs, self._t_ho - self._t_onset, t_sw - self._t_ho, t_hs - t_sw)
+            clearance = self._clearance(start, end, p_before, t)
+            stride = Stride(
+                index=self._stride_index,
+                t_start=self._t_onset,
+                t_end=onset,
+                start=self._to_world(start),
+                end=self._to_world(end),
+                phases_s=phases,
+                clearance_m=clearance,
+            )
+            self._stride_index += 1
+        self._has_stance = True
+        self._t_onset = onset
+        self._swing_buf.clear()
+        return stride
+
+    def _first_stride(self, start: tuple[float, float, float], end: tuple[float, float, float]) -> None:
+        dx, dy = end[0] - start[0], end[1] - start[1]
+        if math.hypot(dx, dy) < 0.3:
+            return  # a shuffle, not a stride: wait for a real one
+        self._first_stride_done = True
+        psi_d = math.atan2(dy, dx)
+        if not self._mag_nav:
+            for seg in (self._shank, self._thigh):
+                if seg is None or seg.u_h0 is None:
+                    continue
+                u = _rot(seg.q, seg.u_s)
+                du = (u[0] - seg.u_h0[0], u[1] - seg.u_h0[1])
+                if math.hypot(*du) > 0.05:
+                    seg.eps = psi_d - math.atan2(-du[1], -du[0])
+        psi = psi_d if self.config.forward == "first_stride" else self._psi
+        self._set_heading(psi)
+        self._provisional = False
+
+    def _clearance(
+        self,
+        start: tuple[float, float, float],
+        end: tuple[float, float, float],
+        p_before: tuple[float, float, float] | None,
+        t_end: float,
+    ) -> float:
+        """Max height above the start->end line, on the de-drifted swing (amortised O(1))."""
+        buf = self._swing_buf
+        if not buf:
+            return 0.0
+        t0 = buf[0][0]
+        span = max(t_end - t0, 1e-9)
+        if p_before is None:
+            cx = cy = cz = 0.0
+        else:
+            cx, cy, cz = end[0] - p_before[0], end[1] - p_before[1], end[2] - p_before[2]
+        ex, ey = end[0] - start[0], end[1] - start[1]
+        l2 = ex * ex + ey * ey
+        best = 0.0
+        for ti, x, y, z in buf:
+            f = (ti - t0) / span
+            f *= f
+            x += cx * f
+            y += cy * f
+            z += cz * f
+            s = ((x - start[0]) * ex + (y - start[1]) * ey) / l2 if l2 > 1e-6 else 0.0
+            s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+            h = z - (start[2] + s * (end[2] - start[2]))
+            if h > best:
+                best = h
+        return best
+
+    def _to_world(self, p: tuple[float, float, float]) -> tuple[float, float, float]:
+        c, s = self._cw, self._sw
+        return (c * p[0] + s * p[1], -s * p[0] + c * p[1], p[2])
+
+    def _pose(self, t: float, missing: int, stamp_ns: int | None) -> LimbPose:
+        segments: dict[str, Quat] = {}
+        for name, seg in self._segs.items():
+            q = qmul(seg.q_pre, qmul(seg.q, seg.q_post))
+            if q[0] < 0.0:
+                q = (-q[0], -q[1], -q[2], -q[3])
+            seg.w = q
+            segments[name] = q
+        ankle = knee = hip = None
+        fp = fv = None
+        foot = self._foot
+        cw, sw = self._cw, self._sw
+        if foot is not None:
+            kf = self._kf
+            fp = (cw * kf.px + sw * kf.py, -sw * kf.px + cw * kf.py, kf.pz)
+            fv = (cw * kf.vx + sw * kf.vy, -sw * kf.vx + cw * kf.vy, kf.vz)
+            o = _rot(foot.w, self._off)
+            ankle = (fp[0] + o[0], fp[1] + o[1], fp[2] + o[2])
+        hf = kf_ = ad = None
+        sh, th = self._shank, self._thigh
+        zs = _col_z(sh.w) if sh is not None else None
+        zt = _col_z(th.w) if th is not None else None
+        if zs is not None and ankle is not None:
+            knee = (ankle[0] + self.l1 * zs[0], ankle[1] + self.l1 * zs[1], ankle[2] + self.l1 * zs[2])
+            if zt is not None:
+                hip = (knee[0] + self.l2 * zt[0], knee[1] + self.l2 * zt[1], knee[2] + self.l2 * zt[2])
+        if zt is not None:
+            xt = _col_x(th.w)
+            hn = math.hypot(xt[0], xt[1])
+            if hn > 1e-9:
+                fwd = (zt[0] * xt[0] + zt[1] * xt[1]) / hn
+                hf = -math.atan2(fwd, zt[2]) * _RAD2DEG
+            if zs is not None:
+                kf_ = (
+                    math.atan2(
+                        xt[0] * zs[0] + xt[1] * zs[1] + xt[2] * zs[2],
+                        zt[0] * zs[0] + zt[1] * zs[1] + zt[2] * zs[2],
+                    )
+                    * _RAD2DEG
+                )
+        if zs is not None and foot is not None:
+            xf = _col_x(foot.w)
+            xs = _col_x(sh.w)  # type: ignore[union-attr]
+            ad = (
+                math.atan2(
+                    zs[0] * xf[0] + zs[1] * xf[1] + zs[2] * xf[2],
+                    xs[0] * xf[0] + xs[1] * xf[1] + xs[2] * xf[2],
+                )
+                * _RAD2DEG
+            )
+        seq = self._seq
+        self._seq = seq + 1
+        return LimbPose(
+            t,
+            seq,
+            round(t * 1e9) if stamp_ns is None else stamp_ns,
+            segments,
+            fp,
+            fv,
+            (ankle, knee, hip),
+            (hf, kf_, ad),
+            self._phase,
+            self._stance.stance if foot is not None else False,
+            self._stride_index,
+            missing,
+            {name: seg.mag_used for name, seg in self._segs.items()},
+            self._provisional,
+        )
+
+
+def _rot(q: Quat, v: tuple[float, float, float]) -> tuple[float, float, float]:
+    w, x, y, z = q
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
+
+
+def _col_z_row(q: Quat) -> tuple[float, float, float]:
+    """Third row of R(q): the world z axis expressed in the body frame."""
+    w, x, y, z = q
+    return (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))

@@ -1,0 +1,233 @@
+"""Inputs and outputs of the estimator: ``ImuReading`` in, ``LimbPose`` / ``Stride`` out.
+
+The ``to_message()`` methods are the single source of the ``limbd.LimbPose`` / ``limbd.Stride``
+JSON shapes (DESIGN.md); the schema files in ``protocol/schemas/`` are written from them.
+Objects use ``__slots__`` and plain tuples because one ``LimbPose`` is built for every sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+from limbd.estimator.quat import Quat, Vec3
+
+SEGMENTS = ("thigh", "shank", "foot")
+PHASES = ("heel_strike", "foot_flat", "heel_off", "swing")
+
+
+class ImuReading(NamedTuple):
+    """One sensor's calibrated sample in its own sensor frame (SI: m/s², rad/s; mag in a.u.)."""
+
+    acc: tuple[float, float, float]
+    gyr: tuple[float, float, float]
+    mag: tuple[float, float, float] | None = None
+
+
+def _vec(v: Vec3 | None) -> list[float] | None:
+    return None if v is None else [float(v[0]), float(v[1]), float(v[2])]
+
+
+def _num(x: float | None) -> float | None:
+    return None if x is None or math.isnan(x) else float(x)
+
+
+class LimbPose:
+    """The limb at one sample, in the world frame (z up, x = forward at alignment, y left).
+
+    Attributes are plain tuples; ``None`` where a quantity needs a segment that is not worn.
+    ``stamp_ns`` defaults to ``round(t * 1e9)``; the pipeline may overwrite it with host time.
+    """
+
+    __slots__ = (
+        "angles_deg",
+        "foot_position",
+        "foot_velocity",
+        "frame_provisional",
+        "joints",
+        "mag_used",
+        "missing",
+        "phase",
+        "segments",
+        "seq",
+        "stamp_ns",
+        "stance",
+        "stride",
+        "t",
+    )
+
+    def __init__(
+        self,
+        t: float,
+        seq: int,
+        stamp_ns: int,
+        segments: dict[str, Quat],
+        foot_position: Vec3 | None,
+        foot_velocity: Vec3 | None,
+        joints: tuple[Vec3 | None, Vec3 | None, Vec3 | None],
+        angles_deg: tuple[float | None, float | None, float | None],
+        phase: str | None,
+        stance: bool,
+        stride: int,
+        missing: int,
+        mag_used: dict[str, bool],
+        frame_provisional: bool,
+    ) -> None:
+        self.t = t
+        self.seq = seq
+        self.stamp_ns = stamp_ns
+        self.segments = segments
+        self.foot_position = foot_position
+        self.foot_velocity = foot_velocity
+        self.joints = joints  # (ankle, knee, hip)
+        self.angles_deg = angles_deg  # (hip_flexion, knee_flexion, ankle_dorsiflexion)
+        self.phase = phase
+        self.stance = stance
+        self.stride = stride
+        self.missing = missing
+        self.mag_used = mag_used
+        self.frame_provisional = frame_provisional
+
+    @property
+    def ankle(self) -> Vec3 | None:
+        return self.joints[0]
+
+    @property
+    def knee(self) -> Vec3 | None:
+        return self.joints[1]
+
+    @property
+    def hip(self) -> Vec3 | None:
+        return self.joints[2]
+
+    def to_message(self) -> dict[str, Any]:
+        """The ``limbd.LimbPose`` message. Exact shape (every key always present unless noted)::
+
+        {
+          "t": float,                 # s since session start (sample counter based)
+          "seq": int,                 # pose number, 0 = first pose after alignment
+          "stamp_ns": int,
+          "segments": {"thigh": {"q": [w, x, y, z]}, "shank": {...}, "foot": {...}},
+                                      # only the worn segments are present; segment->world
+          "foot": {"position": [x, y, z], "velocity": [vx, vy, vz]} | null,   # null: no foot
+          "joints": {"ankle": [x, y, z] | null, "knee": [...] | null, "hip": [...] | null},
+          "angles_deg": {"hip_flexion": float | null, "knee_flexion": float | null,
+                         "ankle_dorsiflexion": float | null},
+          "phase": "heel_strike" | "foot_flat" | "heel_off" | "swing" | null,  # null: no foot
+          "stance": bool,             # zero-velocity (foot flat) detected on this sample
+          "stride": int,              # index of the stride in progress (0 before the first ends)
+          "missing": int,             # samples lost just before this one (bridged)
+          "mag_used": {"<segment>": bool},   # magnetometer used in this sample's update
+          "frame_provisional": bool   # world x not yet fixed by the first stride
+        }
+        """
+        fp = self.foot_position
+        ankle, knee, hip = self.joints
+        hf, kf, ad = self.angles_deg
+        return {
+            "t": float(self.t),
+            "seq": int(self.seq),
+            "stamp_ns": int(self.stamp_ns),
+            "segments": {s: {"q": [float(c) for c in q]} for s, q in self.segments.items()},
+            "foot": None if fp is None else {"position": _vec(fp), "velocity": _vec(self.foot_velocity)},
+            "joints": {"ankle": _vec(ankle), "knee": _vec(knee), "hip": _vec(hip)},
+            "angles_deg": {
+                "hip_flexion": _num(hf),
+                "knee_flexion": _num(kf),
+                "ankle_dorsiflexion": _num(ad),
+            },
+            "phase": self.phase,
+            "stance": bool(self.stance),
+            "stride": int(self.stride),
+            "missing": int(self.missing),
+            "mag_used": dict(self.mag_used),
+            "frame_provisional": bool(self.frame_provisional),
+        }
+
+
+@dataclass(frozen=True)
+class Stride:
+    """One completed stride of the instrumented foot, stance onset to the next stance onset.
+
+    Positions are world-frame foot-sensor positions during the two stances (after the ZUPT
+    correction). ``clearance_m`` is the maximum foot-sensor height during the stride above the
+    straight line from ``start`` to ``end`` (so on stairs it is clearance over the step edge
+    line, not the height change). Phase durations follow the stride's own order: foot_flat and
+    heel_off of the start stance, swing, then the heel_strike that precedes the end stance.
+    """
+
+    index: int
+    t_start: float
+    t_end: float
+    start: Vec3
+    end: Vec3
+    phases_s: tuple[float, float, float, float]  # heel_strike, foot_flat, heel_off, swing
+    clearance_m: float
+
+    @property
+    def length_m(self) -> float:
+        """Horizontal stride length (paper eq. 23)."""
+        return math.hypot(self.end[0] - self.start[0], self.end[1] - self.start[1])
+
+    @property
+    def length_3d_m(self) -> float:
+        return math.sqrt(sum((e - s) ** 2 for e, s in zip(self.end, self.start, strict=True)))
+
+    @property
+    def height_change_m(self) -> float:
+        return self.end[2] - self.start[2]
+
+    @property
+    def duration_s(self) -> float:
+        return self.t_end - self.t_start
+
+    @property
+    def speed_mps(self) -> float:
+        d = self.duration_s
+        return self.length_m / d if d > 0 else 0.0
+
+    def to_message(self) -> dict[str, Any]:
+        """The ``limbd.Stride`` message. Exact shape::
+
+        {
+          "index": int,               # 0, 1, 2, ... in completion order
+          "t_start": float, "t_end": float,          # s, stance onsets
+          "length_m": float,          # horizontal (eq. 23)
+          "length_3d_m": float,
+          "height_change_m": float,   # end z - start z (stairs: + up)
+          "duration_s": float,
+          "speed_mps": float,         # length_m / duration_s
+          "phases_s": {"heel_strike": float, "foot_flat": float, "heel_off": float,
+                       "swing": float},
+          "start": [x, y, z], "end": [x, y, z],      # foot sensor, world frame, m
+          "clearance_m": float
+        }
+        """
+        hs, ff, ho, sw = self.phases_s
+        return {
+            "index": int(self.index),
+            "t_start": float(self.t_start),
+            "t_end": float(self.t_end),
+            "length_m": float(self.length_m),
+            "length_3d_m": float(self.length_3d_m),
+            "height_change_m": float(self.height_change_m),
+            "duration_s": float(self.duration_s),
+            "speed_mps": float(self.speed_mps),
+            "phases_s": {
+                "heel_strike": float(hs),
+                "foot_flat": float(ff),
+                "heel_off": float(ho),
+                "swing": float(sw),
+            },
+            "start": _vec(self.start),
+            "end": _vec(self.end),
+            "clearance_m": float(self.clearance_m),
+        }
+
+
+class Update(NamedTuple):
+    """What one ``LimbEstimator.update`` returns: the pose (None while aligning), a stride or None."""
+
+    pose: LimbPose | None
+    stride: Stride | None
