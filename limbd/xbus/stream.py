@@ -1,0 +1,210 @@
+"""Frames → events: decode MTData with the last Configuration, unwrap the counter, find gaps.
+
+Why a layer above ``FrameReader``: an MTData payload means nothing without the Configuration
+that preceded it, and sample time comes from the 16-bit device counter, never from arrival
+time (DESIGN.md). ``XbusStream`` holds exactly that state and nothing else (no I/O, no clock):
+
+* the current ``Configuration`` (from a Configuration frame, or passed in by the caller);
+* the unwrapped counter: 65535 → 0 is a wrap, not a gap; a jump of k > 1 means k − 1 lost
+  samples, reported as a ``gap`` anomaly *and* as ``Sample.missing`` on the next sample; a new
+  Configuration (re-entering measurement restarts the device counter) continues the unwrapped
+  count at +1 without a gap; a repeated counter is counted in ``stats.duplicates``;
+* everything else becomes a ``Message`` with ``decode_message`` fields; Error (0x42) a
+  ``device_error`` anomaly; MTData2 (0x36, newer protocol) an undecoded ``Message``.
+
+Nothing here raises on device input: a payload that does not fit is a ``length_mismatch``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any, NamedTuple
+
+from limbd.xbus.config import Configuration, DeviceSetup, UnsupportedLayout, rate_for_period
+from limbd.xbus.frame import Anomaly, Frame
+from limbd.xbus.messages import MessageError, decode_message, parse_configuration, parse_error
+from limbd.xbus.mid import MID
+from limbd.xbus.mtdata import LengthMismatch, MTDataCodec, SensorData, codec_for
+
+_MTDATA = int(MID.MTData)
+_CONFIGURATION = int(MID.Configuration)
+_ERROR = int(MID.Error)
+_MTDATA2 = int(MID.MTData2)
+
+
+class Sample(NamedTuple):
+    """One decoded MTData.
+
+    ``counter``: unwrapped sample counter (the first one = as on the wire); ``wire_counter``:
+    the 16-bit value on the wire (``None`` for a lone MT without counter, where ``counter`` is
+    then just the sample index); ``sensors`` by bus id; ``missing``: samples lost just before
+    this one; ``offset``: stream offset of the frame.
+    """
+
+    counter: int
+    wire_counter: int | None
+    sensors: dict[int, SensorData]
+    missing: int = 0
+    offset: int = 0
+
+
+class Message(NamedTuple):
+    """Any non-MTData frame with its decoded ``fields`` (``mid``, ``bid``, ``name``, ...)."""
+
+    frame: Frame
+    fields: dict[str, Any]
+
+
+Event = Sample | Message | Anomaly
+
+
+@dataclass
+class StreamStats:
+    """Plain counters of an ``XbusStream``."""
+
+    samples: int = 0
+    messages: int = 0
+    gaps: int = 0
+    missing: int = 0
+    duplicates: int = 0
+    length_mismatches: int = 0
+    device_errors: int = 0
+    undecoded: int = 0
+    configurations: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class XbusStream:
+    """Feed ``Frame``s (``Anomaly``s from the reader pass through); get events back.
+
+    ``xbus``: ``True`` (leading XM counter), ``False`` (lone MT) or ``None`` = decide from the
+    Configuration (``Configuration.xbus``). ``configuration`` or ``devices`` let MTData be
+    decoded before any Configuration frame arrives (e.g. a recording that starts mid-stream).
+    """
+
+    def __init__(
+        self,
+        xbus: bool | None = None,
+        configuration: Configuration | None = None,
+        devices: Sequence[DeviceSetup] | None = None,
+    ) -> None:
+        self._xbus = xbus
+        self.configuration: Configuration | None = None
+        self._devices: tuple[DeviceSetup, ...] | None = None
+        self._codec: MTDataCodec | None = None
+        self._codec_error: str | None = None
+        self._last: int | None = None  # last wire counter
+        self._unwrapped = -1
+        self.stats = StreamStats()
+        if configuration is not None:
+            self._set_configuration(configuration)
+        elif devices is not None:
+            self._set_devices(tuple(devices), True if xbus is None else xbus)
+
+    # -- properties -----------------------------------------------------------------------
+    @property
+    def period(self) -> int | None:
+        """Sample period in ticks of 115200 Hz, from the Configuration."""
+        return self.configuration.period if self.configuration else None
+
+    @property
+    def sample_rate_hz(self) -> float | None:
+        c = self.configuration
+        return rate_for_period(c.period * (c.skip_factor + 1)) if c and c.period else None
+
+    @property
+    def devices(self) -> tuple[DeviceSetup, ...] | None:
+        return self._devices
+
+    # -- state ----------------------------------------------------------------------------
+    def _set_devices(self, devices: tuple[DeviceSetup, ...], xbus: bool) -> None:
+        self._devices = devices
+        self._last = None
+        try:
+            self._codec = codec_for(devices, xbus)
+            self._codec_error = None
+        except (UnsupportedLayout, KeyError) as exc:
+            self._codec = None
+            self._codec_error = str(exc)
+
+    def _set_configuration(self, cfg: Configuration) -> None:
+        self.configuration = cfg
+        self._set_devices(cfg.devices, cfg.xbus if self._xbus is None else self._xbus)
+
+    def reset_counter(self) -> None:
+        """Forget the last counter (e.g. after a reconnect): the next sample opens no gap."""
+        self._last = None
+
+    # -- feeding --------------------------------------------------------------------------
+    def feed(self, frame: Frame | Anomaly) -> list[Event]:
+        """Events for one frame, in order (a gap anomaly comes before its sample)."""
+        if isinstance(frame, Anomaly):
+            return [frame]
+        mid = frame.mid
+        if mid == _MTDATA:
+            return self._mtdata(frame)
+        if mid == _CONFIGURATION:
+            try:
+                cfg = parse_configuration(frame.data)
+            except MessageError as exc:
+                self.stats.length_mismatches += 1
+                return [Anomaly("length_mismatch", frame.offset,
+                                {"mid": mid, "got": len(frame.data), "reason": str(exc)})]
+            self.stats.configurations += 1
+            self._set_configuration(cfg)
+        elif mid == _ERROR:
+            try:
+                err = parse_error(frame.data)
+            except MessageError:
+                err = None
+            self.stats.device_errors += 1
+            detail: dict[str, Any] = {"bid": frame.bid}
+            if err is not None:
+                detail.update(code=err.code, text=err.text, failing_bid=err.bid)
+                if err.subcode is not None:
+                    detail["subcode"] = err.subcode
+            return [Anomaly("device_error", frame.offset, detail)]
+        elif mid == _MTDATA2:
+            self.stats.undecoded += 1
+        self.stats.messages += 1
+        return [Message(frame, decode_message(frame))]
+
+    def _mtdata(self, frame: Frame) -> list[Event]:
+        codec = self._codec
+        if codec is None:
+            self.stats.length_mismatches += 1
+            reason = self._codec_error or "MTData before any Configuration"
+            return [Anomaly("length_mismatch", frame.offset,
+                            {"expected": None, "got": len(frame.data), "reason": reason})]
+        try:
+            counter, sensors = codec.decode(frame.data)
+        except LengthMismatch as exc:
+            self.stats.length_mismatches += 1
+            return [Anomaly("length_mismatch", frame.offset, {"expected": exc.expected, "got": exc.got})]
+        stats = self.stats
+        stats.samples += 1
+        last = self._last
+        if counter is None:  # lone MT without a counter: count samples
+            self._unwrapped += 1
+            return [Sample(self._unwrapped, None, sensors, 0, frame.offset)]
+        if last is None:
+            self._unwrapped = counter if self._unwrapped < 0 else self._unwrapped + 1
+            self._last = counter
+            return [Sample(self._unwrapped, counter, sensors, 0, frame.offset)]
+        delta = (counter - last) & 0xFFFF
+        self._last = counter
+        if delta == 1:
+            self._unwrapped += 1
+            return [Sample(self._unwrapped, counter, sensors, 0, frame.offset)]
+        if delta == 0:
+            stats.duplicates += 1
+            return [Sample(self._unwrapped, counter, sensors, 0, frame.offset)]
+        missing = delta - 1
+        stats.gaps += 1
+        stats.missing += missing
+        self._unwrapped += delta
+        gap = Anomaly("gap", frame.offset, {"before": last, "after": counter, "missing": missing})
+        return [gap, Sample(self._unwrapped, counter, sensors, missing, frame.offset)]

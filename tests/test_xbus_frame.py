@@ -1,0 +1,120 @@
+"""Framing (reference §1.2): worked frames byte for byte, extended lengths, resynchronisation."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from limbd.xbus import messages as m
+from limbd.xbus.frame import Anomaly, Frame, FrameReader, checksum, encode_frame
+
+WORKED = [
+    ("FA FF 00 00 01", m.req_device_id()),
+    ("FA FF 30 00 D1", m.go_to_config()),
+    ("FA FF 10 00 F1", m.go_to_measurement()),
+    ("FA FF 04 02 04 80 77", m.set_period(1152)),
+    ("FA FF D0 00 31", m.req_output_mode(0xFF)),
+    ("FA FF 02 00 FF", m.init_bus()),
+    ("FA FF 0C 00 F5", m.req_configuration()),
+    ("FA FF 40 00 C1", m.reset()),
+    ("FA FF 3F 00 C2", m.wake_up_ack()),
+    ("FA 01 D0 02 00 06 27", m.set_output_mode(0x0006, 1)),
+    ("FA 01 D2 04 00 00 00 00 29", m.set_output_settings(0, 1)),
+    ("FA FF 88 00 79", m.req_bat_level()),
+    ("FA FF 44 00 BD", m.xm_power_off()),
+]
+
+
+@pytest.mark.parametrize(("text", "built"), WORKED)
+def test_worked_frames_byte_for_byte(text: str, built: bytes) -> None:
+    raw = bytes.fromhex(text)
+    assert built == raw
+    frames = FrameReader().feed(raw)
+    assert len(frames) == 1 and isinstance(frames[0], Frame)
+    assert frames[0].to_bytes() == raw
+    assert sum(raw[1:]) & 0xFF == 0
+
+
+def test_short_and_extended_length_boundary() -> None:
+    for n in (0, 1, 253, 254, 255, 256, 511, 512, 1320, 15410, 65535):
+        data = bytes(random.Random(n).randbytes(n))
+        raw = encode_frame(0x01, 0x91, data)
+        if n <= 254:
+            assert raw[3] == n and len(raw) == n + 5
+        else:
+            assert raw[3] == 0xFF and (raw[4] << 8 | raw[5]) == n and len(raw) == n + 7
+        # checksum covers BID..CS including 0xFF LENH LENL
+        assert sum(raw[1:]) & 0xFF == 0
+        assert checksum(raw[1:-1]) == raw[-1]
+        (f,) = FrameReader().feed(raw)
+        assert f == Frame(0x01, 0x91, data, 0)
+    with pytest.raises(ValueError):
+        encode_frame(0xFF, 0x32, bytes(65536))
+
+
+def test_one_byte_at_a_time() -> None:
+    frames = [encode_frame(0xFF, 0x32, bytes([i]) * (i * 7 % 300)) for i in range(40)]
+    stream = b"".join(frames)
+    r = FrameReader()
+    out = []
+    for b in stream:
+        out += r.feed(bytes([b]))
+    out += r.close()
+    assert [f.to_bytes() for f in out] == frames
+    assert r.stats.frames == 40 and r.stats.bytes == len(stream)
+
+
+def test_bad_checksum_rescans_after_the_bad_preamble() -> None:
+    good = [encode_frame(0xFF, 0x32, bytes([i, i])) for i in range(5)]
+    # a corrupted header whose length swallows the next frames
+    bogus = bytes([0xFA, 0xFF, 0x32, 60, 1, 2, 3])
+    stream = good[0] + bogus + b"".join(good[1:]) + bytes(60)
+    r = FrameReader()
+    out = r.feed(stream) + r.close()
+    frames = [e for e in out if isinstance(e, Frame)]
+    assert [f.to_bytes() for f in frames] == good
+    assert r.stats.checksum_errors == 1
+    kinds = [e.kind for e in out if isinstance(e, Anomaly)]
+    assert kinds[0] == "checksum"
+
+
+def test_huge_bogus_length_does_not_stall() -> None:
+    """A header claiming 65535 bytes must not hold back the real frames that follow it."""
+    good = [encode_frame(0xFF, 0x32, bytes([i]) * 110) for i in range(10)]
+    r = FrameReader()
+    out = r.feed(good[0] + bytes([0xFA, 0xFF, 0x32, 0xFF, 0xFF, 0xFF]))
+    assert [e.to_bytes() for e in out if isinstance(e, Frame)] == good[:1]
+    out = []
+    for g in good[1:]:
+        out += r.feed(g)
+    frames = [e for e in out if isinstance(e, Frame)]
+    # all but the last LOOKAHEAD_CHAIN - 1 are out before the stream ends
+    assert len(frames) >= len(good) - 1 - 2
+    out += r.close()
+    assert [e.to_bytes() for e in out if isinstance(e, Frame)] == good[1:]
+    assert r.stats.truncated == 1
+    assert r.pending == 0
+
+
+def test_truncated_at_end() -> None:
+    raw = encode_frame(0xFF, 0x32, bytes(100))
+    r = FrameReader()
+    assert r.feed(raw[:50]) == []
+    a, rest = r.close()
+    assert a.kind == "truncated" and a.offset == 0 and a.detail["claimed_length"] == 100
+    # failures mark the preamble; the bytes skipped after it are garbage
+    assert rest == Anomaly("garbage", 1, {"length": 49})
+    assert r.stats.truncated == 1
+
+
+def test_garbage_counted_and_offsets() -> None:
+    g1 = encode_frame(0xFF, 0x10, b"")
+    stream = b"\x00\x01\x02" + g1 + b"\x55" * 10 + g1
+    r = FrameReader()
+    out = r.feed(stream) + r.close()
+    assert [type(e).__name__ for e in out] == ["Anomaly", "Frame", "Anomaly", "Frame"]
+    assert out[0] == Anomaly("garbage", 0, {"length": 3})
+    assert out[1].offset == 3
+    assert out[2] == Anomaly("garbage", 3 + len(g1), {"length": 10})
+    assert r.stats.garbage_bytes == 13 and r.stats.resyncs == 2

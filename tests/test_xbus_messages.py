@@ -1,0 +1,145 @@
+"""Builders, parsers and device-side payloads agree with each other and with §2–§3."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from limbd.xbus import config as c
+from limbd.xbus import messages as m
+from limbd.xbus.frame import Frame, FrameReader, encode_frame
+from limbd.xbus.mid import MID
+
+
+def _one(raw: bytes) -> Frame:
+    (f,) = FrameReader().feed(raw)
+    return f
+
+
+def test_builders_address_and_payload() -> None:
+    assert _one(m.set_output_mode(0x4000, 3)) == Frame(3, 0xD0, b"\x40\x00")
+    assert _one(m.set_output_settings(0x0204, 2)) == Frame(2, 0xD2, b"\x00\x00\x02\x04")
+    assert _one(m.req_data_length(2)) == Frame(2, 0x0A, b"")
+    assert _one(m.set_baudrate(m.baud_code(460800))) == Frame(0xFF, 0x18, b"\x00")
+    assert m.baud_code(921600) == 0x80 and m.BAUDRATES[0x02] == 115200
+    assert _one(m.req_emts(1)) == Frame(1, 0x90, b"\x00\xff")
+    assert _one(m.set_bus_power(True)) == Frame(0xFF, 0x08, b"\x00\x01")
+    assert _one(m.set_bluetooth(False)) == Frame(0xFF, 0x14, b"\x01")
+    assert _one(m.set_sync_mode(0x10)).data == b"\x10"
+    assert _one(m.set_xm_error_mode(1)) == Frame(0xFF, 0x82, b"\x00\x01")
+    assert _one(m.req_fw_rev(1)).bid == 1 and _one(m.req_product_code()).mid == 0x1C
+    with pytest.raises(ValueError):
+        m.baud_code(12345)
+
+
+def _cfg(n: int) -> c.Configuration:
+    devs = tuple(
+        c.DeviceSetup.for_output(0x00320000 + i, c.MODE_CALIB | (c.MODE_ORIENT if i % 2 else 0), 0)
+        for i in range(n)
+    )
+    return c.Configuration(
+        master_id=0x00100042, period=1152, date=b"20261212", time=b"17440000", devices=devs
+    )
+
+
+@pytest.mark.parametrize("n", [0, 1, 3, 5, 6, 8, 11, 40])
+def test_configuration_any_n_round_trips(n: int) -> None:
+    cfg = _cfg(n)
+    payload = m.configuration_payload(cfg)
+    assert len(payload) == 98 + 20 * n
+    frame = _one(encode_frame(0xFF, MID.Configuration, payload))
+    got = m.parse_configuration(frame)
+    assert got == cfg and got.xbus and got.sample_rate_hz == 100.0
+    assert m.configuration_payload(got) == payload
+    assert m.decode_message(frame)["devices"][-1:] == (
+        [{"bid": n, "device_id": f"0x{0x00320000 + n - 1:08X}", "data_length": cfg.devices[-1].data_length,
+          "output_mode": cfg.devices[-1].output_mode, "output_settings": 0}] if n else []
+    )
+
+
+def test_configuration_bad_lengths() -> None:
+    with pytest.raises(m.MessageError):
+        m.parse_configuration(bytes(97))
+    with pytest.raises(m.MessageError):
+        m.parse_configuration(bytes(118 + 7))
+    bad = bytearray(m.configuration_payload(_cfg(2)))
+    bad[97] = 3  # device count disagrees with the length
+    with pytest.raises(m.MessageError):
+        m.parse_configuration(bytes(bad))
+    assert "error" in m.decode_message(Frame(0xFF, 0x0D, bytes(100)))
+
+
+def test_lone_mt_configuration_is_not_xbus() -> None:
+    dev = c.DeviceSetup.for_output(0x00300123, c.MODE_ORIENT, 1)
+    assert not c.Configuration(master_id=0x00300123, devices=(dev,)).xbus
+    assert c.Configuration(master_id=0x00100001, devices=(dev,)).xbus
+
+
+def test_ethz66_mtig_configuration_header() -> None:
+    """Legacy MTi-G dump of ETHZ#66 starts `01 50 06 18 04 80`: master id, then period 1152."""
+    head = bytes.fromhex("01500618" "0480") + bytes(90) + b"\x00\x01"
+    payload = head + bytes.fromhex("01500618") + bytes(16)
+    cfg = m.parse_configuration(payload)
+    assert cfg.master_id == 0x01500618 and cfg.period == 1152 and len(cfg.devices) == 1
+
+
+def test_simple_parsers_and_payloads() -> None:
+    assert m.parse_device_id(m.device_id_payload(0x00321F07)) == 0x00321F07
+    assert m.parse_init_bus(m.init_bus_payload([1, 2, 0x00321F07])) == (1, 2, 0x00321F07)
+    assert m.parse_init_bus(b"") == ()
+    assert m.parse_period(m.period_payload(1152)) == 1152
+    assert m.parse_output_mode(m.output_mode_payload(0x4000)) == 0x4000
+    assert m.parse_output_settings(m.output_settings_payload(0x80000204)) == 0x80000204
+    assert m.parse_data_length(m.data_length_payload(110)) == 110
+    assert m.parse_fw_rev(m.fw_rev_payload(2, 4, 6)) == (2, 4, 6)
+    assert m.parse_product_code(m.product_code_payload("MTx-28A53G25")) == "MTx-28A53G25"
+    assert m.parse_baudrate(m.baudrate_payload(0x02)) == 0x02
+    assert m.parse_bat_level(m.bat_level_payload(87)) == 87
+    with pytest.raises(m.MessageError):
+        m.parse_device_id(b"\x00\x01")
+    with pytest.raises(m.MessageError):
+        m.parse_init_bus(b"\x00\x01\x02")
+
+
+def test_error_forms() -> None:
+    assert m.parse_error(b"\x03") == m.DeviceError(3, "Period sent is invalid", None)
+    e = m.parse_error(m.error_payload(0x1D, bid=2))
+    assert (e.code, e.bid) == (0x1D, 2) and "Motion Tracker" in e.text
+    e = m.parse_error(m.error_payload(0x28, subcode=0x12345678))
+    assert e == m.DeviceError(0x28, "Device error", None, 0x12345678)
+    assert m.parse_error(b"\x77").text == "unknown error 0x77"
+    for code in m.ERROR_TEXT:
+        assert m.parse_error(bytes((code,))).text == m.ERROR_TEXT[code]
+    assert m.decode_message(Frame(0xFF, 0x42, b"\x18\x01")) == {
+        "mid": 0x42, "bid": 0xFF, "name": "Error", "code": 0x18, "failing_bid": 1,
+        "text": "Timer overflow - period too short to collect all data from Motion Trackers",
+    }
+
+
+def test_decode_message_shared_mids_by_length() -> None:
+    assert m.decode_message(Frame(0xFF, 0x89, b"\x57"))["bat_level"] == 0x57
+    assert m.decode_message(Frame(1, 0x89, b"\x00\x02"))["init_track_mode"] == 2
+    assert m.decode_message(Frame(1, 0x83, struct.pack(">f", 1.5)))["heading"] == 1.5
+    assert m.decode_message(Frame(0xFF, 0x83, b"\x00\x01"))["error_mode"] == 1
+    assert m.decode_message(Frame(0xFF, 0x05, b"\x04\x80"))["period"] == 1152
+    assert m.decode_message(Frame(0xFF, 0x05, b"")) == {"mid": 5, "bid": 255, "name": "ReqPeriodAck"}
+    assert m.decode_message(Frame(1, 0x36, bytes(53)))["undecoded"] is True
+    assert m.decode_message(Frame(1, 0x98, bytes(3)))["name"] == "Unknown_0x98"
+
+
+def test_period_helpers() -> None:
+    assert c.period_for_rate(100) == 1152 and c.rate_for_period(1152) == 100.0
+    assert c.period_for_rate(512) == 225 and c.period_for_rate(10) == 11520
+    for bad in (0, -5, 1.0):
+        with pytest.raises(ValueError):
+            c.period_for_rate(bad)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 255), st.binary(max_size=400))
+def test_decode_message_never_raises(mid: int, data: bytes) -> None:
+    out = m.decode_message(Frame(0xFF, mid, data))
+    assert out["mid"] == mid and isinstance(out["name"], str)

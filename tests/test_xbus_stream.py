@@ -1,0 +1,80 @@
+"""XbusStream: Configuration → decoded samples, counter unwrapping, gaps, anomalies in-band."""
+
+from __future__ import annotations
+
+from limbd.xbus import config as c
+from limbd.xbus import messages as m
+from limbd.xbus.frame import Anomaly, Frame, FrameReader, encode_frame
+from limbd.xbus.mid import MID
+from limbd.xbus.mtdata import SensorData, encode_mtdata
+from limbd.xbus.stream import Message, Sample, XbusStream
+
+DEVS = tuple(c.DeviceSetup.for_output(0x00320000 + i, c.MODE_CALIB, 0) for i in range(3))
+CFG = c.Configuration(master_id=0x00100042, period=1152, devices=DEVS)
+SD = SensorData(acc=(0.0, 0.0, 9.8125), gyr=(0.0, 0.0, 0.0), mag=(0.5, 0.0, 0.0))
+
+
+def _data(counter: int, devs=DEVS) -> Frame:
+    return Frame(0xFF, MID.MTData, encode_mtdata(counter, [SD] * len(devs), devs))
+
+
+def _cfg_frame(cfg=CFG) -> Frame:
+    return Frame(0xFF, MID.Configuration, m.configuration_payload(cfg))
+
+
+def test_samples_wrap_and_gap() -> None:
+    s = XbusStream()
+    (msg,) = s.feed(_cfg_frame())
+    assert isinstance(msg, Message) and msg.fields["name"] == "Configuration"
+    assert s.configuration == CFG and s.period == 1152 and s.sample_rate_hz == 100.0
+    events = []
+    for k in [65533, 65534, 65535, 0, 1, 5, 6]:
+        events += s.feed(_data(k))
+    samples = [e for e in events if isinstance(e, Sample)]
+    assert [x.counter for x in samples] == [65533, 65534, 65535, 65536, 65537, 65541, 65542]
+    assert [x.wire_counter for x in samples] == [65533, 65534, 65535, 0, 1, 5, 6]
+    assert [x.missing for x in samples] == [0, 0, 0, 0, 0, 3, 0]
+    gaps = [e for e in events if isinstance(e, Anomaly)]
+    assert gaps == [Anomaly("gap", 0, {"before": 1, "after": 5, "missing": 3})]
+    assert samples[0].sensors[3] == SD
+    assert s.stats.gaps == 1 and s.stats.missing == 3 and s.stats.samples == 7
+
+
+def test_mtdata_before_configuration_is_an_anomaly() -> None:
+    s = XbusStream()
+    (a,) = s.feed(_data(1))
+    assert isinstance(a, Anomaly) and a.kind == "length_mismatch"
+    # ... unless the caller passed the devices
+    s = XbusStream(devices=DEVS)
+    (x,) = s.feed(_data(1))
+    assert isinstance(x, Sample) and x.counter == 1
+
+
+def test_length_mismatch_error_and_mtdata2() -> None:
+    s = XbusStream(configuration=CFG)
+    (a,) = s.feed(Frame(0xFF, MID.MTData, bytes(50), 123))
+    assert a == Anomaly("length_mismatch", 123, {"expected": 110, "got": 50})
+    (e,) = s.feed(Frame(0xFF, MID.Error, b"\x1d\x02", 7))
+    assert e.kind == "device_error" and e.detail["code"] == 0x1D and e.detail["failing_bid"] == 2
+    (u,) = s.feed(Frame(1, MID.MTData2, bytes(20)))
+    assert isinstance(u, Message) and u.fields["undecoded"] is True and s.stats.undecoded == 1
+    passthrough = Anomaly("garbage", 0, {"length": 3})
+    assert s.feed(passthrough) == [passthrough]
+
+
+def test_lone_mt() -> None:
+    dev = c.DeviceSetup.for_output(0x00300001, c.MODE_ORIENT, c.SET_TIMESTAMP_COUNTER)
+    cfg = c.Configuration(master_id=0x00300001, devices=(dev,))
+    s = XbusStream()
+    s.feed(_cfg_frame(cfg))
+    q = SensorData(quat=(1.0, 0.0, 0.0, 0.0))
+    (x,) = s.feed(Frame(0xFF, 0x32, encode_mtdata(9, [q], [dev], xbus=False)))
+    assert x.wire_counter == 9 and x.sensors == {1: q}
+
+
+def test_through_reader() -> None:
+    stream = encode_frame(0xFF, MID.Configuration, m.configuration_payload(CFG))
+    stream += b"".join(_data(k).to_bytes() for k in range(100))
+    r, s = FrameReader(), XbusStream()
+    events = [ev for item in r.feed(stream) + r.close() for ev in s.feed(item)]
+    assert sum(isinstance(e, Sample) for e in events) == 100
