@@ -66,11 +66,11 @@ def _text(d: dict[str, Any], budget: str, alt: str) -> str:
     ]
     for dev in d["devices"]:
         lines.append(
-            f"  bus id {dev['bid']}  {dev['device_id']}  mode {dev['output_mode']}"
-            f"  settings {dev['output_settings']}  data {dev['data_length']} B"
+            f"  bus id {dev['bid']}  {dev['device_id']}  {dev['output']}"
+            f"  (mode {dev['output_mode']}, settings {dev['output_settings']})  data {dev['data_length']} B"
             f"  firmware {dev['firmware'] or '-'}  product {dev['product_code'] or '-'}"
         )
-    lines.append(f"link budget {budget}  [device sends {DEVICE_TX_STOP_BITS} stop bit]")
+    lines.append(f"link budget {budget}  [assumes the device sends {DEVICE_TX_STOP_BITS} stop bit]")
     lines.append(f"  if 8N2     {alt}")
     lines.append(f"state       left in {d['state_after']}{' (was measuring)' if d['was_measuring'] else ''}")
     return "\n".join(lines) + "\n"

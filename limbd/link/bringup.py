@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 from limbd.link.budget import DEVICE_TX_STOP_BITS, Budget, link_budget
 from limbd.link.errors import BringUpError, DeviceErrorReply, DeviceTimeout, LinkLost
-from limbd.link.plan import SETTINGS_TIMESTAMP_MASK, OutputPlan
+from limbd.link.plan import SETTINGS_TIMESTAMP_MASK, OutputPlan, describe_output
 from limbd.xbus import messages as msg
 from limbd.xbus.config import Configuration, period_for_rate, rate_for_period
 from limbd.xbus.frame import Frame
@@ -58,6 +58,7 @@ class BusDevice:
         return {
             "bid": self.bid, "device_id": f"0x{self.device_id:08X}",
             "output_mode": f"0x{self.output_mode:04X}", "output_settings": f"0x{self.output_settings:08X}",
+            "output": describe_output(self.output_mode, self.output_settings),
             "data_length": self.data_length,
             "firmware": ".".join(map(str, self.firmware)) if self.firmware else None,
             "product_code": self.product_code,

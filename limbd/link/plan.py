@@ -28,7 +28,7 @@ from limbd.xbus.config import MODE_TEMP as MODE_TEMPERATURE
 from limbd.xbus.config import SET_TIMESTAMP_MASK as SETTINGS_TIMESTAMP_MASK
 
 __all__ = ["MODE_CALIBRATED", "MODE_ORIENTATION", "MODE_RAW", "MODE_TEMPERATURE", "SETTINGS_TIMESTAMP_MASK",
-           "OutputPlan", "clear_timestamp"]
+           "OutputPlan", "clear_timestamp", "describe_output"]
 
 #: ``[device] data_format`` -> output settings format bits (§4.2)
 FORMAT_BITS = {"float": SET_FORMAT_FLOAT, "fixed12.20": SET_FORMAT_FP1220, "fixed16.32": SET_FORMAT_FP1632}
@@ -105,3 +105,34 @@ class OutputPlan:
     def to_dict(self) -> dict[str, Any]:
         return {"output": self.output, "data_format": self.data_format, "orientation": self.orientation,
                 "temperature": self.temperature, "mode": self.mode, "settings": self.settings}
+
+
+def describe_output(mode: int, settings: int) -> str:
+    """A device's mode/settings words in words, e.g. ``calibrated+orientation(quaternion) float``.
+
+    For ``limbd probe``: flags a per-sensor sample counter, which must be off on an Xbus Master.
+    """
+    if mode == 0:
+        return "none"
+    parts = []
+    if mode & MODE_RAW:
+        parts.append("raw")
+    if mode & MODE_TEMPERATURE:
+        parts.append("temperature")
+    if mode & MODE_CALIBRATED:
+        off = [n for n, bit in (("acc", 0x10), ("gyr", 0x20), ("mag", 0x40)) if settings & bit]
+        parts.append("calibrated" + (f"(no {','.join(off)})" if off else ""))
+    if mode & MODE_ORIENTATION:
+        kind = {0x0: "quaternion", 0x4: "euler", 0x8: "matrix"}.get(settings & 0xC, "reserved")
+        parts.append(f"orientation({kind})")
+    other = mode & ~(MODE_RAW | MODE_TEMPERATURE | MODE_CALIBRATED | MODE_ORIENTATION)
+    if other:
+        parts.append(f"other 0x{other:04X}")
+    text = "+".join(parts)
+    if not mode & MODE_RAW:
+        fmt = {v: k for k, v in FORMAT_BITS.items()}.get(settings & 0x300, "double")
+        text += f" {fmt}"
+    ts = settings & SETTINGS_TIMESTAMP_MASK
+    if ts:
+        text += " +own sample counter" if ts == 1 else f" +timestamp mode {ts}"
+    return text
