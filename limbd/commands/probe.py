@@ -38,7 +38,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--baudrate must be > 0, not {args.baudrate}")
     port = open_port(args.port, args.baudrate)
     with DeviceSession(port, timeout=args.timeout) as session:
-        info = session.bring_up(None, configure=False, measure=False, info=True, baudrate=args.baudrate)
+        # 150 ms of listening first: a device measuring at >= 10 Hz shows itself, so that its
+        # state can be restored afterwards.
+        info = session.bring_up(None, configure=False, measure=False, info=True, baudrate=args.baudrate,
+                                listen=0.15)
         restored = False
         if info.was_measuring and not args.stay_in_config:
             session.go_to_measurement()

@@ -104,16 +104,17 @@ class BusInfo:
 def bring_up(session: DeviceSession, rate_hz: float | None, plan: OutputPlan | None = None, *,
              configure: bool = True, measure: bool = True, info: bool = True,
              baudrate: int | None = None, budget_stop_bits: float = DEVICE_TX_STOP_BITS,
-             init_bus_timeout: float = INIT_BUS_TIMEOUT) -> BusInfo:
+             init_bus_timeout: float = INIT_BUS_TIMEOUT, listen: float = 0.0) -> BusInfo:
     """Run the sequence above and return a ``BusInfo``.
 
     ``configure=False`` only reads (``limbd probe``): no SetPeriod/SetOutput*, the budget is
     that of the device's current configuration and is not enforced unless ``measure``.
     ``measure=False`` leaves the device in Config state. ``baudrate`` is the rate the device
-    talks at (default: the port's; give it for ``socket://`` links). Raises ``LinkBudgetError``
-    before anything is changed on the device when the plan cannot fit, ``BringUpError`` when the
-    device's answers do not add up, and the session's ``DeviceTimeout``/``DeviceErrorReply``/
-    ``LinkLost``.
+    talks at (default: the port's; give it for ``socket://`` links). ``listen`` s are spent
+    waiting for MTData before GoToConfig, to learn whether the device was measuring. Raises
+    ``LinkBudgetError`` before anything is changed on the device when the plan cannot fit,
+    ``BringUpError`` when the device's answers do not add up, and the session's
+    ``DeviceTimeout``/``DeviceErrorReply``/``LinkLost``.
     """
     where = f"port {session.name}"
     baud = int(baudrate or getattr(session.port, "baudrate", 0) or 115200)
@@ -122,7 +123,7 @@ def bring_up(session: DeviceSession, rate_hz: float | None, plan: OutputPlan | N
         if rate_hz is None:
             raise ValueError("bring_up(configure=True) needs rate_hz")
 
-    session.go_to_config()
+    session.go_to_config(listen=listen)
     was_measuring = session.saw_measurement
     master_id = int(msg.parse_device_id(session.request(msg.req_device_id()).data))
     try:

@@ -287,13 +287,21 @@ class DeviceSession:
             log.debug("parse_error failed on %r: %s", reply.data, exc)
         return DeviceErrorReply(code, text, err_bid, request_mid, request_bid, where=self.name)
 
-    def go_to_config(self, tries: int = GOTO_CONFIG_TRIES, timeout: float = GOTO_CONFIG_TIMEOUT) -> None:
+    def go_to_config(self, tries: int = GOTO_CONFIG_TRIES, timeout: float = GOTO_CONFIG_TIMEOUT, *,
+                     listen: float = 0.0) -> None:
         """Put the device in Config state the way CMT does: up to 3 tries of 100 ms each.
 
         Before each try the input is flushed (the measurement stream in front of the ack is
         worthless) and, between tries, a random 0-10 ms pause de-synchronises us from the
-        device's sample clock. Records ``saw_measurement`` (MTData seen before the ack).
+        device's sample clock. Records ``saw_measurement`` (MTData seen before the ack); with
+        ``listen`` > 0 it first waits that long for MTData, so that a tool that wants to restore
+        the state afterwards (``limbd probe``) knows whether the device was measuring.
         """
+        if listen > 0:
+            deadline = time.monotonic() + listen
+            with self._cond:
+                while not self.stats.mtdata and not self.lost and time.monotonic() < deadline:
+                    self._cond.wait(max(0.0, deadline - time.monotonic()))
         message = encode_frame(BID_MASTER, MID_GOTO_CONFIG)
         for attempt in range(tries):
             if attempt:
