@@ -1,0 +1,706 @@
+"""Deterministic synthetic walker for one leg (thigh, shank, foot) with exact ground truth.
+
+Why it is built this way: every signal limbd is tested against comes from here, so the IMU
+readings must be *exactly* the derivatives of the reported trajectories. Everything is therefore
+an analytic function of time: the plan (rest poses, phase timing) becomes C² piecewise-quintic
+Hermite curves for the foot pitch, yaw, swing path and the hip; the foot pivots rigidly about its
+toe (heel-off) and heel (heel-strike); the knee comes from two-link inverse kinematics. All of
+that is evaluated with second-order forward-mode differentiation (``Jet``: value, d/dt, d²/dt²),
+so velocities, accelerations and angular rates are exact at every sample, at any rate, with no
+numerical differentiation and no internal oversampling.
+
+Frames (see also docs/architecture.md):
+
+* World (floor frame internally, shifted at the end): z up, x = the initial walking direction,
+  y left. The returned world origin is the foot sensor's position at t = 0.
+* Foot: origin at the ankle joint centre; x forward (heel→toe), y left, z up (normal to the sole)
+  when the foot is flat. ``R_foot = Rz(yaw) · Ry(pitch)``; pitch > 0 = toes down (heel up).
+  Sole points (foot frame): heel ``(-0.06, 0, -0.075)``, toe ``(0.16, 0, -0.075)``.
+* Shank: origin at the ankle; z along ankle→knee (towards the proximal joint); y = the knee hinge
+  axis (normal of the leg plane, pointing left); x = y × z (forward, anterior).
+* Thigh: origin at the knee; z along knee→hip; y the same hinge axis; x = y × z.
+
+The leg plane contains the hip–ankle line and the walking heading ``heading(t)`` (a smooth yaw
+that follows the foot's heading through each stance); the knee bends forward within it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from limbd.sim.recording import SimRecording
+
+SEGMENTS: tuple[str, str, str] = ("thigh", "shank", "foot")
+
+# Gait phase codes (per sample, ``truth.phase``).
+HEEL_STRIKE, FOOT_FLAT, HEEL_OFF, SWING = 0, 1, 2, 3
+PHASE_NAMES: tuple[str, str, str, str] = ("heel_strike", "foot_flat", "heel_off", "swing")
+
+# Foot geometry in the foot frame (origin = ankle joint centre), metres.
+ANKLE_HEIGHT_M = 0.075
+HEEL = np.array([-0.06, 0.0, -ANKLE_HEIGHT_M])
+TOE = np.array([0.16, 0.0, -ANKLE_HEIGHT_M])
+
+# Table III of the reference paper: mean share of each phase in the gait cycle.
+PHASE_FRACTIONS = {"heel_strike": 0.10, "foot_flat": 0.32, "heel_off": 0.19, "swing": 0.39}
+
+# Reach margins: |hip − ankle| ≤ L1 + L2 − REACH_MARGIN_M at every instant (tested).
+REACH_MARGIN_M = 0.004
+_D_REST = 0.007  # standing: d = L − 7 mm  (knee flexed ~13°: "vertical-ish", never singular)
+_D_PEAK = 0.008  # walking mid-stance
+_D_TROUGH = 0.020  # double support (heel strike, toe-off) target
+
+
+# ---------------------------------------------------------------------------------------------
+# Second-order forward-mode differentiation
+# ---------------------------------------------------------------------------------------------
+class Jet:
+    """A value with its first and second time derivatives, propagated exactly by the chain rule.
+
+    Why: the IMU model needs p̈ and Ṙ of composite expressions (pivoting foot, inverse
+    kinematics, normalised cross products); carrying (v, v̇, v̈) through each operation gives them
+    analytically instead of by finite differences.
+    """
+
+    __slots__ = ("d", "dd", "v")
+
+    def __init__(self, v: Any, d: Any = None, dd: Any = None) -> None:
+        self.v = np.asarray(v, dtype=float)
+        self.d = np.zeros_like(self.v) if d is None else np.asarray(d, dtype=float)
+        self.dd = np.zeros_like(self.v) if dd is None else np.asarray(dd, dtype=float)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.v.shape
+
+    def __getitem__(self, key: Any) -> Jet:
+        return Jet(self.v[key], self.d[key], self.dd[key])
+
+    def __add__(self, o: Any) -> Jet:
+        o = _jet(o)
+        return Jet(self.v + o.v, self.d + o.d, self.dd + o.dd)
+
+    __radd__ = __add__
+
+    def __sub__(self, o: Any) -> Jet:
+        o = _jet(o)
+        return Jet(self.v - o.v, self.d - o.d, self.dd - o.dd)
+
+    def __rsub__(self, o: Any) -> Jet:
+        return _jet(o) - self
+
+    def __neg__(self) -> Jet:
+        return Jet(-self.v, -self.d, -self.dd)
+
+    def __mul__(self, o: Any) -> Jet:
+        o = _jet(o)
+        return Jet(
+            self.v * o.v,
+            self.d * o.v + self.v * o.d,
+            self.dd * o.v + 2.0 * self.d * o.d + self.v * o.dd,
+        )
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, o: Any) -> Jet:
+        return self * jinv(_jet(o))
+
+    def sum(self, axis: int = -1) -> Jet:
+        return Jet(self.v.sum(axis), self.d.sum(axis), self.dd.sum(axis))
+
+    def expand(self) -> Jet:
+        """Add a trailing axis (to scale vectors by a scalar jet)."""
+        return self[..., None]
+
+
+def _jet(x: Any) -> Jet:
+    return x if isinstance(x, Jet) else Jet(x)
+
+
+def _apply(a: Jet, f: np.ndarray, f1: np.ndarray, f2: np.ndarray) -> Jet:
+    return Jet(f, f1 * a.d, f2 * a.d * a.d + f1 * a.dd)
+
+
+def jsin(a: Jet) -> Jet:
+    s, c = np.sin(a.v), np.cos(a.v)
+    return _apply(a, s, c, -s)
+
+
+def jcos(a: Jet) -> Jet:
+    s, c = np.sin(a.v), np.cos(a.v)
+    return _apply(a, c, -s, -c)
+
+
+def jsqrt(a: Jet) -> Jet:
+    s = np.sqrt(a.v)
+    return _apply(a, s, 0.5 / s, -0.25 / (s * a.v))
+
+
+def jinv(a: Jet) -> Jet:
+    r = 1.0 / a.v
+    return _apply(a, r, -r * r, 2.0 * r * r * r)
+
+
+def _bilinear(f: Callable[[np.ndarray, np.ndarray], np.ndarray], a: Any, b: Any) -> Jet:
+    a, b = _jet(a), _jet(b)
+    return Jet(f(a.v, b.v), f(a.d, b.v) + f(a.v, b.d), f(a.dd, b.v) + 2.0 * f(a.d, b.d) + f(a.v, b.dd))
+
+
+def jdot(a: Any, b: Any) -> Jet:
+    return _bilinear(lambda x, y: np.sum(x * y, axis=-1), a, b)
+
+
+def jcross(a: Any, b: Any) -> Jet:
+    return _bilinear(np.cross, a, b)
+
+
+def jmatvec(m: Any, x: Any) -> Jet:
+    return _bilinear(lambda r, y: np.einsum("...ij,...j->...i", r, y), m, x)
+
+
+def jmatmul(m: Any, n: Any) -> Jet:
+    return _bilinear(np.matmul, m, n)
+
+
+def jnormalize(a: Jet) -> Jet:
+    return a * jinv(jsqrt(jdot(a, a))).expand()
+
+
+def jstack(items: Sequence[Jet], axis: int = -1) -> Jet:
+    return Jet(
+        np.stack([i.v for i in items], axis),
+        np.stack([i.d for i in items], axis),
+        np.stack([i.dd for i in items], axis),
+    )
+
+
+def rot_yaw_pitch(yaw: Jet, pitch: Jet) -> Jet:
+    """``Rz(yaw) · Ry(pitch)`` as a jet of (…, 3, 3) matrices (columns = body axes in world)."""
+    cy, sy, cp, sp = jcos(yaw), jsin(yaw), jcos(pitch), jsin(pitch)
+    zero = Jet(np.zeros_like(yaw.v))
+    x = jstack([cy * cp, sy * cp, -sp])
+    y = jstack([-sy, cy, zero])
+    z = jstack([cy * sp, sy * sp, cp])
+    return jstack([x, y, z], axis=-1)
+
+
+# ---------------------------------------------------------------------------------------------
+# C² piecewise quintic Hermite curves
+# ---------------------------------------------------------------------------------------------
+class PiecewiseQuintic:
+    """Quintic Hermite interpolation through knots with prescribed value, rate and acceleration.
+
+    Why quintic: matching position, velocity and acceleration at every knot makes the curve C²,
+    so the accelerometer signal is continuous (no artificial steps between samples), and two
+    knots with equal values and zero derivatives give an *exactly* constant piece (rests).
+    """
+
+    def __init__(self, t: Sequence[float], p: Any, v: Any = None, a: Any = None) -> None:
+        t_arr = np.asarray(t, dtype=float)
+        p_arr = np.asarray(p, dtype=float)
+        if p_arr.ndim == 1:
+            p_arr = p_arr[:, None]
+        v_arr = np.zeros_like(p_arr) if v is None else np.asarray(v, dtype=float).reshape(p_arr.shape)
+        a_arr = np.zeros_like(p_arr) if a is None else np.asarray(a, dtype=float).reshape(p_arr.shape)
+        if t_arr.ndim != 1 or len(t_arr) < 2 or np.any(np.diff(t_arr) <= 0):
+            raise ValueError("knot times must be strictly increasing (at least two knots)")
+        h = np.diff(t_arr)[:, None]
+        p0, p1 = p_arr[:-1], p_arr[1:]
+        vv0, vv1 = h * v_arr[:-1], h * v_arr[1:]
+        aa0, aa1 = h * h * a_arr[:-1], h * h * a_arr[1:]
+        dp = p1 - p0
+        c = np.empty((len(h), 6, p_arr.shape[1]))
+        c[:, 0] = p0
+        c[:, 1] = vv0
+        c[:, 2] = 0.5 * aa0
+        c[:, 3] = 10 * dp - 6 * vv0 - 4 * vv1 - 1.5 * aa0 + 0.5 * aa1
+        c[:, 4] = -15 * dp + 8 * vv0 + 7 * vv1 + 1.5 * aa0 - aa1
+        c[:, 5] = 6 * dp - 3 * vv0 - 3 * vv1 - 0.5 * aa0 + 0.5 * aa1
+        self.t, self.c, self.h = t_arr, c, h[:, 0]
+        self.dim = p_arr.shape[1]
+
+    def __call__(self, tq: Any) -> Jet:
+        tq = np.asarray(tq, dtype=float)
+        i = np.clip(np.searchsorted(self.t, tq, side="right") - 1, 0, len(self.h) - 1)
+        h = self.h[i][:, None]
+        s = ((tq - self.t[i]) / self.h[i])[:, None]
+        c = self.c[i]
+        v = c[:, 0] + s * (c[:, 1] + s * (c[:, 2] + s * (c[:, 3] + s * (c[:, 4] + s * c[:, 5]))))
+        d = c[:, 1] + s * (2 * c[:, 2] + s * (3 * c[:, 3] + s * (4 * c[:, 4] + s * 5 * c[:, 5])))
+        dd = 2 * c[:, 2] + s * (6 * c[:, 3] + s * (12 * c[:, 4] + s * 20 * c[:, 5]))
+        return Jet(v, d / h, dd / (h * h))
+
+
+# ---------------------------------------------------------------------------------------------
+# The plan: what the walker does
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Move:
+    """One stride of the instrumented foot: from one foot-flat rest to the next.
+
+    ``length_m`` is the horizontal chord between the two rest positions (eq. 23), ``turn_deg``
+    the heading change (done by a smooth yaw during the swing), ``rise_m`` the floor height
+    change. ``rest_s`` is the foot-flat time after landing; ``None`` = the Table III share of
+    the cycle; a longer value is a stop (standstill mid-walk).
+    """
+
+    length_m: float = 1.3
+    turn_deg: float = 0.0
+    rise_m: float = 0.0
+    cycle_s: float = 1.2
+    rest_s: float | None = None
+    kind: str = "level"  # "level", "stairs_up", "stairs_down"
+
+
+@dataclass(frozen=True)
+class StairFlight:
+    """A straight flight of stairs, for ground-truth geometry (clearance checks, plots).
+
+    ``origin`` is the floor-frame point at the bottom-of-flight edge (for ``up``: the first
+    riser's foot, centre line; for ``down``: the nosing of the top tread), ``heading_deg`` the
+    walking direction, steps of ``rise_m`` / ``tread_m``.
+    """
+
+    origin: tuple[float, float, float]
+    heading_deg: float
+    n_steps: int
+    rise_m: float
+    tread_m: float
+    direction: str  # "up" or "down"
+
+    def height_at(self, s: np.ndarray) -> np.ndarray:
+        """Surface height (floor frame) at distance ``s`` along the walking direction from origin."""
+        s = np.asarray(s, dtype=float)
+        k = np.clip(np.floor(s / self.tread_m) + 1, 0, self.n_steps)
+        k = np.where(s < 0, 0, k)
+        sign = 1.0 if self.direction == "up" else -1.0
+        return self.origin[2] + sign * k * self.rise_m
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A whole walk: an initial standstill, then moves; the last move's rest is the final stand."""
+
+    moves: tuple[Move, ...]
+    initial_rest_s: float = 6.0
+    final_rest_s: float = 2.0
+    stairs: tuple[StairFlight, ...] = ()
+    fractions: dict[str, float] = field(default_factory=lambda: dict(PHASE_FRACTIONS))
+
+
+# Per-kind foot motion parameters: pitch at toe-off / heel strike (deg), swing lift (m) and the
+# swing via-points (time fraction, path fraction, height above the higher rest, speed factor).
+_STYLE: dict[str, dict[str, Any]] = {
+    "level": {
+        "pitch_to": 45.0,
+        "pitch_hs": -20.0,
+        "vias": ((0.30, 0.28, 0.115, 1.35), (0.62, 0.66, 0.085, 1.45)),
+    },
+    "stairs_up": {
+        "pitch_to": 25.0,
+        "pitch_hs": -6.0,
+        "vias": ((0.30, 0.15, 0.14, 1.0), (0.65, 0.70, 0.13, 1.2)),
+    },
+    "stairs_down": {
+        "pitch_to": 20.0,
+        "pitch_hs": -5.0,
+        "vias": ((0.30, 0.30, 0.10, 1.2), (0.65, 0.80, 0.07, 1.0)),
+    },
+}
+
+
+@dataclass
+class _Timeline:
+    """The plan resolved into times and rest poses (floor frame)."""
+
+    rest_start: np.ndarray  # (K,)
+    rest_end: np.ndarray  # (K,)
+    ankle: np.ndarray  # (K, 3) ankle position during each rest
+    yaw: np.ndarray  # (K,)
+    t_ho: np.ndarray  # (M,) heel-off start (= rest_end[:-1])
+    t_to: np.ndarray  # (M,) toe-off
+    t_hs: np.ndarray  # (M,) heel strike
+    t_ff: np.ndarray  # (M,) foot flat (= rest_start[1:])
+    moves: tuple[Move, ...]
+    t_end: float
+
+
+def _timeline(plan: Plan) -> _Timeline:
+    f = plan.fractions
+    k_total = len(plan.moves) + 1
+    ankle = np.zeros((k_total, 3))
+    ankle[0] = (0.0, 0.0, ANKLE_HEIGHT_M)
+    yaw = np.zeros(k_total)
+    rs, re = np.zeros(k_total), np.zeros(k_total)
+    t_ho, t_to, t_hs, t_ff = (np.zeros(len(plan.moves)) for _ in range(4))
+    re[0] = plan.initial_rest_s
+    for m, mv in enumerate(plan.moves):
+        turn = math.radians(mv.turn_deg)
+        chord = yaw[m] + 0.5 * turn
+        ankle[m + 1] = ankle[m] + (mv.length_m * math.cos(chord), mv.length_m * math.sin(chord), mv.rise_m)
+        yaw[m + 1] = yaw[m] + turn
+        t_ho[m] = re[m]
+        t_to[m] = t_ho[m] + f["heel_off"] * mv.cycle_s
+        t_hs[m] = t_to[m] + f["swing"] * mv.cycle_s
+        t_ff[m] = t_hs[m] + f["heel_strike"] * mv.cycle_s
+        rs[m + 1] = t_ff[m]
+        last = m == len(plan.moves) - 1
+        rest = (
+            plan.final_rest_s
+            if last
+            else (mv.rest_s if mv.rest_s is not None else f["foot_flat"] * mv.cycle_s)
+        )
+        re[m + 1] = rs[m + 1] + rest
+    return _Timeline(rs, re, ankle, yaw, t_ho, t_to, t_hs, t_ff, plan.moves, float(re[-1]))
+
+
+def _const(x: Any, n: int = 1) -> Jet:
+    return Jet(np.broadcast_to(np.asarray(x, dtype=float), (n, *np.shape(x))).copy())
+
+
+def _pivot_ankle(c: np.ndarray, r_pivot: np.ndarray, yaw: Jet, pitch: Jet) -> tuple[Jet, Jet]:
+    """Ankle and R_foot when the foot rotates rigidly about the floor point ``c``."""
+    r = rot_yaw_pitch(yaw, pitch)
+    return Jet(c) + jmatvec(r, -np.asarray(r_pivot)), r
+
+
+@dataclass
+class _Curves:
+    pitch: PiecewiseQuintic
+    yaw: PiecewiseQuintic
+    swing: PiecewiseQuintic
+    hip_xy: PiecewiseQuintic
+    hip_z: PiecewiseQuintic
+    heading: PiecewiseQuintic
+
+
+def _pitch_yaw_curves(tl: _Timeline) -> tuple[PiecewiseQuintic, PiecewiseQuintic, list[dict[str, float]]]:
+    kt: list[float] = [0.0]
+    kp: list[tuple[float, float]] = [(0.0, 0.0)]
+    ky: list[tuple[float, float]] = [(0.0, 0.0)]
+    info: list[dict[str, float]] = []
+    for m, mv in enumerate(tl.moves):
+        st = _STYLE[mv.kind]
+        t_ho_dur = tl.t_to[m] - tl.t_ho[m]
+        t_hs_dur = tl.t_ff[m] - tl.t_hs[m]
+        th_to = math.radians(st["pitch_to"])
+        th_hs = math.radians(st["pitch_hs"])
+        w_to = 1.5 * th_to / t_ho_dur  # still rotating heel-up at toe-off
+        w_hs = 1.2 * (-th_hs) / t_hs_dur  # foot slapping down after heel contact
+        info.append({"pitch_to": th_to, "rate_to": w_to, "pitch_hs": th_hs, "rate_hs": w_hs})
+        y0, y1 = tl.yaw[m], tl.yaw[m + 1]
+        for t, p, y in (
+            (tl.t_ho[m], (0.0, 0.0), (y0, 0.0)),
+            (tl.t_to[m], (th_to, w_to), (y0, 0.0)),
+            (tl.t_hs[m], (th_hs, w_hs), (y1, 0.0)),
+            (tl.t_ff[m], (0.0, 0.0), (y1, 0.0)),
+        ):
+            kt.append(t)
+            kp.append(p)
+            ky.append(y)
+    kt.append(tl.t_end + 1.0)
+    kp.append((0.0, 0.0))
+    ky.append((tl.yaw[-1], 0.0))
+    kp_a, ky_a = np.array(kp), np.array(ky)
+    return (
+        PiecewiseQuintic(kt, kp_a[:, 0], kp_a[:, 1]),
+        PiecewiseQuintic(kt, ky_a[:, 0], ky_a[:, 1]),
+        info,
+    )
+
+
+def _swing_curve(tl: _Timeline, info: list[dict[str, float]]) -> PiecewiseQuintic:
+    """Ankle path during each swing: C²-continuous with the pivoting at toe-off and heel strike."""
+    kt: list[float] = []
+    kp: list[np.ndarray] = []
+    kv: list[np.ndarray] = []
+    ka: list[np.ndarray] = []
+    for m, mv in enumerate(tl.moves):
+        st = _STYLE[mv.kind]
+        y0, y1 = tl.yaw[m], tl.yaw[m + 1]
+        c_toe = tl.ankle[m] + _rz(y0) @ TOE
+        c_heel = tl.ankle[m + 1] + _rz(y1) @ HEEL
+        to_a, _ = _pivot_ankle(
+            c_toe[None], TOE, _const(y0), Jet([info[m]["pitch_to"]], [info[m]["rate_to"]], [0.0])
+        )
+        hs_a, _ = _pivot_ankle(
+            c_heel[None], HEEL, _const(y1), Jet([info[m]["pitch_hs"]], [info[m]["rate_hs"]], [0.0])
+        )
+        t0, t1 = tl.t_to[m], tl.t_hs[m]
+        kt.append(t0)
+        kp.append(to_a.v[0])
+        kv.append(to_a.d[0])
+        ka.append(to_a.dd[0])
+        top = max(tl.ankle[m, 2], tl.ankle[m + 1, 2])
+        delta = hs_a.v[0] - to_a.v[0]
+        mean_v = delta[:2] / (t1 - t0)
+        for ft, fx, lift, speed in st["vias"]:
+            p = to_a.v[0] + fx * delta
+            p[2] = top + lift
+            v = np.zeros(3)
+            v[:2] = speed * mean_v
+            kt.append(t0 + ft * (t1 - t0))
+            kp.append(p)
+            kv.append(v)
+            ka.append(np.zeros(3))
+        kt.append(t1)
+        kp.append(hs_a.v[0])
+        kv.append(hs_a.d[0])
+        ka.append(hs_a.dd[0])
+    if not kt:
+        return PiecewiseQuintic([0.0, 1.0], np.zeros((2, 3)))
+    return PiecewiseQuintic(kt, np.array(kp), np.array(kv), np.array(ka))
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _catmull_rom(t: np.ndarray, p: np.ndarray, still: np.ndarray) -> np.ndarray:
+    """Knot velocities: central differences, zero where the body stands still."""
+    v = np.zeros_like(p)
+    for i in range(len(t)):
+        if still[i]:
+            continue
+        a, b = max(i - 1, 0), min(i + 1, len(t) - 1)
+        v[i] = (p[b] - p[a]) / (t[b] - t[a])
+    return v
+
+
+def _hip_curves(
+    tl: _Timeline, ankle_at: Callable[[np.ndarray], np.ndarray], reach: float
+) -> tuple[PiecewiseQuintic, PiecewiseQuintic, PiecewiseQuintic]:
+    """Pelvis path of the instrumented hip: over the ankle at mid-stance, lowest at double support.
+
+    Why these knots: a real hip passes over the stance ankle at mid-stance with the knee almost
+    straight (peak height) and is lowest around heel strike and toe-off (double support). The
+    trough heights are chosen from the reach limit so that |hip − ankle| stays below L1 + L2.
+    """
+    k_total = len(tl.ankle)
+    t_k: list[float] = []
+    xy_k: list[np.ndarray] = []
+    z_k: list[float] = []
+    yaw_k: list[float] = []
+    still: list[bool] = []
+    tau = 0.35  # the hip settles this long after landing / starts this long before heel-off
+    for k in range(k_total):
+        a = tl.ankle[k]
+        dur = tl.rest_end[k] - tl.rest_start[k]
+        if k == 0 or k == k_total - 1 or dur > 1.0:
+            t0 = 0.0 if k == 0 else tl.rest_start[k] + min(tau, 0.45 * dur)
+            t1 = tl.t_end + 1.0 if k == k_total - 1 else tl.rest_end[k] - min(tau, 0.45 * dur)
+            for t in (t0, t1):
+                t_k.append(t)
+                xy_k.append(a[:2].copy())
+                z_k.append(a[2] + reach - (_D_REST - REACH_MARGIN_M))
+                yaw_k.append(tl.yaw[k])
+                still.append(True)
+        else:
+            t_k.append(0.5 * (tl.rest_start[k] + tl.rest_end[k]))
+            xy_k.append(a[:2].copy())
+            z_k.append(a[2] + reach - (_D_PEAK - REACH_MARGIN_M))
+            yaw_k.append(tl.yaw[k])
+            still.append(False)
+        if k < k_total - 1:  # mid-swing of move k
+            t_k.append(0.5 * (tl.t_to[k] + tl.t_hs[k]))
+            xy_k.append(0.5 * (a[:2] + tl.ankle[k + 1, :2]))
+            z_k.append(0.5 * (a[2] + tl.ankle[k + 1, 2]) + reach - (_D_PEAK - REACH_MARGIN_M))
+            yaw_k.append(0.5 * (tl.yaw[k] + tl.yaw[k + 1]))
+            still.append(False)
+    order = np.argsort(t_k, kind="stable")
+    t_a = np.asarray(t_k)[order]
+    xy_a = np.asarray(xy_k)[order]
+    st_a = np.asarray(still)[order]
+    yaw_a = np.asarray(yaw_k)[order]
+    peak_z = np.asarray(z_k)[order]
+    hip_xy = PiecewiseQuintic(t_a, xy_a, _catmull_rom(t_a, xy_a, st_a))
+    heading = PiecewiseQuintic(t_a, yaw_a, _catmull_rom(t_a, yaw_a[:, None], st_a))
+
+    # Height: the peaks above, plus troughs at toe-off and heel strike limited by the reach.
+    d_tr = reach + REACH_MARGIN_M - _D_TROUGH
+    tz = list(t_a)
+    zz = list(peak_z)
+    sz = list(st_a)
+    t_extra = np.concatenate([tl.t_ho, tl.t_to, tl.t_hs, tl.t_ff])
+    if len(t_extra):
+        anc = ankle_at(t_extra)
+        dxy = hip_xy(t_extra).v - anc[:, :2]
+        nominal = np.interp(t_extra, t_a, peak_z)
+        lim = anc[:, 2] + np.sqrt(np.maximum(d_tr**2 - np.sum(dxy**2, axis=1), 0.0))
+        tz += list(t_extra)
+        zz += list(np.minimum(nominal, lim))
+        sz += [False] * len(t_extra)
+    order = np.argsort(tz, kind="stable")
+    tz_a, zz_a, sz_a = np.asarray(tz)[order], np.asarray(zz)[order], np.asarray(sz)[order]
+    hip_z = PiecewiseQuintic(tz_a, zz_a, _catmull_rom(tz_a, zz_a[:, None], sz_a))
+    return hip_xy, hip_z, heading
+
+
+@dataclass
+class Kinematics:
+    """Exact segment kinematics at the requested times (floor frame; see module docstring).
+
+    ``origin[seg]``/``rot[seg]`` are jets of the segment frame origin (ankle, ankle, knee) and
+    rotation matrix; ``phase``/``stance`` per sample; ``timeline`` the resolved plan.
+    """
+
+    t: np.ndarray
+    ankle: Jet
+    knee: Jet
+    hip: Jet
+    rot: dict[str, Jet]
+    origin: dict[str, Jet]
+    phase: np.ndarray
+    timeline: _Timeline
+    plan: Plan
+    shank_length_m: float
+    thigh_length_m: float
+
+    def heel_toe(self) -> tuple[np.ndarray, np.ndarray]:
+        r = self.rot["foot"].v
+        return self.ankle.v + r @ HEEL, self.ankle.v + r @ TOE
+
+
+class _Walker:
+    """Plan → analytic curves; evaluates Kinematics at any times."""
+
+    def __init__(self, plan: Plan, shank_length_m: float, thigh_length_m: float) -> None:
+        if shank_length_m <= 0.1 or thigh_length_m <= 0.1:
+            raise ValueError("segment lengths must be > 0.1 m")
+        self.plan = plan
+        self.l1, self.l2 = float(shank_length_m), float(thigh_length_m)
+        self.reach = self.l1 + self.l2 - REACH_MARGIN_M
+        self.tl = _timeline(plan)
+        self.pitch, self.yaw, info = _pitch_yaw_curves(self.tl)
+        self.swing = _swing_curve(self.tl, info)
+        self.hip_xy, self.hip_z, self.heading = _hip_curves(self.tl, lambda t: self.foot(t)[0].v, self.reach)
+
+    def phase(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Phase code and the index of the move / rest the sample belongs to."""
+        tl = self.tl
+        m = len(tl.moves)
+        bounds = np.empty(4 * m)
+        bounds[0::4], bounds[1::4], bounds[2::4], bounds[3::4] = tl.t_ho, tl.t_to, tl.t_hs, tl.t_ff
+        j = np.searchsorted(bounds, t, side="right")  # 0 = initial rest
+        codes = np.array([FOOT_FLAT, HEEL_OFF, SWING, HEEL_STRIKE])
+        return codes[j % 4], j
+
+    def foot(self, t: np.ndarray) -> tuple[Jet, Jet, np.ndarray]:
+        """Ankle and R_foot jets at times ``t`` plus the phase codes."""
+        t = np.asarray(t, dtype=float)
+        tl = self.tl
+        phase, j = self.phase(t)
+        pitch, yaw = self.pitch(t)[:, 0], self.yaw(t)[:, 0]
+        rest_idx = (j + 3) // 4  # index of the rest pose the foot is at / pivots from
+        move_idx = np.clip((j - 1) // 4, 0, max(len(tl.moves) - 1, 0))
+        n = len(t)
+        c = np.empty((n, 3))
+        r_piv = np.zeros((n, 3))
+        ff = phase == FOOT_FLAT
+        c[ff] = tl.ankle[rest_idx[ff]]
+        ho = phase == HEEL_OFF
+        hs = phase == HEEL_STRIKE
+        if len(tl.moves):
+            rz0 = np.stack([_rz(y) for y in tl.yaw])
+            c[ho] = tl.ankle[move_idx[ho]] + np.einsum("nij,j->ni", rz0[move_idx[ho]], TOE)
+            r_piv[ho] = TOE
+            c[hs] = tl.ankle[move_idx[hs] + 1] + np.einsum("nij,j->ni", rz0[move_idx[hs] + 1], HEEL)
+            r_piv[hs] = HEEL
+        rot = rot_yaw_pitch(yaw, pitch)
+        ankle = Jet(c) + jmatvec(rot, -r_piv)
+        sw = phase == SWING
+        if np.any(sw):
+            s = self.swing(t[sw])
+            ankle.v[sw], ankle.d[sw], ankle.dd[sw] = s.v, s.d, s.dd
+        # Rests are exact: the ankle is the rest pose, bit for bit.
+        ankle.v[ff], ankle.d[ff], ankle.dd[ff] = c[ff], 0.0, 0.0
+        return ankle, rot, phase
+
+    def kinematics(self, t: np.ndarray) -> Kinematics:
+        t = np.asarray(t, dtype=float)
+        ankle, r_foot, phase = self.foot(t)
+        hxy = self.hip_xy(t)
+        hz = self.hip_z(t)
+        hip = Jet(
+            np.column_stack([hxy.v, hz.v]), np.column_stack([hxy.d, hz.d]), np.column_stack([hxy.dd, hz.dd])
+        )
+        psi = self.heading(t)[:, 0]
+        zero = Jet(np.zeros(len(t)))
+        fwd = jstack([jcos(psi), jsin(psi), zero])
+        u = hip - ankle
+        dist2 = jdot(u, u)
+        dist = jsqrt(dist2)
+        if np.any(dist.v > self.reach + 1e-12):
+            raise AssertionError(f"hip out of reach: max |hip-ankle| = {dist.v.max():.4f} > {self.reach:.4f}")
+        uh = u * jinv(dist).expand()
+        l1, l2 = self.l1, self.l2
+        cos_a = (dist2 + (l1 * l1 - l2 * l2)) * jinv(dist * (2.0 * l1))
+        sin_a = jsqrt(1.0 - cos_a * cos_a)
+        y_axis = jnormalize(jcross(uh, fwd))  # hinge axis (left)
+        n = jcross(y_axis, uh)  # in the leg plane, perpendicular to uh, forward
+        z_shank = uh * cos_a.expand() + n * sin_a.expand()
+        knee = ankle + z_shank * l1
+        z_thigh = (hip - knee) * (1.0 / l2)
+        r_shank = jstack([jcross(y_axis, z_shank), y_axis, z_shank], axis=-1)
+        r_thigh = jstack([jcross(y_axis, z_thigh), y_axis, z_thigh], axis=-1)
+        return Kinematics(
+            t=t,
+            ankle=ankle,
+            knee=knee,
+            hip=hip,
+            rot={"thigh": r_thigh, "shank": r_shank, "foot": r_foot},
+            origin={"thigh": knee, "shank": ankle, "foot": ankle},
+            phase=phase,
+            timeline=self.tl,
+            plan=self.plan,
+            shank_length_m=l1,
+            thigh_length_m=l2,
+        )
+
+
+def walker_kinematics(
+    plan: Plan, t: np.ndarray, shank_length_m: float = 0.43, thigh_length_m: float = 0.52
+) -> Kinematics:
+    """Exact kinematics of ``plan`` at times ``t`` (floor frame, no sensors)."""
+    return _Walker(plan, shank_length_m, thigh_length_m).kinematics(t)
+
+
+def generate(
+    scenario: str,
+    rate_hz: float = 100.0,
+    seed: int = 0,
+    shank_length_m: float = 0.43,
+    thigh_length_m: float = 0.52,
+    noise: bool = True,
+    **options: Any,
+) -> SimRecording:
+    """Synthesise a recording of ``scenario`` (a name of ``SCENARIOS`` or a ``Plan``).
+
+    Options (all keyword): ``quantize`` / ``bias`` (default = ``noise``), ``mag_disturbance``
+    (a ``limbd.sim.imu.MagneticDisturbance``, or ``True`` for one on the path),
+    ``mounting`` (``dict[seg, Mount]`` to override the seeded misplacement), ``imu``
+    (a ``limbd.sim.imu.ImuSpec``), ``variability`` (stride-to-stride jitter, default 0.02).
+    Same arguments → bit-identical arrays.
+    """
+    from limbd.sim.imu import simulate_imu
+    from limbd.sim.scenarios import build_plan
+
+    if not 10.0 <= float(rate_hz) <= 512.0:
+        raise ValueError(f"rate_hz must be within 10..512, not {rate_hz}")
+    variability = float(options.pop("variability", 0.02))
+    plan = (
+        scenario if isinstance(scenario, Plan) else build_plan(scenario, seed=seed, variability=variability)
+    )
+    name = scenario if isinstance(scenario, str) else "custom"
+    walker = _Walker(plan, shank_length_m, thigh_length_m)
+    n = math.floor(walker.tl.t_end * rate_hz + 1e-9) + 1
+    t = np.arange(n) / float(rate_hz)
+    kin = walker.kinematics(t)
+    return simulate_imu(kin, walker, name=name, rate_hz=float(rate_hz), seed=seed, noise=noise, **options)
