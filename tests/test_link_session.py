@@ -79,10 +79,15 @@ def test_bring_up_sends_the_xsens_sequence_and_returns_businfo(make):
     assert s.read(0.05) is None
 
 
-def test_plan_from_device_config_with_orientation_and_fixed_point_at_921600(make):
-    peer, s = make()
-    cfg = DeviceConfig(baudrate=921600, orientation=True, temperature=True, data_format="fixed12.20")
-    info = s.bring_up(100.0, OutputPlan.from_device_config(cfg), baudrate=cfg.baudrate)
+def test_bring_up_from_device_config_with_orientation_and_fixed_point_at_921600():
+    cfg = DeviceConfig(baudrate=921600, orientation=True, temperature=True, data_format="fixed12.20",
+                       timeout_s=0.3)
+    with ScriptedPeer() as peer, DeviceSession.open(peer.path, cfg.baudrate, cfg.timeout_s) as s:
+        assert s.port.baudrate == 921600 and s.timeout == 0.3
+        assert s.stale(0.5)  # nothing received yet
+        info = s.bring_up_config(cfg)
+        assert not s.stale(0.5)
+    assert s.port.is_open is False  # the session owned the port it opened
     assert peer.modes == {1: 0x0007, 2: 0x0007, 3: 0x0007}
     assert peer.settings == {1: 0x100, 2: 0x100, 3: 0x100}
     assert {d.data_length for d in info.devices} == {4 + 36 + 16}

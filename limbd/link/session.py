@@ -129,6 +129,16 @@ class DeviceSession:
             self.start()
 
     # -- lifecycle -------------------------------------------------------------------------
+    @classmethod
+    def open(cls, url: str, baudrate: int = 115200, timeout: float = 0.5, **kwargs: Any) -> DeviceSession:
+        """``open_port(url, baudrate)`` + a session on it (``close()`` closes the port too).
+
+        For the daemon: ``DeviceSession.open(cfg.port, cfg.baudrate, cfg.timeout_s)``.
+        """
+        from limbd.link.port import open_port
+
+        return cls(open_port(url, baudrate), timeout=timeout, **kwargs)
+
     def start(self) -> DeviceSession:
         """Start the reader thread (done by the constructor unless ``start=False``)."""
         if not self.reader.alive and not self.reader.lost.is_set():
@@ -152,6 +162,15 @@ class DeviceSession:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def stale(self, after_s: float) -> bool:
+        """No complete frame for ``after_s`` s (``[device] stale_after_s``): data is not fresh.
+
+        A silent rfcomm link can look alive for a long time (ecosystem.md §5.4); the daemon uses
+        this to mark the data stale and stop the watchdog pings before the kernel notices.
+        """
+        last = self.last_frame_at
+        return last is None or time.monotonic() - last > after_s
 
     @property
     def lost(self) -> bool:
@@ -389,11 +408,18 @@ class DeviceSession:
             self._cond.notify_all()
 
     # -- bring-up --------------------------------------------------------------------------
-    def bring_up(self, rate_hz: float, plan: OutputPlan | None = None, **kwargs: Any) -> BusInfo:
+    def bring_up(self, rate_hz: float | None, plan: OutputPlan | None = None, **kwargs: Any) -> BusInfo:
         """Configure an Xbus Master + MTx and (by default) start measuring; see ``limbd.link.bringup``."""
         from limbd.link.bringup import bring_up
 
         return bring_up(self, rate_hz, plan, **kwargs)
+
+    def bring_up_config(self, device: Any, **kwargs: Any) -> BusInfo:
+        """``bring_up`` with rate, output plan and baud rate from a ``limbd.config.DeviceConfig``."""
+        from limbd.link.plan import OutputPlan
+
+        kwargs.setdefault("baudrate", device.baudrate)
+        return self.bring_up(device.sample_rate_hz, OutputPlan.from_device_config(device), **kwargs)
 
 
 _ERROR_TEXT = {
