@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 
 import pytest
@@ -122,6 +124,22 @@ def test_goto_config_gives_up_after_three_tries(make):
     assert 0.29 < time.monotonic() - t0 < 1.0
     assert len(peer.frames_with(0x30)) == 3
     assert peer.path in str(exc.value) and exc.value.exit_code == 1
+    assert "not a byte arrived" in str(exc.value)
+
+
+def test_goto_config_failure_says_when_only_garbage_arrives(make):
+    peer, s = make(PeerScript(silent=True))
+    def noise() -> None:
+        for _ in range(30):
+            with peer._lock:
+                os.write(peer._master, b"\x13\x37" * 8)
+            time.sleep(0.01)
+
+    t = threading.Thread(target=noise)
+    t.start()
+    with pytest.raises(DeviceTimeout, match=r"bytes arrived but no valid frame: wrong baud rate \(115200\)"):
+        s.go_to_config()
+    t.join()
 
 
 def test_error_0x42_is_surfaced_with_code_text_and_bus_id(make):
@@ -197,8 +215,6 @@ def test_garbage_between_frames_is_an_anomaly_not_a_failure(make):
     peer, s = make()
     s.go_to_config()
     peer._send(0xFF, 0x32, b"\x00\x01")
-    import os
-
     with peer._lock:
         os.write(peer._master, b"\x00\x11\x22")
     peer._send(0xFF, 0x32, b"\x00\x02")

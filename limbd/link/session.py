@@ -334,10 +334,16 @@ class DeviceSession:
             self._note_measurement()
             return
         self._note_measurement()
-        raise DeviceTimeout(
-            f"port {self.name}: no answer to GoToConfig after {tries} tries (device off or asleep, wrong "
-            f"baud rate ({getattr(self.port, 'baudrate', '?')}), or not an Xsens device)",
-            mid=MID_GOTO_CONFIG, bid=BID_MASTER)
+        seen = self.reader_stats()
+        baud = getattr(self.port, "baudrate", "?")
+        if seen.get("frames", 0):
+            why = f"{seen['frames']} other frames arrived (not an Xsens device in a known state?)"
+        elif seen.get("bytes", 0):
+            why = f"{seen['bytes']} bytes arrived but no valid frame: wrong baud rate ({baud})?"
+        else:
+            why = f"not a byte arrived: device off or asleep, wrong port, or wrong baud rate ({baud})?"
+        raise DeviceTimeout(f"port {self.name}: no answer to GoToConfig after {tries} tries; {why}",
+                            mid=MID_GOTO_CONFIG, bid=BID_MASTER)
 
     def _note_measurement(self) -> None:
         if self.stats.mtdata:
