@@ -191,13 +191,13 @@ class ZenohPublisher:
             if self._closed:
                 return
             self._closed = True
+        # The references stay: a late publish_*() finds ``_closed`` set and does nothing.
         for name in ("_token", "_pose_pub", "_stride_pub", "_status_pub"):
-            entity = self.__dict__.pop(name, None)
+            entity = self.__dict__.get(name)
             if entity is not None:
                 _undeclare(entity)
         for pub in self._imu.values():
             _undeclare(pub)
-        self._imu.clear()
         # Queryables are borrowed by their workers' recv(); closing the session ends the recv
         # ("channel is empty and closed") and undeclares them.
         close_session(self.__dict__.get("_session"))
