@@ -17,6 +17,7 @@ from limbd.sim.device import DeviceState
 from limbd.sim.emulator import XbusMasterEmulator
 from limbd.sim.faults import FaultSpec
 from limbd.sim.sources import SyntheticSource
+from limbd.xbus.calibration import DEFAULT_ACC_GAIN, DEFAULT_GYR_GAIN, DEFAULT_MAG_GAIN, raw_to_si
 from limbd.xbus.config import DeviceSetup, block_length
 from limbd.xbus.frame import Frame, FrameReader, encode_frame
 from limbd.xbus.mid import MID
@@ -173,9 +174,13 @@ def test_streaming_decodes_and_matches_source(make, ports, mode: int, settings: 
         for bid, seg in ((1, "thigh"), (3, "foot")):
             sd = md.sensors[bid]
             acc, gyr, mag, q = rec.acc[seg][k], rec.gyr[seg][k], rec.mag[seg][k], rec.q_sensor[seg][k]
-            if mode & 0x4000:
-                assert sd.raw is not None and len(sd.raw) == 10
-                assert sd.acc is None
+            if mode & 0x4000:  # raw ADC words through the documented default calibration
+                assert sd.raw is not None and len(sd.raw) == 10 and sd.acc is None
+                r_acc, r_gyr, r_mag, r_temp = raw_to_si(sd.raw)
+                np.testing.assert_allclose(r_acc, acc, atol=0.5 / DEFAULT_ACC_GAIN + 1e-9)
+                np.testing.assert_allclose(r_gyr, gyr, atol=0.5 / DEFAULT_GYR_GAIN + 1e-9)
+                np.testing.assert_allclose(r_mag, mag, atol=0.5 / DEFAULT_MAG_GAIN + 1e-9)
+                assert r_temp == pytest.approx(25.0, abs=1 / 256)
                 continue
             if mode & 0x0002:
                 for name, ref, bit in (("acc", acc, 0x10), ("gyr", gyr, 0x20), ("mag", mag, 0x40)):
