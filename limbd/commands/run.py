@@ -1,0 +1,41 @@
+"""The daemon: Xbus Master on PORT -> estimator -> live poses on Zenoh + the session in MCAP.
+
+This is what the systemd unit starts. It runs until SIGTERM/SIGINT, reconnects a dropped link
+by itself, and exits 2 with one line for anything the user must fix (port, config, link budget).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from limbd.config import load_config
+from limbd.daemon import Daemon
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="limbd.toml (default: built-in defaults)")
+    p.add_argument("--port", metavar="PORT", help="overrides [device] port (a tty path or socket://host:port)")
+    p.add_argument("--record-dir", metavar="DIR", help="overrides [recording] dir")
+    p.add_argument("--no-record", action="store_true", help="do not record (live publishing only)")
+    p.add_argument("--listen", metavar="ENDPOINT", action="append",
+                   help="overrides [zenoh] listen (repeatable), e.g. tcp/127.0.0.1:7447")
+
+
+def build_config(args: argparse.Namespace):
+    overrides: dict[str, dict] = {}
+    if args.port:
+        overrides.setdefault("device", {})["port"] = args.port
+    if getattr(args, "record_dir", None):
+        overrides.setdefault("recording", {})["dir"] = args.record_dir
+    if getattr(args, "no_record", False):
+        overrides.setdefault("recording", {})["enabled"] = False
+    if getattr(args, "listen", None):
+        overrides.setdefault("zenoh", {})["listen"] = list(args.listen)
+    return load_config(args.config, overrides)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = build_config(args)
+    daemon = Daemon(config)
+    daemon.install_signal_handlers()
+    return daemon.run()

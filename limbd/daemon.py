@@ -1,0 +1,376 @@
+"""``limbd run``: port -> bring-up -> pipeline -> Zenoh + MCAP, kept alive across link drops.
+
+Why it is shaped like this:
+- One thread owns the pipeline (the estimator is not thread-safe and need not be): it pulls
+  frames from the ``DeviceSession`` inbox that the port-reader thread fills, so a slow disk or
+  a busy Zenoh never stalls the serial read and vice versa.
+- A Bluetooth link drops and comes back. The daemon owns reconnection (back-off 0.5 -> 5 s),
+  brings the device up again and continues the *same* session recording with the gap marked;
+  ``Restart=on-failure`` in systemd is only the backstop. A link that delivers nothing for
+  ``stale_after_s`` is treated as lost too: an out-of-range rfcomm link often raises nothing.
+- What the user can fix stops the daemon at once with exit 2 and one line: a port path that
+  does not exist at start, a link budget that cannot fit, a config the bus contradicts.
+- The watchdog is pinged only while frames arrive, so a wedged read trips it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from limbd import __version__
+from limbd.config import Config
+from limbd.errors import LimbdError, RuntimeFailure, UsageError
+from limbd.outputs import PublisherSink, RecorderSink
+from limbd.pipeline import Fanout, Pipeline, Sink
+from limbd.sdnotify import Notifier
+
+log = logging.getLogger("limbd.daemon")
+
+BACKOFF_START_S = 0.5
+BACKOFF_MAX_S = 5.0
+FIRST_CONNECT_TRIES = 3
+STALE_RECONNECT_FACTOR = 4  # reconnect after this many stale_after_s without a frame
+
+
+class Daemon:
+    """The live pipeline. ``run()`` blocks until ``stop()`` (or a signal) and returns an exit code."""
+
+    def __init__(
+        self,
+        config: Config,
+        *,
+        port: str | None = None,
+        extra_sinks: Sequence[Sink] = (),
+        notifier: Notifier | None = None,
+        on_status: Callable[[dict[str, Any]], None] | None = None,
+        record_dir: str | None = None,
+    ) -> None:
+        self.config = config
+        self.port_url = port or config.device.port
+        self.notifier = notifier or Notifier()
+        self.on_status = on_status
+        self.extra_sinks = list(extra_sinks)
+        self.record_dir = record_dir or config.recording.dir
+        self._stop = threading.Event()
+        self._realign = threading.Event()
+        self.started_at = time.monotonic()
+        self.link_state = "connecting"
+        self.link_since = self.started_at
+        self.reconnects = 0
+        self.bus: Any = None
+        self.pipeline: Pipeline | None = None
+        self.recorder: Any = None
+        self.publisher: Any = None
+        self._samples_at_tick = 0
+        self._frames_at_tick = 0
+        self._measured_rate = 0.0
+        self._ready_sent = False
+        self._session: Any = None
+
+    # -- control ---------------------------------------------------------------------------
+    def stop(self) -> None:
+        self._stop.set()
+
+    def install_signal_handlers(self) -> None:
+        """SIGTERM/SIGINT -> a clean stop: the MCAP finished, the Zenoh session closed."""
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: self.stop())
+
+    def request_realign(self) -> None:
+        self._realign.set()
+
+    # -- main ------------------------------------------------------------------------------
+    def run(self) -> int:
+        try:
+            self._open_sinks()
+            self._loop()
+        finally:
+            self._close()
+        return 0
+
+    def _open_sinks(self) -> None:
+        cfg = self.config
+        from limbd.link.port import is_url
+
+        if not is_url(self.port_url) and not os.path.exists(self.port_url):
+            # before any file is created: a wrong path at start is the user's to fix (exit 2)
+            raise UsageError(f"port {self.port_url}: no such device (check [device] port / --port)")
+        sinks: list[Sink] = []
+        if cfg.recording.enabled:
+            from dataclasses import replace
+
+            from limbd.sinks.mcap_recorder import McapRecorder, recover
+
+            _recover(recover, self.record_dir)  # files a killed daemon left (it logs each)
+            self.recorder = McapRecorder.from_config(
+                replace(cfg.recording, dir=self.record_dir),
+                {"config": {"json": json.dumps(cfg.to_dict())}, "limbd": {"version": __version__}},
+            )
+            if not self.recorder.ok:
+                raise UsageError(f"recording dir {self.record_dir}: cannot record: {self.recorder.error}")
+            log.info("recording to %s", self.recorder.path)
+            sinks.append(RecorderSink(self.recorder, live=True))
+        if cfg.zenoh.enabled:
+            from limbd.sinks.zenoh_publisher import ZenohPublisher
+
+            self.publisher = ZenohPublisher(
+                cfg.zenoh, cfg.zenoh.prefix(cfg.body.side), self._device_info(), on_command=self._on_command
+            )
+            log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(cfg.zenoh.listen) or "-")
+            sinks.append(PublisherSink(self.publisher))
+        sinks.extend(self.extra_sinks)
+        self.pipeline = Pipeline(cfg, Fanout(sinks), session_start_ns=time.time_ns())
+
+    def _on_command(self, name: str, args: dict[str, Any]) -> Any:
+        if name == "realign":
+            self._realign.set()
+            return {"accepted": True}
+        return {"accepted": False, "error": f"unknown command {name!r}"}
+
+    def _loop(self) -> None:
+        backoff = BACKOFF_START_S
+        attempts = 0
+        lost_at: float | None = None
+        while not self._stop.is_set():
+            self._set_link("connecting")
+            try:
+                session = self._connect()
+            except UsageError:
+                if self.bus is None:
+                    raise  # wrong from the start: the user must fix it
+                log.warning("port %s: not there (yet); retrying in %.1f s", self.port_url, backoff)
+                session = None
+            except LimbdError as exc:
+                attempts += 1
+                if self.bus is None and attempts >= FIRST_CONNECT_TRIES:
+                    raise RuntimeFailure(f"port {self.port_url}: the Xbus Master did not come up: {exc}") from None
+                log.warning("port %s: bring-up failed (%s); retrying in %.1f s", self.port_url, exc, backoff)
+                session = None
+            if session is None:
+                self._sleep(backoff)
+                backoff = min(backoff * 2, BACKOFF_MAX_S)
+                continue
+            attempts = 0
+            backoff = BACKOFF_START_S
+            if lost_at is not None:
+                self.reconnects += 1
+                outage = time.monotonic() - lost_at
+                log.warning("port %s: link back after %.2f s (reconnect %d)", self.port_url, outage, self.reconnects)
+                if self.recorder is not None:
+                    self.recorder.mark_gap(time.time_ns(), "link lost", outage_s=round(outage, 3),
+                                           reconnects=self.reconnects)
+            self._stream(session)
+            session.close()
+            self._session = None
+            if self._stop.is_set():
+                break
+            lost_at = time.monotonic()
+            self._set_link("lost")
+            self._tick(force=True)
+            log.warning("port %s: link lost; reconnecting", self.port_url)
+            self._sleep(BACKOFF_START_S)
+
+    def _connect(self) -> Any:
+        from limbd.link.plan import OutputPlan
+        from limbd.link.port import open_port
+        from limbd.link.session import DeviceSession
+
+        dev = self.config.device
+        port = open_port(self.port_url, dev.baudrate, timeout=0.05)
+        session = DeviceSession(port, timeout=dev.timeout_s)
+        try:
+            bus = session.bring_up(dev.sample_rate_hz, OutputPlan.from_device_config(dev), baudrate=dev.baudrate)
+        except BaseException:
+            session.close()
+            raise
+        first = self.bus is None
+        self.bus = bus
+        self._session = session
+        assert self.pipeline is not None
+        if not first:
+            self.pipeline.link_restarted()
+        self._set_link("connected")
+        info = bus.to_dict()
+        if self.publisher is not None:
+            self.publisher.set_info(self._device_info())
+        if self.recorder is not None:
+            self.recorder.set_metadata("bus", info)
+            up = f"device up: {len(bus.devices)} sensors at {bus.rate_hz:g} Hz on {bus.port}"
+            self.recorder.write_log("info", up)
+        log.info("device up on %s: master 0x%08X, %d sensors at %g Hz", bus.port, bus.master_id, len(bus.devices),
+                 bus.rate_hz)
+        if first and not self._ready_sent:
+            self._ready_sent = True
+            self.notifier.ready(self._status_line())
+        return session
+
+    def _stream(self, session: Any) -> None:
+        from limbd.link.errors import LinkLost
+        from limbd.xbus.frame import Frame
+
+        pipeline = self.pipeline
+        assert pipeline is not None
+        stale_s = self.config.device.stale_after_s
+        stale = False
+        connected_at = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                item = session.read(timeout=0.05)
+            except LinkLost:
+                return
+            if item is not None:
+                try:
+                    pipeline.feed_event(item, time.time_ns())
+                except LimbdError:
+                    raise
+                except Exception:  # a bug must not cost the recording: log it and keep going
+                    log.exception("pipeline failed on %s", type(item).__name__)
+                if isinstance(item, Frame):
+                    stale = False
+            if self._realign.is_set():
+                self._realign.clear()
+                pipeline.realign()
+                log.info("re-alignment requested: it happens at the next standstill")
+            now = time.monotonic()
+            last = session.last_frame_at or connected_at
+            if now - last > stale_s and not stale:
+                stale = True
+                log.warning("port %s: no frame for %.1f s", self.port_url, now - last)
+            if now - last > stale_s * STALE_RECONNECT_FACTOR:
+                log.warning("port %s: silent for %.1f s: reconnecting", self.port_url, now - last)
+                return
+            self._tick(stale=stale)
+
+    # -- status ----------------------------------------------------------------------------
+    def _set_link(self, state: str) -> None:
+        if state != self.link_state:
+            self.link_state = state
+            self.link_since = time.monotonic()
+
+    _next_tick = 0.0
+
+    def _tick(self, *, force: bool = False, stale: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now < self._next_tick:
+            return
+        interval = 1.0 + (now - self._next_tick if self._next_tick and now > self._next_tick else 0.0)
+        self._next_tick = now + 1.0
+        pipeline = self.pipeline
+        assert pipeline is not None
+        st = pipeline.stats
+        self._measured_rate = (st.samples - self._samples_at_tick) / interval
+        frames_now = st.frames
+        if frames_now > self._frames_at_tick and self.notifier.watchdog_interval_s is not None:
+            self.notifier.watchdog()  # only while frames arrive
+        self._samples_at_tick, self._frames_at_tick = st.samples, frames_now
+        status = self.status(stale=stale)
+        from limbd.sinks.messages import encode
+
+        payload = encode(status)
+        if self.publisher is not None:
+            self.publisher.publish_status(status, payload)
+        if self.recorder is not None:
+            self.recorder.write_status(status, payload)
+        self.notifier.status(self._status_line())
+        if self.on_status is not None:
+            self.on_status(status)
+
+    def status(self, *, stale: bool = False) -> dict[str, Any]:
+        """The ``limbd.Status`` message."""
+        pipeline = self.pipeline
+        assert pipeline is not None
+        st = pipeline.stats
+        now = time.monotonic()
+        bus = self.bus
+        session_stats = self._session.reader_stats() if self._session is not None else {}
+        return {
+            "stamp_ns": time.time_ns(),
+            "t": pipeline.last_pose["t"] if pipeline.last_pose else 0.0,
+            "uptime_s": round(now - self.started_at, 3),
+            "version": __version__,
+            "link": {
+                "state": self.link_state,
+                "port": self.port_url,
+                "since_s": round(now - self.link_since, 3),
+                "reconnects": self.reconnects,
+                "stale": stale,
+            },
+            "device": None
+            if bus is None
+            else {"master_id": f"0x{bus.master_id:08X}", "sensors": len(bus.devices), "battery_pct": bus.battery},
+            "estimator": {"state": "tracking" if pipeline.last_pose else "aligning", "strides": st.strides,
+                          "distance_m": round(st.distance_m, 3)},
+            "rate_hz": bus.rate_hz if bus is not None else self.config.device.sample_rate_hz,
+            "measured_rate_hz": round(self._measured_rate, 2),
+            "frames": st.frames,
+            "samples": st.samples,
+            "lost_samples": st.lost_samples,
+            "gaps": st.gaps,
+            "checksum_errors": st.checksum_errors,
+            "garbage_bytes": st.garbage_bytes,
+            "length_mismatches": st.length_mismatches,
+            "device_errors": st.device_errors,
+            "reader": session_stats,
+            "reconnects": self.reconnects,
+            "recording": self.recorder.status() if self.recorder is not None else {"state": "disabled", "file": None},
+            "replay": False,
+        }
+
+    def _status_line(self) -> str:
+        st = self.pipeline.stats if self.pipeline else None
+        rec = self.recorder.status()["state"] if self.recorder is not None else "off"
+        if st is None:
+            return self.link_state
+        return (f"link {self.link_state}, {self._measured_rate:.0f} Hz, {st.strides} strides, "
+                f"{st.distance_m:.1f} m, lost {st.lost_samples}, rec {rec}")
+
+    def _device_info(self) -> dict[str, Any]:
+        return {
+            "version": __version__,
+            "port": self.port_url,
+            "bus": self.bus.to_dict() if self.bus is not None else None,
+            "segments": {k: v for k, v in self.config.segments.worn().items()},
+            "body": {"side": self.config.body.side, "shank_length_m": self.config.body.shank_length_m,
+                     "thigh_length_m": self.config.body.thigh_length_m},
+            "config": self.config.to_dict(),
+        }
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _sleep(self, seconds: float) -> None:
+        """Wait, but keep the status going and wake at once on stop."""
+        end = time.monotonic() + seconds
+        while not self._stop.is_set():
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            self._stop.wait(min(left, 0.1))
+            self._tick()
+
+    def _close(self) -> None:
+        self.notifier.stopping()
+        if self._session is not None:
+            self._session.close()
+        if self.pipeline is not None:
+            self.pipeline.finish()
+        if self.recorder is not None:
+            self.recorder.close()
+            for f in getattr(self.recorder, "files", []):
+                log.info("recording finished: %s", f)
+        if self.publisher is not None:
+            self.publisher.close()
+
+
+def _recover(recover: Callable[[str], Any], directory: str) -> list[Any]:
+    try:
+        return list(recover(directory))
+    except FileNotFoundError:
+        return []
+    except OSError as exc:
+        raise UsageError(f"recording dir {directory}: {exc.strerror}") from None

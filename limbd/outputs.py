@@ -1,0 +1,73 @@
+"""Pipeline sinks that forward to the real outputs: the Zenoh publisher and the MCAP recorder.
+
+Kept apart from both so that ``limbd.sinks`` knows nothing of the pipeline and the pipeline
+knows nothing of Zenoh or MCAP; the daemon and ``process`` just pick which adapters to plug in.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from limbd.pipeline import Sink
+
+
+class RecorderSink(Sink):
+    """Everything into one MCAP session: raw frames, poses (+ /tf, /leg/scene), strides, IMU, events.
+
+    ``clock_ns`` gives the log time; ``None`` = the message's own ``stamp_ns`` (offline
+    re-processing, where host time means nothing).
+    """
+
+    def __init__(self, recorder: Any, *, live: bool = True, imu: bool = True) -> None:
+        self.recorder = recorder
+        self.live = live
+        self.imu_enabled = imu
+        self._last_stamp_ns = 0
+
+    def _log_time(self, stamp_ns: int | None = None) -> int:
+        if self.live:
+            return time.time_ns()
+        return stamp_ns if stamp_ns is not None else self._last_stamp_ns
+
+    def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
+        t = recv_ns if (self.live and recv_ns) else self._log_time()
+        self.recorder.write_raw(frame, t, seq, publish_time_ns=self._last_stamp_ns or t)
+
+    def pose(self, msg: dict[str, Any], payload: bytes) -> None:
+        self._last_stamp_ns = int(msg["stamp_ns"])
+        self.recorder.write_pose(msg, payload, self._log_time(self._last_stamp_ns))
+
+    def stride(self, msg: dict[str, Any], payload: bytes) -> None:
+        self.recorder.write_stride(msg, payload, self._log_time())
+
+    def imu(self, segment: str, msg: dict[str, Any], payload: bytes) -> None:
+        if self.imu_enabled:
+            self._last_stamp_ns = int(msg["stamp_ns"])
+            self.recorder.write_imu(segment, msg, payload, self._log_time(self._last_stamp_ns))
+
+    def event(self, kind: str, detail: dict[str, Any]) -> None:
+        if kind == "configuration":
+            self.recorder.set_metadata("device", detail)
+        elif kind in ("gap", "device_error", "length_mismatch"):
+            level = "error" if kind == "device_error" else "warning"
+            text = f"{kind}: " + ", ".join(f"{k}={v}" for k, v in detail.items())
+            self.recorder.write_log(level, text, self._log_time(), name=f"limbd.{kind}")
+
+
+class PublisherSink(Sink):
+    """Live messages onto Zenoh (raw frames stay local: they go to the recording only)."""
+
+    def __init__(self, publisher: Any, *, imu: bool = True) -> None:
+        self.publisher = publisher
+        self.imu_enabled = imu
+
+    def pose(self, msg: dict[str, Any], payload: bytes) -> None:
+        self.publisher.publish_pose(msg, payload)
+
+    def stride(self, msg: dict[str, Any], payload: bytes) -> None:
+        self.publisher.publish_stride(msg, payload)
+
+    def imu(self, segment: str, msg: dict[str, Any], payload: bytes) -> None:
+        if self.imu_enabled:
+            self.publisher.publish_imu(segment, msg, payload)

@@ -1,0 +1,332 @@
+"""frames -> samples -> estimator -> messages: the one path that ``run``, ``process`` and ``demo`` share.
+
+Why one class: a recording re-processed with ``limbd process`` must give the very poses the
+daemon published live, so the live daemon and the offline tools run the same code on the same
+raw frames. The pipeline does no I/O itself; it hands every result, already encoded once, to a
+``Sink`` (Zenoh publisher, MCAP recorder, terminal summary, a test's list).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from limbd.config import Config
+from limbd.errors import ConfigError
+from limbd.estimator.limb import LimbEstimator
+from limbd.estimator.types import ImuReading
+from limbd.sinks.messages import encode
+from limbd.xbus.calibration import RawCalibration, raw_to_si
+from limbd.xbus.frame import Anomaly, Frame, FrameReader
+from limbd.xbus.stream import Message, Sample, XbusStream
+
+
+class Sink:
+    """Receives what the pipeline produces. Subclasses override what they need; all no-ops here."""
+
+    def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
+        """Every checksum-valid frame as it arrived (so a session can be re-processed exactly)."""
+
+    def pose(self, msg: dict[str, Any], payload: bytes) -> None:
+        """A ``limbd.LimbPose`` every sample once aligned; ``payload`` = its JSON."""
+
+    def stride(self, msg: dict[str, Any], payload: bytes) -> None:
+        """A ``limbd.Stride`` at the end of each stride."""
+
+    def imu(self, segment: str, msg: dict[str, Any], payload: bytes) -> None:
+        """A ``limbd.ImuSample`` per worn segment per sample."""
+
+    def event(self, kind: str, detail: dict[str, Any]) -> None:
+        """Anomalies (``gap``, ``checksum``, ...), ``configuration``, ``link`` changes."""
+
+
+class Fanout(Sink):
+    """Several sinks behind one."""
+
+    def __init__(self, sinks: Sequence[Sink]) -> None:
+        self.sinks = list(sinks)
+
+    def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
+        for s in self.sinks:
+            s.raw(frame, recv_ns, seq)
+
+    def pose(self, msg: dict[str, Any], payload: bytes) -> None:
+        for s in self.sinks:
+            s.pose(msg, payload)
+
+    def stride(self, msg: dict[str, Any], payload: bytes) -> None:
+        for s in self.sinks:
+            s.stride(msg, payload)
+
+    def imu(self, segment: str, msg: dict[str, Any], payload: bytes) -> None:
+        for s in self.sinks:
+            s.imu(segment, msg, payload)
+
+    def event(self, kind: str, detail: dict[str, Any]) -> None:
+        for s in self.sinks:
+            s.event(kind, detail)
+
+
+@dataclass
+class PipelineStats:
+    """Counters for the 1 Hz status and for ``process``'s summary."""
+
+    frames: int = 0
+    samples: int = 0
+    poses: int = 0
+    lost_samples: int = 0
+    gaps: int = 0
+    checksum_errors: int = 0
+    garbage_bytes: int = 0
+    truncated: int = 0
+    length_mismatches: int = 0
+    device_errors: int = 0
+    strides: int = 0
+    distance_m: float = 0.0
+    distance_3d_m: float = 0.0
+    last_error: str = ""
+    anomalies: dict[str, int] = field(default_factory=dict)
+
+
+class Pipeline:
+    """Feed it bytes (or frames); it calls the sink. Not thread-safe: one feeder thread."""
+
+    def __init__(
+        self,
+        config: Config,
+        sink: Sink | None = None,
+        *,
+        session_start_ns: int = 0,
+        publish_imu: bool = True,
+        on_stride: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.sink = sink or Sink()
+        self.session_start_ns = session_start_ns
+        self.publish_imu = publish_imu
+        self.stats = PipelineStats()
+        self.strides: list[dict[str, Any]] = []
+        self.last_pose: dict[str, Any] | None = None
+        self._on_stride = on_stride
+        self._reader = FrameReader()
+        self._stream = XbusStream()
+        self._estimator: LimbEstimator | None = None
+        self._estimator_key: tuple[tuple[str, ...], float] = ((), 0.0)
+        self._bid_to_segment: dict[int, str] = {}
+        self._calibration: dict[int, RawCalibration] = {}
+        self._raw_mode = config.device.output == "raw"
+        self._counter0: int | None = None
+        self._rate_hz = 0.0
+        self._raw_seq = 0
+
+    # -- input -------------------------------------------------------------------------------
+    def feed(self, data: bytes, recv_ns: int = 0) -> None:
+        for ev in self._reader.feed(data):
+            if isinstance(ev, Frame):
+                self.feed_frame(ev, recv_ns)
+            else:
+                self._anomaly(ev)
+
+    def finish(self) -> None:
+        """End of input: a partial frame left over is reported as truncated."""
+        for ev in self._reader.close():
+            self._anomaly(ev)
+
+    def link_restarted(self) -> None:
+        """A reconnect: a new byte stream (a partial frame of the old one must not glue on).
+
+        Time needs no care here: the bring-up re-sends the Configuration first, and after a
+        Configuration ``XbusStream`` continues its unwrapped counter from the last sample, so the
+        session's time base stays continuous (the outage itself is marked by the daemon as a gap;
+        the motion during it is lost and the trajectory continues from the last position).
+        """
+        self._reader = FrameReader()
+
+    def feed_event(self, item: Frame | Anomaly, recv_ns: int = 0) -> None:
+        """One item as a ``DeviceSession`` delivers it (its own FrameReader ran already)."""
+        if isinstance(item, Frame):
+            self.feed_frame(item, recv_ns)
+        else:
+            self._anomaly(item)
+
+    def feed_frame(self, frame: Frame, recv_ns: int = 0) -> None:
+        self.stats.frames += 1
+        self.sink.raw(frame.to_bytes(), recv_ns, self._raw_seq)
+        self._raw_seq += 1
+        for ev in self._stream.feed(frame):
+            if isinstance(ev, Sample):
+                self._sample(ev)
+            elif isinstance(ev, Anomaly):
+                self._anomaly(ev)
+            elif isinstance(ev, Message) and ev.frame.mid == 0x0D and self._stream.configuration is not None:
+                self._configured()
+
+    # -- internals ---------------------------------------------------------------------------
+    def _configured(self) -> None:
+        conf = self._stream.configuration
+        assert conf is not None
+        self._bid_to_segment = map_segments(self.config, [d.device_id for d in conf.devices])
+        self._rate_hz = self._stream.sample_rate_hz or 0.0
+        if self._raw_mode:
+            self._calibration = {
+                bid: calibration_for(self.config, seg) for bid, seg in self._bid_to_segment.items()
+            }
+        segs = tuple(self._bid_to_segment.values())
+        if self._estimator is None or self._estimator_key != (segs, self._rate_hz):
+            self._estimator = LimbEstimator(
+                self.config.estimator,
+                segs,
+                self._rate_hz,
+                shank_length_m=self.config.body.shank_length_m,
+                thigh_length_m=self.config.body.thigh_length_m,
+            )
+            self._estimator_key = (segs, self._rate_hz)
+        self.sink.event(
+            "configuration",
+            {
+                "master_id": f"0x{conf.master_id:08X}",
+                "rate_hz": self._rate_hz,
+                "devices": [
+                    {
+                        "bid": i + 1,
+                        "device_id": f"0x{d.device_id:08X}",
+                        "segment": self._bid_to_segment.get(i + 1),
+                        "output_mode": d.output_mode,
+                        "output_settings": d.output_settings,
+                        "data_length": d.data_length,
+                    }
+                    for i, d in enumerate(conf.devices)
+                ],
+            },
+        )
+
+    def _anomaly(self, a: Anomaly) -> None:
+        st = self.stats
+        st.anomalies[a.kind] = st.anomalies.get(a.kind, 0) + 1
+        if a.kind == "checksum":
+            st.checksum_errors += 1
+        elif a.kind == "garbage":
+            st.garbage_bytes += int(a.detail.get("length", 1))
+        elif a.kind == "truncated":
+            st.truncated += 1
+        elif a.kind == "length_mismatch":
+            st.length_mismatches += 1
+        elif a.kind == "device_error":
+            st.device_errors += 1
+            st.last_error = str(a.detail.get("text", ""))
+        elif a.kind == "gap":
+            st.gaps += 1
+        self.sink.event(a.kind, {"offset": a.offset, **a.detail})
+
+    def _sample(self, s: Sample) -> None:
+        st = self.stats
+        st.samples += 1
+        st.lost_samples += s.missing
+        est = self._estimator
+        if est is None or not self._rate_hz:
+            return
+        if self._counter0 is None:
+            self._counter0 = s.counter
+        t = (s.counter - self._counter0) / self._rate_hz
+        readings: dict[str, ImuReading] = {}
+        stamp_ns = self.session_start_ns + round(t * 1e9)
+        for bid, seg in self._bid_to_segment.items():
+            data = s.sensors.get(bid)
+            if data is None:
+                continue
+            reading = self._reading(bid, data)
+            if reading is None:
+                continue
+            readings[seg] = reading
+            if self.publish_imu:
+                msg = {
+                    "segment": seg,
+                    "bid": bid,
+                    "t": t,
+                    "seq": st.samples - 1,
+                    "stamp_ns": stamp_ns,
+                    "acc": list(reading.acc),
+                    "gyr": list(reading.gyr),
+                    "mag": None if reading.mag is None else list(reading.mag),
+                }
+                self.sink.imu(seg, msg, encode(msg))
+        if not readings:
+            return
+        out = est.update(t, readings, s.missing)
+        if out.pose is not None:
+            pose = out.pose.to_message()
+            pose["stamp_ns"] = stamp_ns
+            self.last_pose = pose
+            st.poses += 1
+            self.sink.pose(pose, encode(pose))
+        if out.stride is not None:
+            stride = out.stride.to_message()
+            st.strides += 1
+            if _finite(stride.get("length_m")):
+                st.distance_m += stride["length_m"]
+            if _finite(stride.get("length_3d_m")):
+                st.distance_3d_m += stride["length_3d_m"]
+            self.strides.append(stride)
+            self.sink.stride(stride, encode(stride))
+            if self._on_stride:
+                self._on_stride(stride)
+
+    def _reading(self, bid: int, data: Any) -> ImuReading | None:
+        if self._raw_mode:
+            if data.raw is None:
+                return None
+            acc, gyr, mag, _temp = raw_to_si(data.raw, self._calibration[bid])
+            return ImuReading(tuple(acc), tuple(gyr), tuple(mag))
+        if data.acc is None or data.gyr is None:
+            return None
+        return ImuReading(data.acc, data.gyr, data.mag)
+
+    def realign(self) -> None:
+        if self._estimator is not None:
+            self._estimator.realign()
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def map_segments(config: Config, device_ids: Sequence[int]) -> dict[int, str]:
+    """[segments] (bus ids or device ids) -> {bid: segment} for the devices on this bus."""
+    out: dict[int, str] = {}
+    n = len(device_ids)
+    for seg, ref in config.segments.worn().items():
+        if isinstance(ref, int):
+            if not 1 <= ref <= n:
+                raise ConfigError(
+                    f"config {config.source}: [segments] {seg} = {ref}, but the Xbus has {n} device(s) (bus ids 1..{n})"
+                )
+            out[ref] = seg
+        else:
+            did = int(ref, 16)
+            if did not in device_ids:
+                known = ", ".join(f"0x{d:08X}" for d in device_ids)
+                raise ConfigError(f"config {config.source}: [segments] {seg} = {ref!r} is not on the bus ({known})")
+            out[device_ids.index(did) + 1] = seg
+    return dict(sorted(out.items()))
+
+
+def calibration_for(config: Config, segment: str) -> RawCalibration:
+    """The host-side raw calibration for a segment: config values over the documented defaults."""
+    c = config.calibration.get(segment)
+    if c is None:
+        return RawCalibration()
+    kwargs: dict[str, Any] = {}
+    for name in c.__dataclass_fields__:
+        v = getattr(c, name)
+        if v:
+            kwargs[name] = (tuple(v[0:3]), tuple(v[3:6]), tuple(v[6:9])) if name.endswith("misalignment") else tuple(v)
+    try:
+        return dataclasses.replace(RawCalibration(), **kwargs)
+    except np.linalg.LinAlgError:
+        where = f"config {config.source}: [calibration.{segment}]"
+        raise ConfigError(f"{where} is singular (K = gain x misalignment)") from None
