@@ -1,0 +1,463 @@
+"""McapRecorder / reader / recover on real files (tmp_path), a real kill -9, a really full disk.
+
+Why: crash safety and the disk-full behaviour are promises about the file system, so they are
+tested against one: a writer process killed with SIGKILL, and a tiny tmpfs that fills up.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from limbd.config import RecordingConfig, ZenohConfig
+from limbd.sinks import messages as m
+from limbd.sinks.mcap_reader import RecordingError, iter_messages, iter_raw_frames, read_summary
+from limbd.sinks.mcap_recorder import (
+    DISK_FULL,
+    JSON_TOPICS,
+    RAW_TOPIC,
+    DisabledRecorder,
+    McapRecorder,
+    recover,
+)
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_schemas import sample_imu, sample_pose, sample_status, sample_stride
+
+T0 = 1_765_000_000_000_000_000
+
+
+class FakeClock:
+    """A monotonic clock the test advances, so flush/rotation happen exactly when asked."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def frame(i: int) -> bytes:
+    body = bytes([0xFF, 0x32, 8]) + i.to_bytes(2, "big") + bytes(6)
+    return b"\xfa" + body + bytes([(-sum(body)) & 0xFF])
+
+
+def fill(rec: McapRecorder, n: int, start: int = 0) -> None:
+    """n samples: a raw frame, a pose and two IMU samples each; a stride every 100; a status every 100."""
+    for i in range(start, start + n):
+        t = T0 + i * 10_000_000
+        rec.write_raw(frame(i), t + 3_000_000, i, publish_time_ns=t)
+        p = sample_pose(i)
+        p["stamp_ns"] = t
+        rec.write_pose(p)
+        for seg in ("thigh", "foot"):
+            rec.write_imu(seg, {**sample_imu(seg, i), "stamp_ns": t})
+        if i % 100 == 99:
+            rec.write_stride({**sample_stride(i // 100), "stamp_ns": t})
+            rec.write_status({**sample_status(rec.status()), "stamp_ns": t, "lost_samples": i // 100})
+
+
+@pytest.fixture
+def clock() -> FakeClock:
+    return FakeClock()
+
+
+def test_round_trip_every_channel_with_schema_names(tmp_path: Path, clock: FakeClock) -> None:
+    meta = {
+        "device": {"devices": [{"bus_id": 1, "device_id": "0x00321F07", "segment": "thigh"}]},
+        "config": {"body": {"side": "right"}},
+    }
+    rec = McapRecorder(tmp_path, meta, monotonic=clock)
+    assert rec.path is not None and rec.path.name.endswith(".mcap.part") and rec.path.exists()
+    fill(rec, 250)
+    rec.write_log("info", "calibration done", T0 + 5)
+    rec.mark_gap(T0 + 2_000_000_000, "link lost", missing=7)
+    rec.set_metadata("info", {"master": "0x00030001"})
+    rec.close()
+    rec.close()  # idempotent
+    files = sorted(tmp_path.iterdir())
+    assert [f.name for f in files] == [files[0].name] and files[0].suffix == ".mcap"
+    with open(files[0], "rb") as f:
+        reader = make_reader(f)  # the seeking reader: needs a proper summary and footer
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {c.topic: summary.schemas.get(c.schema_id) for c in summary.channels.values()}
+        assert set(topics) == {RAW_TOPIC, *JSON_TOPICS}
+        assert topics[RAW_TOPIC] is None
+        for topic, name in JSON_TOPICS.items():
+            assert topics[topic].name == name and topics[topic].encoding == "jsonschema"
+            assert topics[topic].data == m.schema_text(name)
+        counts = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+        assert counts[RAW_TOPIC] == 250 and counts["/limb/pose"] == 250 and counts["/tf"] == 250
+        assert counts["/limb/imu"] == 500 and counts["/limb/stride"] == 2 and counts["/limb/status"] == 2
+        assert counts["/leg/scene"] == 3  # 2.5 s of poses at 1 Hz
+        assert counts["/log"] == 2
+        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+        names = {md.name for md in reader.iter_metadata()}
+        assert {"limbd", "device", "config", "info"} <= names
+        validators = {name: m.validator(name) for name in JSON_TOPICS.values()}
+        raw = []
+        for schema, channel, msg in reader.iter_messages():
+            if channel.topic == RAW_TOPIC:
+                raw.append(msg)
+                continue
+            validators[schema.name].validate(json.loads(msg.data))
+            assert channel.message_encoding == "json"
+    assert [r.data for r in raw] == [frame(i) for i in range(250)]
+    assert [r.sequence for r in raw] == list(range(250))
+    assert raw[5].publish_time == T0 + 5 * 10_000_000 and raw[5].log_time == raw[5].publish_time + 3_000_000
+
+    s = read_summary(files[0])
+    assert s["complete"] and not s["truncated"]
+    assert s["frames"] == 250 and s["poses"] == 250 and s["strides"] == 2
+    assert s["distance_m"] == pytest.approx(2.6)
+    assert s["lost_samples"] == 1  # the last status's counter
+    assert s["devices"] == [{"bus_id": 1, "device_id": "0x00321F07", "segment": "thigh"}]
+    assert s["gaps"] == [{"t_ns": T0 + 2_000_000_000, "reason": "link lost", "detail": {"missing": 7}}]
+    assert s["duration_s"] == pytest.approx(2.49, abs=0.02)
+    assert list(iter_raw_frames(files[0])) == [frame(i) for i in range(250)]
+
+
+def test_flush_makes_a_part_readable_while_writing(tmp_path: Path, clock: FakeClock) -> None:
+    rec = McapRecorder(tmp_path, monotonic=clock)
+    try:
+        fill(rec, 120)
+        assert rec.path is not None
+        before = list(iter_raw_frames(rec.path))  # nothing flushed yet: header + metadata only
+        clock.t += 1.01
+        rec.poll()
+        frames = list(iter_raw_frames(rec.path))
+        assert len(before) == 0 and frames == [frame(i) for i in range(120)]
+        s = read_summary(rec.path)
+        assert not s["complete"] and s["truncated"] and s["frames"] == 120 and s["strides"] == 1
+    finally:
+        rec.close()
+
+
+def test_rotation_by_size_and_by_time_repeats_schemas_and_metadata(tmp_path: Path, clock: FakeClock) -> None:
+    rec = McapRecorder(tmp_path, {"device": {"devices": []}}, rotate_bytes=40_000, rotate_s=30, monotonic=clock)
+    for k in range(6):  # ~0.5 s of data per tick; rotate when > 40 kB on disk
+        fill(rec, 50, start=50 * k)
+        clock.t += 1.01
+        rec.poll()
+    by_size = len(rec.files)
+    assert by_size >= 1
+    clock.t += 31  # a quiet period longer than rotate_s: rotation by time
+    rec.write_log("info", "still here", T0)
+    rec.poll()
+    assert len(rec.files) == by_size + 1
+    rec.close()
+    finished = sorted(tmp_path.glob("*.mcap"))
+    assert len(finished) == by_size + 2 and not list(tmp_path.glob("*.part"))
+    assert [p.name.rsplit("-", 1)[1] for p in finished] == [f"{i:03d}.mcap" for i in range(len(finished))]
+    total = 0
+    for p in finished:
+        with open(p, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            assert {c.topic for c in summary.channels.values()} == {RAW_TOPIC, *JSON_TOPICS}
+            assert {md.name for md in reader.iter_metadata()} >= {"limbd", "device"}
+        total += read_summary(p)["frames"]
+    assert total == 300
+
+
+def test_recover_killed_writer_loses_at_most_the_last_flush_interval(tmp_path: Path) -> None:
+    """A real recorder in another process at 100 Hz, killed with SIGKILL after ~3 s."""
+    code = textwrap.dedent(
+        f"""
+        import sys, time
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_sinks_mcap import frame
+        from test_schemas import sample_pose
+        from limbd.sinks.mcap_recorder import McapRecorder
+        rec = McapRecorder({str(tmp_path)!r}, flush_s=1.0, fsync_s=2.0)
+        i = 0
+        t0 = time.monotonic()
+        while True:
+            now = time.time_ns()
+            rec.write_raw(frame(i), now, i)
+            p = sample_pose(i); p["stamp_ns"] = now
+            rec.write_pose(p)
+            print(i, flush=True)
+            i += 1
+            time.sleep(max(0.0, t0 + i * 0.01 - time.monotonic()))
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        last = -1
+        for line in proc.stdout:
+            last = int(line)
+            if last >= 320:
+                break
+        os.kill(proc.pid, signal.SIGKILL)
+        rest = proc.stdout.read()
+        proc.wait(timeout=5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    written = max([last, *[int(x) for x in rest.split()]]) + 1
+    [part] = list(tmp_path.glob("*.mcap.part"))
+    [result] = recover(tmp_path)
+    assert result.source == part and result.output is not None and not part.exists()
+    assert not result.clean  # it was cut, not finished
+    frames = list(iter_raw_frames(result.output))
+    assert frames == [frame(i) for i in range(len(frames))]  # in order, nothing damaged
+    lost = written - len(frames)
+    print(f"kill -9 after {written} samples: recovered {len(frames)}, lost {lost} ({lost / 100:.2f} s at 100 Hz)")
+    assert 0 <= lost <= 130  # the last flush interval (1 s = 100 samples) plus scheduling slack
+    s = read_summary(result.output)
+    assert s["complete"] and s["recovered"]
+    assert abs(s["poses"] - len(frames)) <= 1  # a flush may fall between a frame and its pose
+    with open(result.output, "rb") as f:
+        assert make_reader(f).get_summary() is not None
+
+
+def test_reader_tolerates_any_truncation(tmp_path: Path, clock: FakeClock) -> None:
+    rec = McapRecorder(tmp_path, monotonic=clock)
+    for k in range(4):
+        fill(rec, 50, start=50 * k)
+        clock.t += 1.01
+        rec.poll()
+    rec.close()
+    [full] = list(tmp_path.glob("*.mcap"))
+    data = full.read_bytes()
+    seen = []
+    for cut in (len(data) // 5, len(data) // 2, len(data) - 100, len(data) - 1):
+        torn = tmp_path / f"torn-{cut}.mcap"
+        torn.write_bytes(data[:cut])
+        frames = list(iter_raw_frames(torn))
+        assert frames == [frame(i) for i in range(len(frames))]
+        summary = read_summary(torn)
+        # cut inside the closing magic: the footer itself was read, nothing is missing
+        assert summary["truncated"] or (cut == len(data) - 1 and summary["complete"])
+        seen.append(len(frames))
+    assert seen == sorted(seen) and seen[-1] == 200
+
+
+def test_recover_directory_handles_empty_and_garbage_parts(tmp_path: Path, clock: FakeClock) -> None:
+    rec = McapRecorder(tmp_path, monotonic=clock)
+    fill(rec, 150)
+    clock.t += 1.01
+    rec.poll()
+    fill(rec, 30, start=150)  # not flushed: lost like in a crash
+    assert rec.path is not None
+    part = rec.path
+    shutil.copy(part, tmp_path / "copy.mcap.part")
+    rec._drop_file()  # simulate the crash: no finish, no rename
+    part.unlink()
+    (tmp_path / "empty.mcap.part").write_bytes(b"")
+    (tmp_path / "junk.mcap.part").write_bytes(b"not an mcap at all")
+    results = {r.source.name: r for r in recover(tmp_path)}
+    assert results["copy.mcap.part"].messages >= 150 * 4
+    assert results["empty.mcap.part"].output is None and not (tmp_path / "empty.mcap.part").exists()
+    assert results["junk.mcap.part"].output is None and (tmp_path / "junk.mcap.part").exists()  # left for a human
+    assert read_summary(tmp_path / "copy.mcap")["frames"] == 150
+
+
+def test_reader_errors_are_one_line_usage_errors(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="no such file"):
+        read_summary(tmp_path / "nope.mcap")
+    (tmp_path / "x.mcap").write_text("hello")
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        list(iter_messages(tmp_path / "x.mcap"))
+    with pytest.raises(RecordingError, match="directory"):
+        read_summary(tmp_path)
+
+
+def test_disabled_recorder_from_config(tmp_path: Path) -> None:
+    rec = McapRecorder.from_config(RecordingConfig(dir=str(tmp_path), enabled=False), {})
+    assert isinstance(rec, DisabledRecorder)
+    rec.write_pose(sample_pose(0))
+    rec.mark_gap(1, "x")
+    assert rec.status()["state"] == "disabled" and list(tmp_path.iterdir()) == []
+    m.validator(m.STATUS).validate(sample_status(rec.status()))
+    rec2 = McapRecorder.from_config(RecordingConfig(dir=str(tmp_path / "on"), rotate_mb=1, rotate_minutes=1))
+    assert isinstance(rec2, McapRecorder) and rec2.rotate_bytes == 1024 * 1024 and rec2.rotate_s == 60
+    rec2.close()
+
+
+def test_unwritable_directory_is_a_status_not_an_exception(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rec = McapRecorder(blocker / "sub")
+    assert rec.status()["state"] == "error" and "NotADirectoryError" in rec.status()["error"]
+    rec.write_pose(sample_pose(0))
+    rec.close()
+
+
+def test_recorder_cost(tmp_path: Path) -> None:
+    """Measured for the report (not a tight assertion on a shared VM)."""
+    rec = McapRecorder(tmp_path)
+    poses = [sample_pose(i) for i in range(1000)]
+    payloads = [m.encode(p) for p in poses]
+    t0 = time.perf_counter()
+    for p, b in zip(poses, payloads, strict=True):
+        rec.write_pose(p, payload=b)
+    with_tf = (time.perf_counter() - t0) / len(poses)
+    t0 = time.perf_counter()
+    for i in range(1000):
+        rec.write_raw(frame(i), T0 + i, i)
+    raw = (time.perf_counter() - t0) / 1000
+    rec.close()
+    print(
+        f"recorder: write_pose (pre-encoded, + /tf + 1 Hz scene) {with_tf * 1e6:.1f} us, write_raw {raw * 1e6:.1f} us"
+    )
+    assert with_tf < 2e-3 and raw < 1e-3
+
+
+# ---------------------------------------------------------------------- a full disk
+
+
+@contextlib.contextmanager
+def tiny_filesystem(where: Path, size_kb: int) -> Iterator[Path]:
+    """A real tmpfs of ``size_kb`` (needs root and mount rights); skips the test otherwise."""
+    where.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("a tiny tmpfs needs root: disk-full is then only covered by test_enospc_on_write_stops_recording")
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size_kb}k", "limbd-test", str(where)],
+        capture_output=True,
+        text=True,
+        timeout=10,
+    )
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", "-l", str(where)], capture_output=True, timeout=10)
+
+
+def test_full_disk_stops_recording_and_live_publishing_goes_on(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Real ENOSPC: a 256 KiB tmpfs fills up while poses keep flowing to a Zenoh subscriber."""
+    from limbd.client import Client
+    from limbd.sinks.zenoh_publisher import ZenohPublisher
+
+    with tiny_filesystem(tmp_path / "small", 256) as small, socket_port() as endpoint:
+        pub = ZenohPublisher(ZenohConfig(listen=(endpoint,)), "limbd/t/right_leg", {})
+        client = Client(endpoint)
+        rec = McapRecorder(small, flush_s=0.05, fsync_s=0.1, compression="none")
+        received: list[int] = []
+        stop = threading.Event()
+
+        def listen() -> None:
+            for p in client.poses(timeout=5):
+                received.append(p.seq)
+                if stop.is_set():
+                    return
+
+        t = threading.Thread(target=listen, daemon=True)
+        try:
+            client.wait_alive(5)
+            t.start()
+            time.sleep(0.3)
+            caplog.set_level(logging.ERROR, logger="limbd.sinks.mcap_recorder")
+            stopped_at = None
+            for i in range(4000):  # the daemon's loop: publish, then record, never an exception
+                p = sample_pose(i)
+                data = pub.publish_pose(p)
+                rec.write_pose(p, payload=data)
+                rec.write_raw(bytes(200), time.time_ns(), i)
+                if stopped_at is None and rec.status()["state"] != "ok":
+                    stopped_at = i
+                if stopped_at is not None and i > stopped_at + 100:
+                    break
+                time.sleep(0.001)
+            status = rec.status()
+            assert stopped_at is not None, status
+            assert status["state"] == DISK_FULL and "No space left" in status["error"]
+            m.validator(m.STATUS).validate(sample_status(status))
+            assert sum("disk full" in r.getMessage() for r in caplog.records) == 1
+            deadline = time.monotonic() + 5
+            while not [s for s in received if s > stopped_at + 50] and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert [s for s in received if s > stopped_at + 50], "poses stopped after the disk filled"
+            rec.write_status(sample_status(status))  # still no exception
+            rec.close()
+        finally:
+            stop.set()
+            client.close()
+            pub.close()
+            t.join(5)
+        # what was written before the disk filled is still readable (after recovery, elsewhere)
+        [part] = list(small.glob("*.mcap.part"))
+        copy = tmp_path / part.name
+        shutil.copy(part, copy)
+        assert read_summary(copy)["poses"] > 0
+
+
+class _FullAfter:
+    """A file object that fails like a full disk after ``budget`` bytes: the fallback when no
+    tmpfs can be mounted, and a check that a failure inside ``write`` (not just flush) is caught."""
+
+    def __init__(self, path: Path, budget: int) -> None:
+        self._f = open(path, "wb")  # noqa: SIM115
+        self._left = budget
+
+    def write(self, b: bytes) -> int:
+        if len(b) > self._left:
+            raise OSError(28, "No space left on device")
+        self._left -= len(b)
+        return self._f.write(b)
+
+    def __getattr__(self, name: str):
+        return getattr(self._f, name)
+
+
+def test_enospc_on_write_stops_recording(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, clock: FakeClock) -> None:
+    import limbd.sinks.mcap_recorder as mod
+
+    real_open = open
+    monkeypatch.setattr(
+        mod,
+        "open",
+        lambda p, mode="r", *a, **k: _FullAfter(Path(p), 60_000) if "w" in mode else real_open(p, mode, *a, **k),
+        raising=False,
+    )
+    rec = McapRecorder(tmp_path, monotonic=clock, compression="none")
+    for k in range(20):
+        fill(rec, 50, start=50 * k)  # never raises
+        clock.t += 1.01
+        rec.poll()
+    assert rec.status()["state"] == DISK_FULL
+    rec.close()
+    assert list(tmp_path.glob("*.mcap.part"))  # left for recover()
+
+
+@contextlib.contextmanager
+def socket_port() -> Iterator[str]:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    yield f"tcp/127.0.0.1:{port}"
+
+
+def test_unique_names_never_clobber(tmp_path: Path) -> None:
+    a = McapRecorder(tmp_path, name=f"x{uuid.uuid4().hex[:6]}")
+    b = McapRecorder(tmp_path, name=a._name)
+    assert a.path != b.path
+    a.close()
+    b.close()
+    assert len(list(tmp_path.glob("*.mcap"))) == 2
