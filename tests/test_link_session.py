@@ -132,6 +132,8 @@ def test_goto_config_failure_says_when_only_garbage_arrives(make):
     def noise() -> None:
         for _ in range(30):
             with peer._lock:
+                if not peer._master_open:
+                    return
                 os.write(peer._master, b"\x13\x37" * 8)
             time.sleep(0.01)
 

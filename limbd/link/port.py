@@ -279,6 +279,7 @@ class PortWriter:
             self.bytes_written += len(data)
 
     def reset_input(self) -> None:
-        """Drop what the OS has buffered (GoToConfig only, as Xsens does; never before other writes)."""
+        """Drop what the OS has buffered. Only while no ``PortReader`` reads this port: a
+        ``tcflush`` racing a reader's ``select``/``read`` makes pyserial report a false hang-up."""
         with contextlib.suppress(serial.SerialException, OSError, TypeError, AttributeError):
             self.port.reset_input_buffer()

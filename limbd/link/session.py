@@ -6,7 +6,8 @@ either the reply a caller is waiting for, or goes to the *inbox* that the daemon
 
 - **Nothing is thrown away before a write.** ethzasl's driver drains the input before every
   command (xbus-protocol.md §8.1.5) and so loses acks and data in flight. Only GoToConfig flushes,
-  as Xsens' CMT does, because there the stale measurement stream is worthless by definition.
+  as Xsens' CMT does, because there the stale measurement stream is worthless by definition; our
+  flush drops the partial frame held by the parser, not the OS buffer (see ``flush_input``).
 - **MTData while waiting for an ack is normal** (the device may still be measuring, or a Set is
   answered between two samples): such frames go to the inbox, never count as a failed request.
 - **Replies are matched by MID and BID, liberally.** A request to the master (BID 0xFF) accepts
@@ -350,9 +351,15 @@ class DeviceSession:
             self.saw_measurement = True
 
     def flush_input(self) -> None:
-        """Drop the OS input buffer and any partial frame (GoToConfig only; see the module doc)."""
+        """Forget the partial frame we hold, so the ack is parsed from a clean start (GoToConfig only).
+
+        Not ``tcflush``: the reader thread drains the OS buffer continuously anyway, and flushing
+        it from another thread races the reader's ``select``/``read`` — pyserial then reads 0
+        bytes and reports "device reports readiness to read but returned no data", i.e. a
+        hang-up that never happened (seen on a pty with a streaming peer). Bytes still in flight
+        are parsed normally; stale MTData among them ends in the inbox, which bring-up discards.
+        """
         with self._cond:
-            self.writer.reset_input()
             self._accumulate_reader_stats()
             self._frames = FrameReader()
             self.stats.flushes += 1
