@@ -1,0 +1,121 @@
+"""Replay sources: a .mtb log or a limbd .mcap re-sent by the emulated Xbus Master as recorded."""
+
+from __future__ import annotations
+
+import struct
+import time
+from pathlib import Path
+
+import pytest
+from test_emulator import Client, make, ports  # noqa: F401  (fixtures)
+from test_emulator_device import fake_recording
+
+from limbd.errors import UsageError
+from limbd.sim.device import XbusMasterDevice
+from limbd.sim.faults import FaultInjector, FaultSpec
+from limbd.sim.sources import ReplaySource, SyntheticSource, load_replay
+from limbd.xbus.frame import Frame, FrameReader, encode_frame
+from limbd.xbus.messages import configuration_payload
+from limbd.xbus.mid import MID
+
+CAPTURE = Path("/work/shared/captures/MT_01200627-000_mtw_awinda.mtb")
+
+
+def recorded_frames(n: int = 300, period: int = 2304) -> tuple[bytes, list[Frame]]:
+    """A log as CMT writes it: Configuration, then MTData (made by the sans-IO device itself)."""
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 3, period=period,
+                         faults=FaultInjector(FaultSpec.parse("wrap_at=65400")))
+    d.power_up(0.0)
+    setup = [encode_frame(0xFF, MID.GoToConfig), encode_frame(0xFF, MID.InitBus),
+             encode_frame(2, MID.SetOutputMode, b"\x00\x02")]  # a layout unlike the power-up one
+    d.receive(b"".join(setup), 0.1)
+    cfg = d.receive(encode_frame(0xFF, MID.ReqConfiguration), 0.2)
+    assert d.receive(encode_frame(0xFF, MID.GoToMeasurement), 0.3) == encode_frame(0xFF, MID.GoToMeasurementAck)
+    data = [d.next_sample() for _ in range(n)]
+    frames = [f for f in FrameReader().feed(b"".join(data)) if isinstance(f, Frame)]
+    return cfg + b"".join(data), frames
+
+
+@pytest.fixture
+def mtb(tmp_path: Path) -> tuple[Path, list[Frame]]:
+    blob, frames = recorded_frames()
+    p = tmp_path / "walk.mtb"
+    p.write_bytes(blob)
+    return p, frames
+
+
+def test_load_mtb(mtb) -> None:
+    path, frames = mtb
+    src = load_replay(path)
+    assert isinstance(src, ReplaySource)
+    assert src.period == 2304 and len(src.frames) == len(frames)
+    assert [d.output_mode for d in src.configuration.devices] == [0x0006, 0x0002, 0x0006]
+
+
+def test_replay_answers_with_the_recorded_configuration_and_data(make, ports, mtb) -> None:  # noqa: F811
+    path, frames = mtb
+    src = load_replay(path)
+    emu = make(src, baudrate=921600)
+    c = Client(ports(emu.path))
+    assert c.request(MID.GoToConfig).mid == MID.GoToConfigAck
+    ids = struct.unpack(">3I", c.request(MID.InitBus).data)
+    assert ids == tuple(d.device_id for d in src.configuration.devices)
+    cfg = c.request(MID.ReqConfiguration)
+    assert cfg.data == configuration_payload(src.configuration)
+    # read-only replay: a Set is acknowledged, the recorded layout stays
+    assert c.request(MID.SetOutputMode, b"\x40\x00", 1).mid == MID.SetOutputModeAck
+    assert c.request(MID.ReqConfiguration).data == cfg.data
+    assert c.request(MID.GoToMeasurement).mid == MID.GoToMeasurementAck
+    got = c.mtdata(len(frames))
+    assert [f.data for f in got[: len(frames)]] == [f.data for f in frames]  # byte for byte
+    time.sleep(0.2)
+    c.pump(0.1)
+    assert not [f for f in c.frames if f.mid == MID.MTData]  # a replay ends, it does not loop
+    assert emu.device.ended
+
+
+def test_replay_keeps_the_recorded_period(make, ports, mtb) -> None:  # noqa: F811
+    path, _ = mtb
+    emu = make(load_replay(path), baudrate=921600, realtime=True)
+    c = Client(ports(emu.path))
+    c.request(MID.GoToConfig)
+    c.request(MID.InitBus)
+    c.request(MID.GoToMeasurement)
+    c.pump(0.2)
+    c.frames.clear()
+    c.pump(1.0)
+    n = sum(1 for f in c.frames if f.mid == MID.MTData)
+    assert 44 <= n <= 56, n  # 2304 ticks = 50 Hz
+
+
+def test_replay_from_mcap(tmp_path: Path, mtb) -> None:
+    from limbd.sinks.mcap_recorder import McapRecorder
+
+    path, frames = mtb
+    with McapRecorder(tmp_path / "rec", foxglove=False) as rec:
+        for i, item in enumerate(FrameReader().feed(path.read_bytes())):
+            rec.write_raw(item.to_bytes(), 1_000_000 * (i + 1), i)
+        mcap = rec.path
+    files = sorted((tmp_path / "rec").glob("*.mcap"))
+    assert files, mcap
+    src = load_replay(files[0])
+    assert [f.data for f in src.frames] == [f.data for f in frames]
+
+
+def test_real_mtw_log_without_legacy_mtdata_is_refused() -> None:
+    if not CAPTURE.exists():
+        pytest.skip("shared capture not present")
+    with pytest.raises(UsageError, match="no MTData"):
+        load_replay(CAPTURE)
+
+
+@pytest.mark.parametrize("content", [None, b"", b"\x00\x01garbage", b"dir"])
+def test_unreadable_replays_are_usage_errors(tmp_path: Path, content: bytes | None) -> None:
+    p = tmp_path / "x.mtb"
+    if content == b"dir":
+        p.mkdir()
+    elif content is not None:
+        p.write_bytes(content)
+    with pytest.raises(UsageError) as info:
+        load_replay(p)
+    assert "\n" not in str(info.value)
