@@ -55,6 +55,7 @@ REACH_MARGIN_M = 0.004
 _D_REST = 0.007  # standing: d = L − 7 mm  (knee flexed ~13°: "vertical-ish", never singular)
 _D_PEAK = 0.008  # walking mid-stance
 _D_TROUGH = 0.020  # double support (heel strike, toe-off) target
+_D_STAIRS = 0.040  # mid-stance on a stair: the knee stays flexed
 
 
 # ---------------------------------------------------------------------------------------------
@@ -225,16 +226,54 @@ class PiecewiseQuintic:
         self.t, self.c, self.h = t_arr, c, h[:, 0]
         self.dim = p_arr.shape[1]
 
+    @classmethod
+    def from_coefficients(cls, t: Sequence[float], c: np.ndarray) -> PiecewiseQuintic:
+        """Pieces given directly as coefficients ``c[piece, power, dim]`` in s = (t − t_i)/h_i."""
+        obj = cls.__new__(cls)
+        obj.t = np.asarray(t, dtype=float)
+        obj.h = np.diff(obj.t)
+        obj.c = np.asarray(c, dtype=float)
+        obj.dim = obj.c.shape[2]
+        return obj
+
     def __call__(self, tq: Any) -> Jet:
         tq = np.asarray(tq, dtype=float)
         i = np.clip(np.searchsorted(self.t, tq, side="right") - 1, 0, len(self.h) - 1)
         h = self.h[i][:, None]
         s = ((tq - self.t[i]) / self.h[i])[:, None]
         c = self.c[i]
-        v = c[:, 0] + s * (c[:, 1] + s * (c[:, 2] + s * (c[:, 3] + s * (c[:, 4] + s * c[:, 5]))))
-        d = c[:, 1] + s * (2 * c[:, 2] + s * (3 * c[:, 3] + s * (4 * c[:, 4] + s * 5 * c[:, 5])))
-        dd = 2 * c[:, 2] + s * (6 * c[:, 3] + s * (12 * c[:, 4] + s * 20 * c[:, 5]))
+        deg = c.shape[1] - 1
+        v = c[:, deg].copy()
+        d = deg * c[:, deg]
+        dd = deg * (deg - 1) * c[:, deg]
+        for j in range(deg - 1, -1, -1):
+            v = v * s + c[:, j]
+            if j >= 1:
+                d = d * s + j * c[:, j]
+            if j >= 2:
+                dd = dd * s + j * (j - 1) * c[:, j]
+        if deg < 1:
+            d = np.zeros_like(v)
+        if deg < 2:
+            dd = np.zeros_like(v)
         return Jet(v, d / h, dd / (h * h))
+
+
+def _poly_fit(h: float, conds: Sequence[tuple[float, int, float]]) -> np.ndarray:
+    """Coefficients (in s ∈ [0, 1]) of the unique polynomial meeting ``(s, order, value)`` conditions.
+
+    Why one polynomial per swing (not knots): a single smooth curve has no interior jerk jumps,
+    which keeps the signal easy to integrate at 100 Hz (the strapdown test bound).
+    """
+    n = len(conds)
+    a = np.zeros((n, n))
+    b = np.zeros(n)
+    for row, (sv, order, value) in enumerate(conds):
+        for j in range(order, n):
+            coef = math.factorial(j) / math.factorial(j - order)
+            a[row, j] = coef * sv ** (j - order)
+        b[row] = value * h**order
+    return np.linalg.solve(a, b)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -297,20 +336,20 @@ class Plan:
 # Per-kind foot motion parameters: pitch at toe-off / heel strike (deg), swing lift (m) and the
 # swing via-points (time fraction, path fraction, height above the higher rest, speed factor).
 _STYLE: dict[str, dict[str, Any]] = {
-    "level": {
-        "pitch_to": 45.0,
-        "pitch_hs": -20.0,
-        "vias": ((0.30, 0.28, 0.115, 1.35), (0.62, 0.66, 0.085, 1.45)),
-    },
+    # z: (swing fraction, ankle height above the higher rest, is a peak); xy: (swing fraction,
+    # fraction of the toe-off → heel-strike ankle displacement).
+    "level": {"pitch_to": 45.0, "pitch_hs": -20.0, "z": ((0.30, 0.105, True),), "xy": ()},
     "stairs_up": {
-        "pitch_to": 25.0,
+        "pitch_to": 35.0,
         "pitch_hs": -6.0,
-        "vias": ((0.30, 0.15, 0.14, 1.0), (0.65, 0.70, 0.13, 1.2)),
+        "z": ((0.45, 0.0, False), (0.70, 0.10, True)),
+        "xy": ((0.45, 0.20),),
     },
     "stairs_down": {
         "pitch_to": 20.0,
         "pitch_hs": -5.0,
-        "vias": ((0.30, 0.30, 0.10, 1.2), (0.65, 0.80, 0.07, 1.0)),
+        "z": ((0.35, 0.08, True),),
+        "xy": ((0.45, 0.6),),
     },
 }
 
@@ -418,9 +457,7 @@ def _pitch_yaw_curves(tl: _Timeline) -> tuple[PiecewiseQuintic, PiecewiseQuintic
 def _swing_curve(tl: _Timeline, info: list[dict[str, float]]) -> PiecewiseQuintic:
     """Ankle path during each swing: C²-continuous with the pivoting at toe-off and heel strike."""
     kt: list[float] = []
-    kp: list[np.ndarray] = []
-    kv: list[np.ndarray] = []
-    ka: list[np.ndarray] = []
+    pieces: list[list[np.ndarray] | None] = []
     for m, mv in enumerate(tl.moves):
         st = _STYLE[mv.kind]
         y0, y1 = tl.yaw[m], tl.yaw[m + 1]
@@ -433,29 +470,36 @@ def _swing_curve(tl: _Timeline, info: list[dict[str, float]]) -> PiecewiseQuinti
             c_heel[None], HEEL, _const(y1), Jet([info[m]["pitch_hs"]], [info[m]["rate_hs"]], [0.0])
         )
         t0, t1 = tl.t_to[m], tl.t_hs[m]
-        kt.append(t0)
-        kp.append(to_a.v[0])
-        kv.append(to_a.d[0])
-        ka.append(to_a.dd[0])
+        h = t1 - t0
         top = max(tl.ankle[m, 2], tl.ankle[m + 1, 2])
-        delta = hs_a.v[0] - to_a.v[0]
-        mean_v = delta[:2] / (t1 - t0)
-        for ft, fx, lift, speed in st["vias"]:
-            p = to_a.v[0] + fx * delta
-            p[2] = top + lift
-            v = np.zeros(3)
-            v[:2] = speed * mean_v
-            kt.append(t0 + ft * (t1 - t0))
-            kp.append(p)
-            kv.append(v)
-            ka.append(np.zeros(3))
+        p0, p1 = to_a.v[0], hs_a.v[0]
+        ends = [(0.0, 0, p0), (0.0, 1, to_a.d[0]), (0.0, 2, to_a.dd[0]), (1.0, 0, p1), (1.0, 1, hs_a.d[0]),
+                (1.0, 2, hs_a.dd[0])]
+        coefs = []
+        for axis in range(3):
+            conds = [(sv, order, float(val[axis])) for sv, order, val in ends]
+            if axis < 2:
+                conds += [(sv, 0, float(p0[axis] + frac * (p1[axis] - p0[axis]))) for sv, frac in st["xy"]]
+            else:
+                for sv, lift, peak in st["z"]:
+                    conds.append((sv, 0, top + lift))
+                    if peak:
+                        conds.append((sv, 1, 0.0))
+            coefs.append(_poly_fit(h, conds))
+        kt.append(t0)
+        pieces.append(coefs)
         kt.append(t1)
-        kp.append(hs_a.v[0])
-        kv.append(hs_a.d[0])
-        ka.append(hs_a.dd[0])
+        pieces.append(None)  # the gap until the next toe-off: unused
     if not kt:
         return PiecewiseQuintic([0.0, 1.0], np.zeros((2, 3)))
-    return PiecewiseQuintic(kt, np.array(kp), np.array(kv), np.array(ka))
+    pieces.pop()
+    deg = max(len(c) for cs in pieces if cs is not None for c in cs)
+    arr = np.zeros((len(pieces), deg, 3))
+    for i, cs in enumerate(pieces):
+        if cs is not None:
+            for axis, c in enumerate(cs):
+                arr[i, : len(c), axis] = c
+    return PiecewiseQuintic.from_coefficients(kt, arr)
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -505,7 +549,8 @@ def _hip_curves(
         else:
             t_k.append(0.5 * (tl.rest_start[k] + tl.rest_end[k]))
             xy_k.append(a[:2].copy())
-            z_k.append(a[2] + reach - (_D_PEAK - REACH_MARGIN_M))
+            stairs = any(tl.moves[i].kind != "level" for i in (k - 1, k) if 0 <= i < len(tl.moves))
+            z_k.append(a[2] + reach - ((_D_STAIRS if stairs else _D_PEAK) - REACH_MARGIN_M))
             yaw_k.append(tl.yaw[k])
             still.append(False)
         if k < k_total - 1:  # mid-swing of move k
@@ -537,9 +582,30 @@ def _hip_curves(
         tz += list(t_extra)
         zz += list(np.minimum(nominal, lim))
         sz += [False] * len(t_extra)
-    order = np.argsort(tz, kind="stable")
-    tz_a, zz_a, sz_a = np.asarray(tz)[order], np.asarray(zz)[order], np.asarray(sz)[order]
-    hip_z = PiecewiseQuintic(tz_a, zz_a, _catmull_rom(tz_a, zz_a[:, None], sz_a))
+    # Refine: wherever the interpolated hip would still come closer than 2 mm to the reach
+    # limit, add a knot lowered to the trough target there, and rebuild (a few passes suffice).
+    grid = np.arange(0.0, tl.t_end, 0.004)
+    anc_g = ankle_at(grid)
+    dxy_g = hip_xy(grid).v - anc_g[:, :2]
+    for _ in range(6):
+        order = np.argsort(tz, kind="stable")
+        tz_a, zz_a, sz_a = np.asarray(tz)[order], np.asarray(zz)[order], np.asarray(sz)[order]
+        hip_z = PiecewiseQuintic(tz_a, zz_a, _catmull_rom(tz_a, zz_a[:, None], sz_a))
+        zg = hip_z(grid).v[:, 0]
+        dist = np.sqrt(np.sum(dxy_g**2, axis=1) + (zg - anc_g[:, 2]) ** 2)
+        over = dist > reach - 0.002
+        peaks = np.flatnonzero(over[1:-1] & (dist[1:-1] >= dist[:-2]) & (dist[1:-1] >= dist[2:])) + 1
+        if len(peaks) == 0:
+            break
+        for i in peaks:
+            if np.min(np.abs(tz_a - grid[i])) < 0.08:
+                j = int(np.argmin(np.abs(np.asarray(tz) - grid[i])))
+                zz[j] -= 1.2 * (dist[i] - (reach - 0.004)) + 0.001  # lower the nearby knot instead
+                continue
+            lim = anc_g[i, 2] + math.sqrt(max(d_tr**2 - float(np.sum(dxy_g[i] ** 2)), 0.0))
+            tz.append(float(grid[i]))
+            zz.append(min(float(zg[i]), lim))
+            sz.append(False)
     return hip_xy, hip_z, heading
 
 

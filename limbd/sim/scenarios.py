@@ -32,7 +32,7 @@ SCENARIOS: dict[str, str] = {
     "stairs_down": "start on the top landing, one flight down (10 steps, -1.6 m), 2 level strides",
     "stairs": "one flight up, a U-turn on the landing, the parallel flight down (net height 0)",
     "stops": "walk, stop 3 s, walk, stop 4 s, walk (stance detection must hold long standstills)",
-    "speed_changes": "slow (0.95 m / 1.35 s) -> normal -> fast (1.6 m / 1.0 s) -> slow, stride by stride",
+    "speed_changes": "slow (0.95 m / 1.35 s) -> normal -> fast (1.5 m / 1.0 s) -> slow, stride by stride",
     "mixed": "straight, turns, a stop, speed changes, stairs up, U-turn, stairs down, back home",
 }
 
@@ -150,7 +150,7 @@ def _speed_changes(b: _Builder) -> Plan:
         ]
     )
     for p in profile:  # 0 slow, 1 normal, 2 fast
-        length = float(np.interp(p, [0, 1, 2], [0.95, 1.3, 1.6]))
+        length = float(np.interp(p, [0, 1, 2], [0.95, 1.3, 1.5]))
         cycle = float(np.interp(p, [0, 1, 2], [1.35, 1.15, 1.0]))
         b.walk(1, length, cycle)
     return b.walk(1, 0.5, 1.35).plan()
