@@ -58,3 +58,23 @@ def test_probe_silent_device_is_exit_1_with_one_line():
     assert r.returncode == 1
     lines = r.stderr.splitlines()
     assert len(lines) == 1 and "no answer to GoToConfig" in lines[0] and "460800" in lines[0]
+
+
+def test_probe_checks_the_config_plan_against_the_bus(tmp_path):
+    cfg = tmp_path / "limbd.toml"
+    cfg.write_text("[device]\norientation = true\nsample_rate_hz = 100\n")
+    with ScriptedPeer() as peer:
+        r = probe(peer.path, "--config", str(cfg))
+        rj = probe(peer.path, "--config", str(cfg), "--json")
+    assert r.returncode == 0, r.stderr
+    assert "planned     calibrated+orientation float at 100 Hz" in r.stdout
+    assert "refused   link budget: 3 sensors x 52 B" in r.stdout
+    planned = json.loads(rj.stdout)["planned"]
+    assert planned["fits"] is False and planned["budget"]["bits_per_second"] == 163000
+
+
+def test_probe_bad_config_is_exit_2_before_the_port_is_opened(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[device]\noutput = 'fancy'\n")
+    r = probe("/dev/rfcomm-limbd-missing", "--config", str(cfg))
+    assert r.returncode == 2 and "bad.toml" in r.stderr and len(r.stderr.splitlines()) == 1

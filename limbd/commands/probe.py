@@ -2,7 +2,8 @@
 
 Reads, does not reconfigure: device IDs, bus ids, firmware, product codes, output modes and
 settings, period and rate, data lengths, battery, and the link budget of the current
-configuration at the given baud rate (with 1 and with 2 stop bits). A device that was measuring
+configuration at the given baud rate (with 1 and with 2 stop bits). With --config, also whether
+that config's [device] output plan would fit this bus. A device that was measuring
 is put back into Measurement afterwards unless --stay-in-config. Exit 2 for a missing or unusable
 port, 1 if the device never answers.
 """
@@ -20,8 +21,10 @@ from limbd.link.budget import DEVICE_TX_STOP_BITS, link_budget
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("port", metavar="PORT",
                         help="device path (/dev/rfcomm0, /dev/ttyUSB0) or socket://host:port")
-    parser.add_argument("--baudrate", type=int, default=115200,
-                        help="the device's baud rate (default 115200)")
+    parser.add_argument("--baudrate", type=int, default=None,
+                        help="the device's baud rate (default: [device] baudrate of --config, else 115200)")
+    parser.add_argument("--config", metavar="FILE",
+                        help="also check the output plan of this config's [device] table against the bus")
     parser.add_argument("--timeout", type=float, default=0.5, help="ack timeout per request, s (default 0.5)")
     parser.add_argument("--json", action="store_true", help="one JSON object instead of text")
     parser.add_argument("--stay-in-config", action="store_true",
@@ -32,6 +35,13 @@ def run(args: argparse.Namespace) -> int:
     from limbd.link.port import open_port
     from limbd.link.session import DeviceSession
 
+    cfg = None
+    if args.config:
+        from limbd.config import load_config
+
+        cfg = load_config(args.config).device  # ConfigError (exit 2) before touching the port
+    if args.baudrate is None:
+        args.baudrate = cfg.baudrate if cfg is not None else 115200
     if args.baudrate <= 0:
         from limbd.errors import UsageError
 
@@ -51,11 +61,37 @@ def run(args: argparse.Namespace) -> int:
     other = link_budget(info.configuration, info.rate_hz or 1.0, args.baudrate,
                         2 if DEVICE_TX_STOP_BITS == 1 else 1)
     data["budget_alt_stop_bits"] = other.to_dict()
+    planned = None
+    if cfg is not None:
+        planned = _planned(cfg, len(info.devices), args.baudrate)
+        data["planned"] = planned
     if args.json:
         print(json.dumps(data))
     else:
         sys.stdout.write(_text(data, info.budget.summary(), other.summary()))
+        if planned is not None:
+            sys.stdout.write(f"planned     {planned['plan']} at {planned['rate_hz']:g} Hz: {planned['summary']}\n")
+            if planned["refusal"]:
+                sys.stdout.write(f"  refused   {planned['refusal']}\n")
     return 0
+
+
+def _planned(device: Any, n_devices: int, baudrate: int) -> dict[str, Any]:
+    """What `limbd run` with this [device] table would ask of this bus, and whether it fits."""
+    from limbd.link.errors import LinkBudgetError
+    from limbd.link.plan import OutputPlan
+    from limbd.xbus.config import period_for_rate, rate_for_period
+
+    plan = OutputPlan.from_device_config(device)
+    rate = rate_for_period(period_for_rate(device.sample_rate_hz))
+    budget = link_budget(plan, rate, baudrate, DEVICE_TX_STOP_BITS, n_devices=max(1, n_devices))
+    refusal = None
+    try:
+        budget.raise_if_unfit(plan)
+    except LinkBudgetError as exc:
+        refusal = str(exc)
+    return {"plan": plan.describe(), "rate_hz": rate, "summary": budget.summary(), "fits": budget.fits,
+            "refusal": refusal, "budget": budget.to_dict()}
 
 
 def _text(d: dict[str, Any], budget: str, alt: str) -> str:
