@@ -151,7 +151,8 @@ def test_error_0x42_is_surfaced_with_code_text_and_bus_id(make):
     e = exc.value
     assert (e.code, e.bid, e.request_mid, e.request_bid) == (0x21, 1, 0xD2, 1)
     assert e.text == "An invalid parameter is supplied"
-    assert "0x21" in str(e) and "An invalid parameter is supplied" in str(e) and "bus id 1" in str(e)
+    assert str(e) == (f"port {peer.path}: bus id 1 answered SetOutputSettings (0xD2) with Error 0x21: "
+                      "An invalid parameter is supplied")
     assert len(peer.frames_with(0xD2)) == 1  # an Error is an answer: not retried
 
 

@@ -51,12 +51,12 @@ class DeviceErrorReply(RuntimeFailure):
     """
 
     def __init__(self, code: int, text: str, bid: int | None, request_mid: int, request_bid: int,
-                 where: str = "") -> None:
-        bid_txt = f" (bus id {bid})" if bid is not None and bid not in (0xFF,) else ""
-        name = _mid_name(request_mid)
+                 where: str = "", *, was_set: bool = False) -> None:
+        name = mid_name(request_mid, prefer_set=was_set)
+        who = "the Xbus Master" if request_bid == 0xFF else f"bus id {request_bid}"
+        failing = f" (failing device: bus id {bid})" if bid is not None and bid not in (0xFF, request_bid) else ""
         prefix = f"port {where}: " if where else ""
-        super().__init__(f"{prefix}device error 0x{code:02X} to {name} for bus id 0x{request_bid:02X}"
-                         f"{bid_txt}: {text}")
+        super().__init__(f"{prefix}{who} answered {name} with Error 0x{code:02X}: {text}{failing}")
         self.code = code
         self.text = text
         self.bid = bid
@@ -80,11 +80,20 @@ class LinkBudgetError(UsageError):
         self.budget = budget
 
 
-def _mid_name(mid: int) -> str:
-    """'GoToConfig (0x30)' when the catalogue knows the id, else '0x30'."""
+def mid_name(mid: int, prefer_set: bool = False) -> str:
+    """'GoToConfig (0x30)' when the catalogue knows the id, else 'MID 0x30'.
+
+    Req and Set share a MID; ``prefer_set`` picks the Set name for a request that carried data.
+    """
     try:
         from limbd.xbus.mid import MID
 
-        return f"{MID(mid).name} (0x{mid:02X})"
+        names = [n for n, m in MID.__members__.items() if m == mid]
+        if not names:
+            raise ValueError(mid)
+        name = names[0]
+        if prefer_set:
+            name = next((n for n in names if n.startswith("Set")), name)
+        return f"{name} (0x{mid:02X})"
     except Exception:  # the catalogue may not know every id; a name is only a nicety here
         return f"MID 0x{mid:02X}"

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 import serial
 
-from limbd.link.errors import DeviceErrorReply, DeviceTimeout, LinkLost
+from limbd.link.errors import DeviceErrorReply, DeviceTimeout, LinkLost, mid_name
 from limbd.link.port import PortReader, PortWriter
 from limbd.xbus.frame import Anomaly, Frame, FrameReader, encode_frame
 
@@ -254,7 +254,7 @@ class DeviceSession:
                     continue
                 if reply.mid == MID_ERROR and expect != MID_ERROR:
                     self.stats.device_errors += 1
-                    raise self._device_error(reply, mid, bid)
+                    raise self._device_error(reply, mid, bid, was_set=_has_data(message))
                 return reply
         self.stats.timeouts += 1
         raise DeviceTimeout(
@@ -291,7 +291,8 @@ class DeviceSession:
             err = self.reader.error
             raise LinkLost(f"port {self.name}: link lost: {err}" if err else f"port {self.name}: link lost")
 
-    def _device_error(self, reply: Frame, request_mid: int, request_bid: int) -> DeviceErrorReply:
+    def _device_error(self, reply: Frame, request_mid: int, request_bid: int,
+                      was_set: bool = False) -> DeviceErrorReply:
         code = reply.data[0] if reply.data else 0
         err_bid: int | None = reply.data[1] if len(reply.data) >= 2 else reply.bid
         text = error_text(code)
@@ -305,7 +306,7 @@ class DeviceSession:
                 err_bid = int(parsed.bid)
         except Exception as exc:  # the parser is a nicety: the raw code is enough to report
             log.debug("parse_error failed on %r: %s", reply.data, exc)
-        return DeviceErrorReply(code, text, err_bid, request_mid, request_bid, where=self.name)
+        return DeviceErrorReply(code, text, err_bid, request_mid, request_bid, where=self.name, was_set=was_set)
 
     def go_to_config(self, tries: int = GOTO_CONFIG_TRIES, timeout: float = GOTO_CONFIG_TIMEOUT, *,
                      listen: float = 0.0) -> None:
@@ -465,9 +466,9 @@ def error_text(code: int) -> str:
 
 
 def _mid_name(mid: int) -> str:
-    try:
-        from limbd.xbus.mid import MID
+    return mid_name(mid)
 
-        return f"{MID(mid).name} (0x{mid:02X})"
-    except Exception:  # unknown id or catalogue not importable: the number is enough
-        return f"MID 0x{mid:02X}"
+
+def _has_data(frame: bytes) -> bool:
+    """A request frame that carries a value (a Set), from its LEN byte."""
+    return len(frame) > 3 and frame[3] != 0
