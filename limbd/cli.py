@@ -64,8 +64,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     chosen = next((a for a in argv if a in VERBS), None)
     parser = build_parser([chosen] if chosen else [])
     args = parser.parse_args(argv)
+    # The daemon logs its life (INFO, to the journal); interactive verbs only warnings, unless -v.
+    base = getattr(args._module, "LOG_LEVEL", logging.WARNING)
     logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose, 2) if args.verbose else logging.INFO,
+        level=max(logging.DEBUG, base - 10 * args.verbose),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )

@@ -7,9 +7,12 @@ by itself, and exits 2 with one line for anything the user must fix (port, confi
 from __future__ import annotations
 
 import argparse
+import logging
 
 from limbd.config import load_config
 from limbd.daemon import Daemon
+
+LOG_LEVEL = logging.INFO
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
