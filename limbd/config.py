@@ -202,7 +202,9 @@ _TABLES = {
 }
 
 
-def load_config(path: str | os.PathLike[str] | None = None, overrides: dict[str, dict[str, Any]] | None = None) -> Config:
+def load_config(
+    path: str | os.PathLike[str] | None = None, overrides: dict[str, dict[str, Any]] | None = None
+) -> Config:
     """Read a TOML file (or nothing: defaults) and apply ``overrides`` ({table: {key: value}})."""
     where = str(path) if path is not None else "<defaults>"
     data: dict[str, Any] = {}
@@ -224,7 +226,8 @@ def load_config(path: str | os.PathLike[str] | None = None, overrides: dict[str,
 def config_from_dict(data: dict[str, Any], where: str = "<dict>") -> Config:
     unknown = sorted(set(data) - set(_TABLES) - {"calibration"})
     if unknown:
-        raise ConfigError(f"config {where}: unknown table [{unknown[0]}] (known: {', '.join([*_TABLES, 'calibration'])})")
+        known = ", ".join([*_TABLES, "calibration"])
+        raise ConfigError(f"config {where}: unknown table [{unknown[0]}] (known: {known})")
     kwargs: dict[str, Any] = {"source": where}
     for name, cls in _TABLES.items():
         table = data.get(name, {})
