@@ -29,17 +29,21 @@ def _analyze() -> str:
 
 def _unit_for_here(tmp_path: Path) -> Path:
     limbd = Path(sys.executable).with_name("limbd")
-    exec_start = f"{limbd} run --config /etc/limbd/limbd.toml" if limbd.exists() else f"{sys.executable} -m limbd run"
+    exec_start = f"{limbd} run --config /etc/limbd/limbd.toml"
+    if not limbd.exists():
+        exec_start = f"{sys.executable} -m limbd run"
     text = UNIT.read_text()
     assert "ExecStart=/opt/limbd/venv/bin/limbd run --config /etc/limbd/limbd.toml" in text
     out = tmp_path / "limbd.service"
-    out.write_text(text.replace("ExecStart=/opt/limbd/venv/bin/limbd run --config /etc/limbd/limbd.toml", f"ExecStart={exec_start}"))
+    shipped = "ExecStart=/opt/limbd/venv/bin/limbd run --config /etc/limbd/limbd.toml"
+    out.write_text(text.replace(shipped, f"ExecStart={exec_start}"))
     return out
 
 
 def test_unit_verifies_without_warnings(tmp_path):
     unit = _unit_for_here(tmp_path)
-    r = subprocess.run([_analyze(), "verify", "--recursive-errors=no", str(unit)], capture_output=True, text=True, timeout=60)
+    r = subprocess.run([_analyze(), "verify", "--recursive-errors=no", str(unit)],
+                       capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr + r.stdout
     assert "limbd.service" not in r.stderr, r.stderr  # any line about our unit is a warning
 
@@ -48,7 +52,8 @@ def test_a_typo_in_the_unit_fails_the_same_check(tmp_path):
     """The gate itself must bite: the check above is only worth something if this fails."""
     unit = _unit_for_here(tmp_path)
     unit.write_text(unit.read_text().replace("ProtectSystem=strict", "ProtectSytem=strict"))
-    r = subprocess.run([_analyze(), "verify", "--recursive-errors=no", str(unit)], capture_output=True, text=True, timeout=60)
+    r = subprocess.run([_analyze(), "verify", "--recursive-errors=no", str(unit)],
+                       capture_output=True, text=True, timeout=60)
     assert r.returncode != 0 and "ProtectSytem" in r.stderr
 
 
