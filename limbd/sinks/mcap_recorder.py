@@ -160,9 +160,7 @@ class McapRecorder:
             sequence,
         )
 
-    def write_pose(
-        self, msg: Mapping[str, Any], payload: bytes | None = None, log_time_ns: int | None = None
-    ) -> None:
+    def write_pose(self, msg: Mapping[str, Any], payload: bytes | None = None, log_time_ns: int | None = None) -> None:
         """A ``limbd.LimbPose`` on ``/limb/pose``, plus ``/tf`` and (1 Hz) ``/leg/scene``."""
         if self.state != OK:
             return
@@ -231,9 +229,7 @@ class McapRecorder:
         with self._lock:
             self.gaps += 1
             self.last_gap = {"t_ns": int(t_ns), "reason": reason, **detail}
-            text = f"gap: {reason}" + (
-                f" {json.dumps(detail, sort_keys=True, default=str)}" if detail else ""
-            )
+            text = f"gap: {reason}" + (f" {json.dumps(detail, sort_keys=True, default=str)}" if detail else "")
             self.write_log("warning", text, t_ns, name=GAP_LOG_NAME)
             self._flush_now()  # a gap is exactly when a crash is likely next
 
@@ -384,9 +380,7 @@ class McapRecorder:
             schema_ids: dict[str, int] = {}
             for topic, schema_name in JSON_TOPICS.items():
                 if schema_name not in schema_ids:
-                    schema_ids[schema_name] = w.register_schema(
-                        schema_name, "jsonschema", m.schema_text(schema_name)
-                    )
+                    schema_ids[schema_name] = w.register_schema(schema_name, "jsonschema", m.schema_text(schema_name))
                 self._channels[topic] = w.register_channel(topic, "json", schema_ids[schema_name])
             w.add_metadata(
                 "limbd",
@@ -481,10 +475,7 @@ class DisabledRecorder:
 
 
 def _strings(data: Mapping[str, Any]) -> dict[str, str]:
-    return {
-        str(k): v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)
-        for k, v in data.items()
-    }
+    return {str(k): v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str) for k, v in data.items()}
 
 
 def _fsync_dir(path: Path) -> None:
