@@ -2,8 +2,8 @@
 
 Typical use (the daemon)::
 
-    session = DeviceSession.open(cfg.device.port, cfg.device.baudrate, cfg.device.timeout_s)
-    info = session.bring_up_config(cfg.device)       # BusInfo; LinkBudgetError if it cannot fit
+    session, info = connect(cfg.device, stop=stop_event)   # retries what heals, with back-off;
+                                                          # LinkBudgetError etc. raised at once
     stream = XbusStream()
     for item in session.frames(timeout=cfg.device.stale_after_s):   # Configuration first, then MTData
         ...                                           # LinkLost when the port goes away: reopen
@@ -24,11 +24,13 @@ from limbd.link.errors import (
 )
 from limbd.link.plan import OutputPlan
 from limbd.link.port import PortReader, PortWriter, line_stop_bits, open_port
+from limbd.link.reconnect import Backoff, connect, retryable
 from limbd.link.session import DeviceSession
 
 __all__ = [
     "DEVICE_TX_STOP_BITS",
     "XM_PAYLOAD_CAP",
+    "Backoff",
     "BringUpError",
     "Budget",
     "BusDevice",
@@ -44,7 +46,9 @@ __all__ = [
     "PortReader",
     "PortWriter",
     "bring_up",
+    "connect",
     "line_stop_bits",
     "link_budget",
     "open_port",
+    "retryable",
 ]
