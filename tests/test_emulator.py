@@ -247,3 +247,33 @@ def test_backpressure_drops_samples_in_realtime(make) -> None:
     emu = make(realtime=True, speed=20.0, baudrate=921600)
     assert emu.wait_for(lambda: emu.stats.backpressure_dropped > 10, 6.0)
     assert emu.running and math.isfinite(emu.stats.samples_lost)
+
+
+def test_real_scenario_streams_the_walkers_signals(make, ports) -> None:
+    from limbd.sim.sources import scenario_source
+
+    src = scenario_source("straight", rate_hz=100.0)
+    rec = src.recording
+    emu = make(src, 3, baudrate=921600)
+    c = Client(ports(emu.path))
+    bring_up(c, 3, [(0x0006, 0)] * 3)
+    devices = [DeviceSetup(0, 52, 0x0006, 0)] * 3
+    for f in c.mtdata(200)[:200:10]:
+        md = decode_mtdata(f.data, devices)
+        k = md.counter
+        for bid, seg in enumerate(rec.segments, 1):
+            np.testing.assert_allclose(md.sensors[bid].acc, rec.acc[seg][k], rtol=1e-6, atol=1e-5)
+            np.testing.assert_allclose(md.sensors[bid].gyr, rec.gyr[seg][k], rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(md.sensors[bid].quat, rec.q_sensor[seg][k], atol=1e-6)
+
+
+def test_host_period_resamples_the_walk_by_time(make, ports) -> None:
+    rec = fake_recording()
+    emu = make(SyntheticSource(rec), 3, baudrate=921600)
+    c = Client(ports(emu.path))
+    bring_up(c, 3, [(0x0002, 0)] * 3, period=2304)  # 50 Hz from a 100 Hz walk: every 2nd sample
+    devices = [DeviceSetup(0, 36, 0x0002, 0)] * 3
+    for f in c.mtdata(50)[:50]:
+        md = decode_mtdata(f.data, devices)
+        k = (2 * md.counter) % len(rec.t)
+        np.testing.assert_allclose(md.sensors[1].acc, rec.acc["thigh"][k], rtol=1e-6)

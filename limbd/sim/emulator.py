@@ -259,8 +259,14 @@ class XbusMasterEmulator:
             self._emit(self.device.receive(data, now))
 
     def _emit(self, data: bytes) -> None:
-        """Queue non-sample output (replies, WakeUp, Configuration) after pending bursts."""
+        """Queue non-sample output (replies, WakeUp, Configuration) after pending bursts.
+
+        While the link is down there is nobody to hear it: it is discarded, not saved for later.
+        """
         if data:
+            if self._master < 0:
+                self.stats.bytes_discarded += len(data)
+                return
             self._flush_burst()
             self._out += data
 

@@ -187,10 +187,16 @@ class Stats:
             + self.backpressure_dropped
         )
 
+    @property
+    def errors(self) -> int:
+        """Error 0x42 frames the device put in the stream by itself (bus errors + overflows)."""
+        return self.bus_errors + self.overflows
+
     def as_dict(self) -> dict[str, int | None]:
         """All counters plus ``samples_lost``, for printing and JSON."""
         d = asdict(self)
         d["samples_lost"] = self.samples_lost
+        d["errors"] = self.errors
         return d
 
 
