@@ -366,8 +366,6 @@ class Client:
         self.close()
 
 
-def connect(
-    endpoint: str | Sequence[str] = DEFAULT_ENDPOINT, prefix: str = "limbd/**", **kwargs: Any
-) -> Client:
+def connect(endpoint: str | Sequence[str] = DEFAULT_ENDPOINT, prefix: str = "limbd/**", **kwargs: Any) -> Client:
     """Open a :class:`Client` (use it as a context manager so the session is always closed)."""
     return Client(endpoint, prefix, **kwargs)

@@ -31,9 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--count", type=int, metavar="N", help="exit after N messages (exit 1 if fewer arrive)")
     p.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds without a message")
     p.add_argument("--raw", action="store_true", help="print only the payload")
-    p.add_argument(
-        "--liveliness", action="store_true", help="watch liveliness tokens instead (e.g. limbd/**/alive)"
-    )
+    p.add_argument("--liveliness", action="store_true", help="watch liveliness tokens instead (e.g. limbd/**/alive)")
 
 
 def _line(r: Any, raw: bool) -> str:
@@ -69,9 +67,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         zenoh.KeyExpr(args.keyexpr)
     except Exception as exc:
-        raise UsageError(
-            f"not a valid key expression: {args.keyexpr!r} ({str(exc).split(' at /')[0]})"
-        ) from None
+        raise UsageError(f"not a valid key expression: {args.keyexpr!r} ({str(exc).split(' at /')[0]})") from None
 
     def on_term(signum: int, frame: Any) -> None:
         raise _Terminated()
@@ -81,9 +77,7 @@ def run(args: argparse.Namespace) -> int:
     client = None
     try:
         client = Client(args.connect or [DEFAULT_ENDPOINT])
-        for r in client.subscribe(
-            args.keyexpr, timeout=args.timeout, count=args.count, liveliness=args.liveliness
-        ):
+        for r in client.subscribe(args.keyexpr, timeout=args.timeout, count=args.count, liveliness=args.liveliness):
             sys.stdout.write(_line(r, args.raw) + "\n")
             sys.stdout.flush()
             n += 1

@@ -38,9 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="CFG", help="limbd TOML config for [zenoh] and [body] side")
     p.add_argument("--prefix", help="key prefix to publish under (default: from the config or the recording)")
     p.add_argument("--listen", action="append", metavar="EP", help="Zenoh listen endpoint (repeatable)")
-    p.add_argument(
-        "--connect", action="append", metavar="EP", help="Zenoh endpoint to connect to (repeatable)"
-    )
+    p.add_argument("--connect", action="append", metavar="EP", help="Zenoh endpoint to connect to (repeatable)")
     p.add_argument(
         "--wait",
         type=float,
