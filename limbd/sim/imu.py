@@ -335,6 +335,9 @@ def simulate_imu(
             a, g, m = _quantize(a, lsb["acc"]), _quantize(g, lsb["gyr"]), _quantize(m, lsb["mag"])
         acc[seg], gyr[seg], mag[seg] = a, g, m
 
+    for seg in SEGMENTS:
+        if not (np.all(np.isfinite(acc_true[seg])) and np.all(np.isfinite(gyr_true[seg]))):
+            raise AssertionError(f"non-finite {seg} signal in scenario {name!r}")
     q_sensor = {seg: matrix_to_quat(rot_s[seg].v) for seg in SEGMENTS}
     q_segment = {seg: matrix_to_quat(kin.rot[seg].v) for seg in SEGMENTS}
     heel, toe = kin.heel_toe()
