@@ -61,7 +61,10 @@ def recording(tmp_path: Path) -> Path:
     """A finished recording: 1 s of poses at 100 Hz, IMU, 2 strides, statuses, a gap."""
     meta = {
         "device": {"devices": [{"bus_id": 1, "device_id": "0x00321F07", "segment": "foot"}]},
-        "config": {"zenoh": {"key_prefix": "limbd/recorded/{side}_leg"}, "body": {"side": "left"}},
+        # as the daemon writes it: the whole config as one JSON string
+        "config": {
+            "json": json.dumps({"zenoh": {"key_prefix": "limbd/recorded/{side}_leg"}, "body": {"side": "left"}})
+        },
     }
     rec = McapRecorder(tmp_path / "rec", meta)
     t0 = time.time_ns()
@@ -239,3 +242,12 @@ def test_replay_loop_stops_on_sigterm_and_bad_file(recording: Path, endpoint: st
     assert proc.returncode == 0, err
     r = run(["replay", str(tmp_path / "missing.mcap")])
     assert r.returncode == 2 and "no such file" in r.stderr
+
+
+def test_replay_prefix_from_either_config_metadata_shape() -> None:
+    from limbd.commands.replay import _recorded_prefix
+
+    tables = {"zenoh": json.dumps({"key_prefix": "limbd/a/{side}_leg"}), "body": json.dumps({"side": "left"})}
+    assert _recorded_prefix({"config": tables}) == "limbd/a/left_leg"
+    assert _recorded_prefix({"config": {"json": "not json"}}) is None
+    assert _recorded_prefix({}) is None

@@ -49,34 +49,46 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _recorded_prefix(meta: dict[str, dict[str, str]]) -> str | None:
-    """The prefix the recording daemon used, if its metadata tells."""
-    for rec in meta.values():
-        if "prefix" in rec:
-            return rec["prefix"]
-    cfg = meta.get("config", {})
+    """The prefix the recording daemon used, from its config metadata.
+
+    The daemon stores the whole config as ``config.json``; tables stored one per key
+    (``config.zenoh``, ``config.body``) are read too. ``{hostname}`` expands to this host's name:
+    the replay is what publishes now.
+    """
+    rec = meta.get("config", {})
     try:
-        zen = json.loads(cfg["zenoh"]) if "zenoh" in cfg else None
-        body = json.loads(cfg["body"]) if "body" in cfg else {}
-    except (ValueError, KeyError):
+        if "json" in rec:
+            whole = json.loads(rec["json"])
+            zen, body = whole.get("zenoh"), whole.get("body")
+        else:
+            zen = json.loads(rec["zenoh"]) if "zenoh" in rec else None
+            body = json.loads(rec["body"]) if "body" in rec else None
+    except (ValueError, AttributeError):
         return None
     if isinstance(zen, dict) and zen.get("key_prefix"):
         from limbd.config import ZenohConfig
 
-        return ZenohConfig(key_prefix=zen["key_prefix"]).prefix((body or {}).get("side", "right"))
+        try:
+            return ZenohConfig(key_prefix=zen["key_prefix"]).prefix((body or {}).get("side", "right"))
+        except (ValueError, KeyError):
+            return None
     return None
 
 
 def run(args: argparse.Namespace) -> int:
     if args.speed < 0:
         raise UsageError("--speed must be >= 0")
-    from limbd.config import load_config
+    from limbd.config import ZenohConfig, load_config
     from limbd.sinks.mcap_reader import check_file, iter_messages, read_metadata
     from limbd.sinks.zenoh_publisher import ZenohPublisher
 
     path = check_file(args.file)
     meta = read_metadata(path)
-    cfg = load_config(args.config) if args.config else load_config()
-    zc = cfg.zenoh
+    if args.config:
+        cfg = load_config(args.config)
+        zc, side = cfg.zenoh, cfg.body.side
+    else:  # only [zenoh] and the side matter here: don't build (and validate) the whole config
+        zc, side = ZenohConfig(), "right"
     if args.listen:
         zc = replace(zc, listen=tuple(args.listen))
     if args.connect:
@@ -85,9 +97,9 @@ def run(args: argparse.Namespace) -> int:
     if args.prefix:
         prefix = args.prefix
     elif args.config:
-        prefix = zc.prefix(cfg.body.side)
+        prefix = zc.prefix(side)
     else:
-        prefix = _recorded_prefix(meta) or zc.prefix(cfg.body.side)
+        prefix = _recorded_prefix(meta) or zc.prefix(side)
 
     info: dict[str, Any] = {"replay": True, "recording": str(path)}
     for name in ("device", "info"):
