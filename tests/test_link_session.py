@@ -210,6 +210,8 @@ def test_lost_link_ends_reads_and_requests_at_once(make):
             s.read(2.0)
     assert time.monotonic() - t0 < 1.5
     assert s.lost and not s.reader.alive
+    time.sleep(0.1)
+    assert s.reader.queue.qsize() == 1  # the loss was reported exactly once
     with pytest.raises(LinkLost):
         s.request(encode_frame(0xFF, 0x0C))
 
