@@ -119,3 +119,43 @@ def test_unreadable_replays_are_usage_errors(tmp_path: Path, content: bytes | No
     with pytest.raises(UsageError) as info:
         load_replay(p)
     assert "\n" not in str(info.value)
+
+
+def test_replay_uses_the_layout_the_stream_was_recorded_with(tmp_path: Path) -> None:
+    """A limbd recording: the bring-up's first Configuration, acks, the final one, data; later a
+    re-bring-up with another layout. The replay takes the final layout and its data only."""
+    blob, frames = recorded_frames(50)
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 3)  # power-up layout, before the Sets
+    early = encode_frame(0xFF, MID.Configuration, configuration_payload(d.configuration()))
+    later = frames[0].data[:-2]  # MTData of a shorter, different layout: must be skipped
+    p = tmp_path / "limbd.mtb"
+    p.write_bytes(early + encode_frame(0xFF, MID.SetPeriodAck) + encode_frame(0xFF, MID.Error, b"\x04")
+                  + blob + encode_frame(0xFF, MID.MTData, later) + encode_frame(0xFF, MID.Error, b"\x1d\x02"))
+    src = load_replay(p)
+    assert [d.output_mode for d in src.configuration.devices] == [0x0006, 0x0002, 0x0006]
+    assert [f.data for f in src.frames if f.mid == MID.MTData] == [f.data for f in frames]
+    assert [f.data for f in src.frames if f.mid == MID.Error] == [b"\x1d\x02"]  # not the bring-up's
+
+
+def test_limbd_sim_replays_a_file(tmp_path: Path, mtb) -> None:
+    import subprocess
+    import sys
+
+    import serial
+
+    path, frames = mtb
+    p = subprocess.Popen([sys.executable, "-m", "limbd", "sim", "--replay", str(path), "--fast"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        pty = p.stdout.readline().strip()
+        with serial.Serial(pty, 460800, timeout=0.05) as port:
+            c = Client(port)
+            c.request(MID.GoToConfig)
+            c.request(MID.InitBus)
+            assert c.request(MID.GoToMeasurement).mid == MID.GoToMeasurementAck
+            got = c.mtdata(len(frames))
+        assert [f.data for f in got] == [f.data for f in frames]
+    finally:
+        p.terminate()
+        _out, err = p.communicate(timeout=10)
+    assert p.returncode == 0, err

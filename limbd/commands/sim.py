@@ -36,8 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sensors", type=int, default=3, metavar="N", help="MTx on the bus (default 3)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                         help="walker rate and power-up sample rate (default 100)")
-    parser.add_argument("--baudrate", type=int, default=115200,
-                        help="the device's link rate, for its Error 0x29 budget (default 115200)")
+    parser.add_argument("--baudrate", type=int, default=None,
+                        help="the device's link rate, for its Error 0x29 budget (default 115200; for a "
+                             "replay the lowest rate its recorded layout fits)")
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     parser.add_argument("--seed", type=int, default=0, help="walker seed (default 0)")
     parser.add_argument("--no-loop", action="store_true",
@@ -60,16 +61,17 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--sensors must be 1..11")
     if not 0 < args.rate <= 512:
         raise UsageError("--rate must be in (0, 512] Hz")
-    if args.baudrate not in BAUD_CODES.values():
+    if args.baudrate is not None and args.baudrate not in BAUD_CODES.values():
         rates = sorted(set(BAUD_CODES.values()))
         raise UsageError(f"--baudrate {args.baudrate}: the device supports {rates}")
     if args.duration is not None and args.duration < 0:
         raise UsageError("--duration must be >= 0")
     source = _source(args)
+    baudrate = args.baudrate or _replay_baudrate(source) or 115200
     try:
         emulator = XbusMasterEmulator(
             source, args.sensors, link=args.link, realtime=not args.fast, faults=faults,
-            speed=args.speed, rate_hz=None if args.replay else args.rate, baudrate=args.baudrate,
+            speed=args.speed, rate_hz=None if args.replay else args.rate, baudrate=baudrate,
         )
         emulator.start()
     except (OSError, ValueError) as exc:
@@ -100,6 +102,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"limbd sim: emulator failed: {emulator.error}", file=sys.stderr)
         return 1
     return 0
+
+
+def _replay_baudrate(source: Any) -> int | None:
+    """The lowest standard rate (from 115200 up) at which the recorded layout fits, for a replay."""
+    from limbd.sim.device import fits_baudrate
+
+    cfg = getattr(source, "configuration", None)
+    if cfg is None:
+        return None
+    for rate in (115200, 230400, 460800, 921600):
+        if fits_baudrate(cfg.mtdata_length(), cfg.period, rate):
+            return rate
+    return 921600
 
 
 def _source(args: argparse.Namespace) -> Any:

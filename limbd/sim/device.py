@@ -83,6 +83,7 @@ __all__ = [
     "ErrorCode",
     "XbusMasterDevice",
     "default_device_ids",
+    "fits_baudrate",
 ]
 
 BID_MASTER = 0xFF
@@ -513,9 +514,7 @@ class XbusMasterDevice:
             return self._error(ErrorCode.BUS_NOT_INITIALISED)
         if self.payload_length > MAX_PAYLOAD:
             return self._error(ErrorCode.TOO_MUCH_DATA)
-        frame_bytes = 5 + self.payload_length
-        if frame_bytes * BITS_PER_BYTE * TICKS_PER_S / self.period > self.baudrate:
-            self.stats.overflows += 1
+        if not fits_baudrate(self.payload_length, self.period, self.baudrate):
             return self._error(ErrorCode.OVER_BUDGET)
         return self._ack(bid, mid) + self._enter_measurement()
 
@@ -603,6 +602,12 @@ class XbusMasterDevice:
         MID.ReqFWRev: _mt_fw,
         MID.ReqProductCode: _mt_product,
     }
+
+
+def fits_baudrate(payload_length: int, period: int, baudrate: int) -> bool:
+    """Whether MTData frames of ``payload_length`` every ``period`` ticks fit ``baudrate`` (8N1)."""
+    frame_bytes = payload_length + (5 if payload_length <= MAX_PAYLOAD else 7)
+    return frame_bytes * BITS_PER_BYTE * TICKS_PER_S / period <= baudrate
 
 
 def quat_to_euler_deg(q: Sequence[float]) -> tuple[float, float, float]:

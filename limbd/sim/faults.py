@@ -166,7 +166,7 @@ class Stats:
     garbage_runs: int = 0
     bad_checksums: int = 0
     bus_errors: int = 0  # Error 0x42 injected into the stream
-    overflows: int = 0  # Error 0x29 (injected or from the device's own budget check at runtime)
+    overflows: int = 0  # Error 0x29 injected in the stream (a GoToMeasurement refusal is an error_reply)
     drops: int = 0
     reconnects: int = 0
     samples_lost_link: int = 0  # samples due while the link was down

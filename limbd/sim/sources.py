@@ -16,6 +16,7 @@ Two kinds, because they need different things from the device:
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections.abc import Iterable, Iterator, Sequence
@@ -24,6 +25,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from limbd.errors import UsageError
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from limbd.xbus.config import Configuration
@@ -140,8 +143,11 @@ class RecordedFrame:
 class ReplaySource:
     """Recorded frames with the Configuration that describes them.
 
-    ``configuration`` is the first Configuration (MID 0x0D) in the file; ``frames`` are the
-    MTData and Error frames after it, in order. The device streams them one per period.
+    ``configuration`` is the last Configuration (MID 0x0D) before the first MTData — a limbd
+    recording holds the bring-up's earlier Configuration too, before the Sets. ``frames`` are the
+    MTData frames of that layout and the Error frames among them, in order (MTData of another
+    layout, e.g. a later session after a re-bring-up, is skipped). The device streams them one
+    per period.
     """
 
     kind = "replay"
@@ -207,16 +213,27 @@ def load_replay(path: str | os.PathLike[str], *, loop: bool = False) -> ReplaySo
         chunks: Iterable[bytes] = iter_raw_frames(p)
     else:
         chunks = _read_chunks(p)
-    configuration = None
+    current = configuration = None
     frames: list[RecordedFrame] = []
+    skipped = 0
     try:
         for frame in _frames_from_chunks(chunks):
-            if frame.mid == MID_CONFIGURATION and configuration is None:
-                configuration = parse_configuration(frame.data)
-            elif configuration is not None and frame.mid in (MID_MTDATA, MID_ERROR):
+            if frame.mid == MID_CONFIGURATION:
+                current = parse_configuration(frame.data)
+            elif frame.mid == MID_MTDATA:
+                if configuration is None:
+                    configuration = current  # the layout the stream was recorded with
+                if configuration is None or len(frame.data) != configuration.mtdata_length():
+                    skipped += 1  # before any Configuration, or a later session with another layout
+                    continue
+                frames.append(RecordedFrame(frame.bid, frame.mid, bytes(frame.data)))
+            elif frame.mid == MID_ERROR and frames:
                 frames.append(RecordedFrame(frame.bid, frame.mid, bytes(frame.data)))
     except (OSError, ValueError) as exc:
         raise UsageError(f"replay {p}: {exc}") from None
     if configuration is None:
-        raise UsageError(f"replay {p}: no Configuration (0x0D) frame, so the data cannot be described")
+        what = "no MTData (0x32) frames" if current is not None else "no Configuration (0x0D) frame"
+        raise UsageError(f"replay {p}: {what}, nothing to replay")
+    if skipped:
+        log.info("replay %s: %d MTData frames skipped (no Configuration yet, or another layout)", p, skipped)
     return ReplaySource(configuration, frames, loop=loop, name=str(p))
