@@ -1,29 +1,27 @@
-"""Match estimated strides to reference strides by time overlap (shared by benchmarks and tests)."""
+"""Match estimated strides to reference strides (shared by the benchmarks and the tests)."""
 
 from __future__ import annotations
 
 
-def match_strides(
-    est: list[tuple[float, float]], ref: list[tuple[float, float]], min_overlap: float = 0.6
-) -> list[int | None]:
-    """For every reference stride (t_start, t_end), the index of the estimated stride overlapping it
-    the most (at least ``min_overlap`` of both durations), or None. Each estimate is used once."""
+def match_strides(est_end: list[float], ref_end: list[float], tol_s: float = 0.35) -> list[int | None]:
+    """For every reference stride end time, the index of the estimated stride ending nearest to it
+    (within ``tol_s``), or None. Each estimate is used at most once.
+
+    End times are compared because both sides end a stride when the foot lands (ours: the
+    back-dated foot-flat onset; gaitmap: mid-stance; the walker: foot-flat onset), while the start
+    of a stride after a standstill is defined differently by each reference.
+    """
     used: set[int] = set()
     out: list[int | None] = []
-    for rs, re in ref:
-        best, best_ov = None, 0.0
-        for i, (es, ee) in enumerate(est):
+    for r in ref_end:
+        best, best_d = None, tol_s
+        for i, e in enumerate(est_end):
             if i in used:
                 continue
-            ov = min(re, ee) - max(rs, es)
-            if ov <= 0:
-                continue
-            f = ov / max(re - rs, ee - es)
-            if f > best_ov:
-                best, best_ov = i, f
-        if best is not None and best_ov >= min_overlap:
+            d = abs(e - r)
+            if d < best_d:
+                best, best_d = i, d
+        if best is not None:
             used.add(best)
-            out.append(best)
-        else:
-            out.append(None)
+        out.append(best)
     return out

@@ -33,7 +33,7 @@ class EstimatorConfig:
     forward: str = "first_stride"  # world x: direction of the first stride, or the foot sensor's x axis
     gravity: float = 0.0  # m/s²; 0 = the foot's mean ‖a‖ at alignment
     # --- stance / ZUPT detection (eqs. 16-18) ---
-    lambda_acc: float = 0.003  # threshold on the moving variance of ‖a‖/g (eq. 17)
+    lambda_acc: float = 3e-4  # threshold on the moving variance of ‖a‖/g (eq. 17)
     lambda_gyro: float = 1600.0  # threshold on the angular-rate energy (eq. 18), in units of σ_ω²
     window_m: int = 5  # eq. 17 window, samples at 100 Hz
     window_n: int = 5  # eq. 18 window, samples at 100 Hz
@@ -44,14 +44,17 @@ class EstimatorConfig:
     phase_gyro_threshold: float = 0.6  # rad/s on the foot's sagittal rate for toe-off / heel-strike
     # --- trajectory (strapdown eqs. 14-15 + ZUPT Kalman filter) ---
     sigma_acc: float = 0.5  # m/s², process noise of the velocity random walk
+    sigma_acc_rel: float = 0.5  # extra process noise, fraction of the gravity-free acceleration
     sigma_zupt: float = 0.01  # m/s, zero-velocity pseudo-measurement noise
+    zupt_gyro_max: float = 1.0  # rad/s: inside a stance, no ZUPT on samples rotating faster
+    zupt_lever_m: float = 0.0  # m: ZUPT noise grows by (lever·‖ω‖)² (a rolling foot moves its sensor)
+    acc_range: float = 50.0  # m/s², accelerometer full scale (MTx ±50): over-range samples inflate P_vv
     max_gap_s: float = 1.0  # longer gaps: no acceleration integrated across, velocity zeroed
     # --- kinematic chain (§III-D) ---
-    ankle_offset_m: tuple[float, ...] = (
-        -0.08,
-        0.0,
-        0.06,
-    )  # foot sensor -> ankle, foot frame (x fwd, y left, z up)
+    # foot sensor -> ankle joint centre in the foot frame (x fwd, y left, z up); default: instep
+    # sensor 7 cm in front of the ankle at ankle height (measure it on the subject)
+    ankle_offset_m: tuple[float, ...] = (-0.07, 0.0, 0.0)
+    max_foot_flat_s: float = 1.5  # a longer stance is a standstill: the next stride starts at heel-off
 
     def __post_init__(self) -> None:
         ranges = {
@@ -77,6 +80,11 @@ class EstimatorConfig:
             "sigma_acc": (1e-9, 100.0),
             "sigma_zupt": (1e-9, 10.0),
             "max_gap_s": (0.0, 3600.0),
+            "max_foot_flat_s": (0.0, 3600.0),
+            "acc_range": (1.0, 10000.0),
+            "zupt_gyro_max": (0.0, 100.0),
+            "zupt_lever_m": (0.0, 2.0),
+            "sigma_acc_rel": (0.0, 10.0),
         }
         for key, (lo, hi) in ranges.items():
             v = getattr(self, key)

@@ -54,6 +54,7 @@ class _Segment:
         "q0",
         "q_post",
         "q_pre",
+        "rate_prev",
         "still_n",
         "still_s",
         "u_h0",
@@ -78,6 +79,7 @@ class _Segment:
         self.still_n = 0
         self.still_s = [0.0, 0.0, 0.0]
         self.w: Quat = IDENTITY  # segment -> world, this sample
+        self.rate_prev: tuple[float, float, float] | None = None  # bias-corrected rate, last sample
 
 
 def _col_x(q: Quat) -> tuple[float, float, float]:
@@ -123,6 +125,7 @@ class LimbEstimator:
         self.l1 = float(shank_length_m)
         self.l2 = float(thigh_length_m)
         self._segs = {s: _Segment(s) for s in segs}
+        self._seg_list = tuple(self._segs.values())
         self._foot = self._segs.get("foot")
         self._shank = self._segs.get("shank")
         self._thigh = self._segs.get("thigh")
@@ -171,8 +174,12 @@ class LimbEstimator:
         self._swing_cap = max(8, round(10.0 * self.rate_hz))
         self._first_stride_done = False
         self._bias_n = max(2, round(c.bias_still_s * self.rate_hz))
-        self._beta_seg = c.beta_marg
-        self._mag_ok = c.use_magnetometer
+        self._bias_w2 = c.bias_gyro_max * c.bias_gyro_max
+        self._acc_sat = 0.995 * c.acc_range
+        self._q_rel = c.sigma_acc_rel * c.sigma_acc_rel
+        self._zupt_w2 = c.zupt_gyro_max * c.zupt_gyro_max
+        self._lever2 = c.zupt_lever_m * c.zupt_lever_m
+        self._inv_g = 1.0 / self.g
 
     # ------------------------------------------------------------------ public API
     @property
@@ -247,6 +254,7 @@ class LimbEstimator:
         ref = "foot" if self._foot else self.segment_names[0]
         acc0 = means[ref][0]
         self.g = c.gravity if c.gravity > 0 else math.sqrt(sum(v * v for v in acc0))
+        self._inv_g = 1.0 / self.g
         self._stance.g = self.g
         all_mag = True
         for name, seg in self._segs.items():
@@ -340,37 +348,47 @@ class LimbEstimator:
             r.reset()
 
     # ------------------------------------------------------------------ tracking
-    def _orient(self, seg: _Segment, r: ImuReading, dt: float, beta_gate: float | None) -> None:
-        """One orientation step of one segment (bias removal, gain schedule, mag gating)."""
-        gx = r.gyr[0] - seg.bx
-        gy = r.gyr[1] - seg.by
-        gz = r.gyr[2] - seg.bz
+    def _orient(
+        self, seg: _Segment, r: ImuReading, dt: float, beta_gate: float
+    ) -> tuple[float, float, float]:
+        """One orientation step of one segment (bias removal, gain schedule, mag gating).
+
+        ``beta_gate`` < 0: shank/thigh schedule (β_marg/β_imu, 0 when |‖a‖/g − 1| > acc_reject);
+        ≥ 0: that gain (the foot's stance gate). Returns the bias-corrected rate.
+        """
+        rg = r.gyr
+        gx = rg[0] - seg.bx
+        gy = rg[1] - seg.by
+        gz = rg[2] - seg.bz
         ax, ay, az = r.acc
-        an = math.sqrt(ax * ax + ay * ay + az * az)
+        dev = math.sqrt(ax * ax + ay * ay + az * az) * self._inv_g - 1.0
+        if dev < 0.0:
+            dev = -dev
         c = self.config
-        if beta_gate is None:
-            beta = self._beta_seg if abs(an / self.g - 1.0) < c.acc_reject else 0.0
-        else:
-            beta = beta_gate
+        w2 = gx * gx + gy * gy + gz * gz
         # gyro bias re-estimation while perfectly still
-        if gx * gx + gy * gy + gz * gz < c.bias_gyro_max * c.bias_gyro_max and abs(an / self.g - 1.0) < 0.02:
-            s = seg.still_s
-            s[0] += r.gyr[0]
-            s[1] += r.gyr[1]
-            s[2] += r.gyr[2]
+        if w2 < self._bias_w2 and dev < 0.02:
+            st = seg.still_s
+            st[0] += rg[0]
+            st[1] += rg[1]
+            st[2] += rg[2]
             seg.still_n += 1
             if seg.still_n >= self._bias_n:
                 n = seg.still_n
-                seg.bx, seg.by, seg.bz = s[0] / n, s[1] / n, s[2] / n
+                seg.bx, seg.by, seg.bz = st[0] / n, st[1] / n, st[2] / n
                 seg.still_n = 0
-                s[0] = s[1] = s[2] = 0.0
+                st[0] = st[1] = st[2] = 0.0
         elif seg.still_n:
             seg.still_n = 0
-            s = seg.still_s
-            s[0] = s[1] = s[2] = 0.0
+            st = seg.still_s
+            st[0] = st[1] = st[2] = 0.0
+        if beta_gate < 0.0:
+            marg_b, imu_b = (c.beta_marg, c.beta_imu) if dev < c.acc_reject else (0.0, 0.0)
+        else:
+            marg_b = imu_b = beta_gate
         m = r.mag
         used = False
-        if m is not None and seg.mag_norm > 0.0 and self._mag_nav and beta > 0.0:
+        if m is not None and marg_b > 0.0 and seg.mag_norm > 0.0 and self._mag_nav:
             mx, my, mz = m
             mn = math.sqrt(mx * mx + my * my + mz * mz)
             if mn > 0.0 and abs(mn / seg.mag_norm - 1.0) < c.mag_norm_tol:
@@ -380,15 +398,34 @@ class LimbEstimator:
                     + 2.0 * (y * z + w * x) * my
                     + (1.0 - 2.0 * (x * x + y * y)) * mz
                 ) / mn
-                if abs(sd - seg.mag_dip_sin) < seg.mag_dip_tol:
-                    used = True
-        if used:
-            b = beta if beta_gate is not None else (c.beta_marg if beta > 0.0 else 0.0)
-            seg.q = madgwick_marg(seg.q, gx, gy, gz, ax, ay, az, m[0], m[1], m[2], b, dt)
+                used = abs(sd - seg.mag_dip_sin) < seg.mag_dip_tol
+        # Rotation over the sample interval: the mean of the previous and the current rate
+        # (trapezoidal, like eq. 15) plus the coning term, scaled so that the filter's
+        # first-order step q + ½ q⊗ω dt (then normalised) rotates by exactly that angle (eq. 6 is
+        # the exact exponential). The right-endpoint rate leads the attitude by ω·dt/2 (~3° at a
+        # 10 rad/s swing at 100 Hz) and tilts the swing acceleration into the vertical.
+        rp = seg.rate_prev
+        seg.rate_prev = (gx, gy, gz)
+        if rp is not None:
+            px, py, pz = rp
+            h = 0.5 * dt
+            k = dt * dt / 12.0
+            ix = (px + gx) * h + k * (py * gz - pz * gy)
+            iy = (py + gy) * h + k * (pz * gx - px * gz)
+            iz = (pz + gz) * h + k * (px * gy - py * gx)
         else:
-            b = beta if beta_gate is not None else (c.beta_imu if beta > 0.0 else 0.0)
-            seg.q = madgwick_imu(seg.q, gx, gy, gz, ax, ay, az, b, dt)
+            ix, iy, iz = gx * dt, gy * dt, gz * dt
+        ang = math.sqrt(ix * ix + iy * iy + iz * iz)
+        f = (math.tan(0.5 * ang) / (0.5 * ang) if 1e-9 < ang < 3.0 else 1.0) / dt
+        ix *= f
+        iy *= f
+        iz *= f
+        if used:
+            seg.q = madgwick_marg(seg.q, ix, iy, iz, ax, ay, az, m[0], m[1], m[2], marg_b, dt)  # type: ignore[index]
+        else:
+            seg.q = madgwick_imu(seg.q, ix, iy, iz, ax, ay, az, imu_b, dt)
         seg.mag_used = used
+        return gx, gy, gz
 
     def _track(
         self, t: float, readings: Mapping[str, ImuReading], dt: float, missing: int, stamp_ns: int | None
@@ -427,9 +464,19 @@ class LimbEstimator:
             else:
                 kf.propagate(self._a_prev, (anx, any_, anz), dt, inflate=missing > 0)
                 self._a_prev = (anx, any_, anz)
+                if self._q_rel > 0.0:
+                    # scale-factor, misalignment and timing errors grow with the dynamics
+                    kf.p22 += self._q_rel * (anx * anx + any_ * any_ + anz * anz) * dt * dt
+                if abs(ax) >= self._acc_sat or abs(ay) >= self._acc_sat or abs(az) >= self._acc_sat:
+                    # over-range: the true specific force is unknown -> the velocity error is a
+                    # step here; tell the filter so the next ZUPT moves the position accordingly
+                    kf.p22 += (c.acc_range * dt) ** 2
             if stance:
                 p_before = (kf.px, kf.py, kf.pz)
-                kf.zupt()
+                w2 = gx * gx + gy * gy + gz * gz
+                if w2 < self._zupt_w2:
+                    # a foot still rolling about heel or toe moves its sensor at ≈ ‖ω‖·lever
+                    kf.zupt(self._lever2 * w2)
             else:
                 p_before = None
                 if len(self._swing_buf) < self._swing_cap:
@@ -470,7 +517,7 @@ class LimbEstimator:
             if seg is not None:
                 r = readings.get(seg.name)
                 if r is not None:
-                    self._orient(seg, r, dt, None)
+                    self._orient(seg, r, dt, -1.0)
         return Update(self._pose(t, missing, stamp_ns), stride)
 
     def _record_heel_off(self) -> None:
@@ -495,11 +542,14 @@ class LimbEstimator:
             t_hs = self._t_hs if self._t_hs is not None else onset
             t_sw = min(max(t_sw, self._t_ho), onset)
             t_hs = min(max(t_hs, t_sw), onset)
-            phases = (onset - t_hs, self._t_ho - self._t_onset, t_sw - self._t_ho, t_hs - t_sw)
+            t_start = self._t_onset
+            if self._t_ho - t_start > self.config.max_foot_flat_s:
+                t_start = self._t_ho  # after a standstill the stride starts when the foot leaves
+            phases = (onset - t_hs, self._t_ho - t_start, t_sw - self._t_ho, t_hs - t_sw)
             clearance = self._clearance(start, end, p_before, t)
             stride = Stride(
                 index=self._stride_index,
-                t_start=self._t_onset,
+                t_start=t_start,
                 t_end=onset,
                 start=self._to_world(start),
                 end=self._to_world(end),
@@ -570,53 +620,53 @@ class LimbEstimator:
     def _pose(self, t: float, missing: int, stamp_ns: int | None) -> LimbPose:
         segments: dict[str, Quat] = {}
         for name, seg in self._segs.items():
-            q = qmul(seg.q_pre, qmul(seg.q, seg.q_post))
-            if q[0] < 0.0:
-                q = (-q[0], -q[1], -q[2], -q[3])
+            q = _qmul3(seg.q_pre, seg.q, seg.q_post)
             seg.w = q
             segments[name] = q
         ankle = knee = hip = None
         fp = fv = None
         foot = self._foot
-        cw, sw = self._cw, self._sw
         if foot is not None:
+            cw, sw = self._cw, self._sw
             kf = self._kf
-            fp = (cw * kf.px + sw * kf.py, -sw * kf.px + cw * kf.py, kf.pz)
-            fv = (cw * kf.vx + sw * kf.vy, -sw * kf.vx + cw * kf.vy, kf.vz)
+            px, py, vx, vy = kf.px, kf.py, kf.vx, kf.vy
+            fp = (cw * px + sw * py, cw * py - sw * px, kf.pz)
+            fv = (cw * vx + sw * vy, cw * vy - sw * vx, kf.vz)
             o = _rot(foot.w, self._off)
             ankle = (fp[0] + o[0], fp[1] + o[1], fp[2] + o[2])
-        hf = kf_ = ad = None
+        hf = kn = ad = None
         sh, th = self._shank, self._thigh
-        zs = _col_z(sh.w) if sh is not None else None
-        zt = _col_z(th.w) if th is not None else None
-        if zs is not None and ankle is not None:
-            knee = (ankle[0] + self.l1 * zs[0], ankle[1] + self.l1 * zs[1], ankle[2] + self.l1 * zs[2])
-            if zt is not None:
-                hip = (knee[0] + self.l2 * zt[0], knee[1] + self.l2 * zt[1], knee[2] + self.l2 * zt[2])
-        if zt is not None:
-            xt = _col_x(th.w)
-            hn = math.hypot(xt[0], xt[1])
+        if sh is not None:
+            w, x, y, z = sh.w
+            zs0, zs1, zs2 = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+            if ankle is not None:
+                l1 = self.l1
+                knee = (ankle[0] + l1 * zs0, ankle[1] + l1 * zs1, ankle[2] + l1 * zs2)
+            if foot is not None:
+                w2, x2, y2, z2 = foot.w
+                xf0, xf1, xf2 = (
+                    1.0 - 2.0 * (y2 * y2 + z2 * z2),
+                    2.0 * (x2 * y2 + w2 * z2),
+                    2.0 * (x2 * z2 - w2 * y2),
+                )
+                xs0, xs1, xs2 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
+                ad = _RAD2DEG * math.atan2(
+                    zs0 * xf0 + zs1 * xf1 + zs2 * xf2, xs0 * xf0 + xs1 * xf1 + xs2 * xf2
+                )
+        if th is not None:
+            w, x, y, z = th.w
+            zt0, zt1, zt2 = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+            xt0, xt1, xt2 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
+            if knee is not None:
+                l2 = self.l2
+                hip = (knee[0] + l2 * zt0, knee[1] + l2 * zt1, knee[2] + l2 * zt2)
+            hn = math.sqrt(xt0 * xt0 + xt1 * xt1)
             if hn > 1e-9:
-                fwd = (zt[0] * xt[0] + zt[1] * xt[1]) / hn
-                hf = -math.atan2(fwd, zt[2]) * _RAD2DEG
-            if zs is not None:
-                kf_ = (
-                    math.atan2(
-                        xt[0] * zs[0] + xt[1] * zs[1] + xt[2] * zs[2],
-                        zt[0] * zs[0] + zt[1] * zs[1] + zt[2] * zs[2],
-                    )
-                    * _RAD2DEG
+                hf = -_RAD2DEG * math.atan2((zt0 * xt0 + zt1 * xt1) / hn, zt2)
+            if sh is not None:
+                kn = _RAD2DEG * math.atan2(
+                    xt0 * zs0 + xt1 * zs1 + xt2 * zs2, zt0 * zs0 + zt1 * zs1 + zt2 * zs2
                 )
-        if zs is not None and foot is not None:
-            xf = _col_x(foot.w)
-            xs = _col_x(sh.w)  # type: ignore[union-attr]
-            ad = (
-                math.atan2(
-                    zs[0] * xf[0] + zs[1] * xf[1] + zs[2] * xf[2],
-                    xs[0] * xf[0] + xs[1] * xf[1] + xs[2] * xf[2],
-                )
-                * _RAD2DEG
-            )
         seq = self._seq
         self._seq = seq + 1
         return LimbPose(
@@ -627,14 +677,40 @@ class LimbEstimator:
             fp,
             fv,
             (ankle, knee, hip),
-            (hf, kf_, ad),
+            (hf, kn, ad),
             self._phase,
             self._stance.stance if foot is not None else False,
             self._stride_index,
             missing,
-            {name: seg.mag_used for name, seg in self._segs.items()},
+            tuple(seg.mag_used for seg in self._seg_list),
             self._provisional,
+            self.segment_names,
         )
+
+
+def _qmul3(a: Quat, b: Quat, c: Quat) -> Quat:
+    """a ⊗ b ⊗ c, canonical sign (w ≥ 0)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    tw = aw * bw - ax * bx - ay * by - az * bz
+    tx = aw * bx + ax * bw + ay * bz - az * by
+    ty = aw * by - ax * bz + ay * bw + az * bx
+    tz = aw * bz + ax * by - ay * bx + az * bw
+    cw, cx, cy, cz = c
+    w = tw * cw - tx * cx - ty * cy - tz * cz
+    if w < 0.0:
+        return (
+            -w,
+            -(tw * cx + tx * cw + ty * cz - tz * cy),
+            -(tw * cy - tx * cz + ty * cw + tz * cx),
+            -(tw * cz + tx * cy - ty * cx + tz * cw),
+        )
+    return (
+        w,
+        tw * cx + tx * cw + ty * cz - tz * cy,
+        tw * cy - tx * cz + ty * cw + tz * cx,
+        tw * cz + tx * cy - ty * cx + tz * cw,
+    )
 
 
 def _rot(q: Quat, v: tuple[float, float, float]) -> tuple[float, float, float]:

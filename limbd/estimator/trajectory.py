@@ -63,9 +63,9 @@ class ZuptKalman:
         self.p12 = 0.0
         self.p22 = q * dt
 
-    def zupt(self) -> None:
-        """Zero-velocity pseudo-measurement on all three axes."""
-        s = self.p22 + self.r
+    def zupt(self, r_extra: float = 0.0) -> None:
+        """Zero-velocity pseudo-measurement on all three axes (variance r + ``r_extra``)."""
+        s = self.p22 + self.r + r_extra
         k1 = self.p12 / s
         k2 = self.p22 / s
         vx, vy, vz = self.vx, self.vy, self.vz

@@ -41,12 +41,13 @@ class LimbPose:
     """
 
     __slots__ = (
+        "_mag",
+        "_names",
         "angles_deg",
         "foot_position",
         "foot_velocity",
         "frame_provisional",
         "joints",
-        "mag_used",
         "missing",
         "phase",
         "segments",
@@ -71,8 +72,9 @@ class LimbPose:
         stance: bool,
         stride: int,
         missing: int,
-        mag_used: dict[str, bool],
+        mag_used: tuple[bool, ...],
         frame_provisional: bool,
+        segment_names: tuple[str, ...] = (),
     ) -> None:
         self.t = t
         self.seq = seq
@@ -86,8 +88,14 @@ class LimbPose:
         self.stance = stance
         self.stride = stride
         self.missing = missing
-        self.mag_used = mag_used
+        self._mag = mag_used
+        self._names = segment_names or tuple(segments)
         self.frame_provisional = frame_provisional
+
+    @property
+    def mag_used(self) -> dict[str, bool]:
+        """Per worn segment: was the magnetometer used in this sample's orientation update."""
+        return dict(zip(self._names, self._mag, strict=False))
 
     @property
     def ankle(self) -> Vec3 | None:
@@ -141,7 +149,7 @@ class LimbPose:
             "stance": bool(self.stance),
             "stride": int(self.stride),
             "missing": int(self.missing),
-            "mag_used": dict(self.mag_used),
+            "mag_used": self.mag_used,
             "frame_provisional": bool(self.frame_provisional),
         }
 

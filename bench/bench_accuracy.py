@@ -1,0 +1,214 @@
+"""Accuracy benchmark: limbd's estimator vs the paper's bare velocity-reset method, side by side.
+
+    python bench/bench_accuracy.py [--gaitmap PATH] [--scenarios straight,stairs_up,...] [--seed 0]
+
+Synthetic walker (``limbd.sim.generate``, thigh + shank + foot with magnetometers, noise, bias,
+quantisation, misplacement): per scenario strides detected / true, distance error (sum of 3-D
+stride lengths vs truth), stride-length MAE (horizontal, eq. 23) and knee-position RMSE over
+every tracked sample. Real data (gaitmap example, foot only, 204.8 Hz, no magnetometer): stride
+count and stride-length MAE against the mocap heel strides of ``position_sample.csv``.
+
+The baseline (``baseline_paper.py``) has no first-stride heading of its own; for the knee RMSE its
+trajectory is rotated post hoc so its first stride points along +x, like ours does causally.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from baseline_paper import PaperBaseline
+from gaitmap_data import load_gaitmap
+from matching import match_strides
+
+from limbd.estimator.config import EstimatorConfig
+from limbd.estimator.limb import LimbEstimator
+from limbd.estimator.types import ImuReading
+
+SCENARIOS = ("straight", "rectangle", "figure8", "stairs_up", "stairs_down", "stops", "speed_changes", "mixed")
+DEFAULT_GAITMAP = Path(__file__).resolve().parent.parent / ".." / "shared" / "datasets" / "gaitmap_example"
+GAITMAP_ACC_RANGE = 16 * 9.806  # NilsPod ±16 g: its heel strikes do saturate (|a_z| reaches 158 m/s²)
+
+
+def readings_of(rec, segments: tuple[str, ...], mag: bool = True) -> list[dict[str, ImuReading]]:
+    cols = {s: (rec.acc[s].tolist(), rec.gyr[s].tolist(), rec.mag[s].tolist() if mag else None) for s in segments}
+    out = []
+    for i in range(rec.n):
+        out.append(
+            {
+                s: ImuReading(tuple(a[i]), tuple(g[i]), tuple(m[i]) if m is not None else None)
+                for s, (a, g, m) in cols.items()
+            }
+        )
+    return out
+
+
+def run_ours(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig | None = None, mag: bool = True):
+    est = LimbEstimator(
+        config or EstimatorConfig(),
+        segments,
+        rec.rate_hz,
+        rec.info.get("shank_length_m", 0.43),
+        rec.info.get("thigh_length_m", 0.52),
+    )
+    strides, idx, foot, knee = [], [], [], []
+    for i, r in enumerate(readings_of(rec, segments, mag)):
+        u = est.update(float(rec.t[i]), r)
+        if u.pose is not None:
+            idx.append(i)
+            foot.append(u.pose.foot_position)
+            knee.append(u.pose.knee)
+        if u.stride is not None:
+            strides.append(u.stride.to_message())
+    return {
+        "strides": strides,
+        "idx": np.array(idx),
+        "foot": np.array(foot, dtype=float),
+        "knee": np.array([k if k is not None else (np.nan,) * 3 for k in knee], dtype=float),
+    }
+
+
+def run_paper(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig | None = None, mag: bool = True):
+    cfg = config or EstimatorConfig()
+    b = PaperBaseline(cfg, segments, rec.rate_hz)
+    idx, foot, knee = [], [], []
+    for i, r in enumerate(readings_of(rec, segments, mag)):
+        o = b.update(float(rec.t[i]), r)
+        if o is not None:
+            idx.append(i)
+            foot.append(o["foot"])
+            knee.append(o.get("knee", (np.nan,) * 3))
+    strides = []
+    for k, s in enumerate(b.strides):
+        st, en = s["start"], s["end"]
+        strides.append(
+            {
+                "index": k,
+                "t_start": s["t_start"],
+                "t_end": s["t_end"],
+                "length_m": math.hypot(en[0] - st[0], en[1] - st[1]),
+                "length_3d_m": math.dist(st, en),
+                "start": st,
+                "end": en,
+            }
+        )
+    foot_a, knee_a = np.array(foot, dtype=float), np.array(knee, dtype=float)
+    # post-hoc forward direction = first stride (ours does this causally)
+    for s in strides:
+        d = np.subtract(s["end"], s["start"])
+        if math.hypot(d[0], d[1]) > 0.3:
+            yaw = math.atan2(d[1], d[0])
+            c, si = math.cos(yaw), math.sin(yaw)
+            rot = np.array([[c, si, 0], [-si, c, 0], [0, 0, 1]])
+            foot_a, knee_a = foot_a @ rot.T, knee_a @ rot.T
+            break
+    return {"strides": strides, "idx": np.array(idx), "foot": foot_a, "knee": knee_a}
+
+
+def score(rec, res) -> dict[str, float]:
+    truth = rec.truth.strides
+    est = res["strides"]
+    m = match_strides([s["t_end"] for s in est], [s["t_end"] for s in truth])
+    pairs = [(est[j], t) for j, t in zip(m, truth, strict=True) if j is not None]
+    d_est = sum(s["length_3d_m"] for s in est)
+    d_true = sum(s["length_3d_m"] for s in truth)
+    mae = float(np.mean([abs(e["length_m"] - t["length_m"]) for e, t in pairs])) if pairs else math.nan
+    idx = res["idx"]
+    ke = res["knee"] - rec.truth.knee[idx]
+    knee_rmse = float(np.sqrt(np.nanmean(np.sum(ke**2, axis=1)))) if len(idx) else math.nan
+    return {
+        "detected": len(pairs),
+        "extra": len(est) - len(pairs),
+        "true": len(truth),
+        "dist_err_pct": 100.0 * (d_est - d_true) / d_true if d_true else math.nan,
+        "mae_m": mae,
+        "knee_rmse_m": knee_rmse,
+    }
+
+
+def gaitmap_score(root: Path, side: str, method: str, config: EstimatorConfig | None = None) -> dict:
+    d = load_gaitmap(root, side)
+    cfg = config or EstimatorConfig(acc_range=GAITMAP_ACC_RANGE)
+    rs = [{"foot": ImuReading(tuple(a), tuple(g), None)} for a, g in zip(d.acc.tolist(), d.gyr.tolist(), strict=True)]
+    if method == "ours":
+        est = LimbEstimator(cfg, ["foot"], d.rate_hz)
+        strides = []
+        for i, r in enumerate(rs):
+            u = est.update(i / d.rate_hz, r)
+            if u.stride is not None:
+                strides.append((u.stride.t_end, u.stride.length_m))
+    else:
+        b = PaperBaseline(cfg, ["foot"], d.rate_hz)
+        for i, r in enumerate(rs):
+            b.update(i / d.rate_hz, r)
+        strides = [
+            (s["t_end"], math.hypot(s["end"][0] - s["start"][0], s["end"][1] - s["start"][1])) for s in b.strides
+        ]
+    # gaitmap strides end at mid-stance (min_vel), ours at the foot-flat onset: a looser tolerance
+    m = match_strides([s[0] for s in strides], [s["t_end"] for s in d.strides], tol_s=0.45)
+    errs = [strides[j][1] - t["length_m"] for j, t in zip(m, d.strides, strict=True) if j is not None]
+    return {
+        "detected": len(errs),
+        "true": len(d.strides),
+        "abs_errs": [abs(e) for e in errs],
+        "bias_m": float(np.mean(errs)) if errs else math.nan,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--gaitmap", type=Path, default=DEFAULT_GAITMAP, help="gaitmap_example folder")
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-sim", action="store_true")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    if not args.no_sim:
+        from limbd.sim.gait import generate
+
+        print(
+            f"{'scenario':14s} {'method':6s} {'strides':>9s} {'dist err %':>10s} "
+            f"{'SL MAE cm':>9s} {'knee RMSE cm':>12s}"
+        )
+        for name in [s for s in args.scenarios.split(",") if s]:
+            rec = generate(name, seed=args.seed)
+            for method, fn in (("ours", run_ours), ("paper", run_paper)):
+                s = score(rec, fn(rec))
+                extra = f"+{s['extra']}" if s["extra"] else ""
+                print(
+                    f"{name:14s} {method:6s} {s['detected']:>4d}/{s['true']:<3d}{extra:>2s} {s['dist_err_pct']:+10.2f} "
+                    f"{100 * s['mae_m']:9.2f} {100 * s['knee_rmse_m']:12.2f}",
+                    flush=True,
+                )
+    if args.gaitmap and (args.gaitmap / "imu_sample.csv").exists():
+        print(
+            f"\ngaitmap_example ({args.gaitmap}): foot only, 204.8 Hz, no magnetometer; bar: gaitmap RTS-Kalman 4.2 cm"
+        )
+        for method in ("ours", "paper"):
+            allerr, det, tru = [], 0, 0
+            parts = []
+            for side in ("left", "right"):
+                g = gaitmap_score(args.gaitmap, side, method)
+                allerr += g["abs_errs"]
+                det += g["detected"]
+                tru += g["true"]
+                parts.append(
+                    f"{side} {g['detected']}/{g['true']} MAE {100 * np.mean(g['abs_errs']):.2f} cm "
+                    f"bias {100 * g['bias_m']:+.2f} cm"
+                )
+            print(f"  {method:6s} strides {det}/{tru}  MAE {100 * np.mean(allerr):.2f} cm   (" + "; ".join(parts) + ")")
+    else:
+        print(f"\ngaitmap_example not found at {args.gaitmap} (pass --gaitmap PATH)")
+    print(f"\n({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
