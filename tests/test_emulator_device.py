@@ -283,4 +283,7 @@ def test_euler_and_matrix_helpers_agree() -> None:
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    np.testing.assert_allclose(np.array(quat_to_matrix(q)).reshape(3, 3), rz @ ry @ rx, atol=1e-12)
+    r_gs = np.array(quat_to_matrix(q)).reshape(3, 3).T  # wire a..i = R_GS column by column
+    np.testing.assert_allclose(r_gs, rz @ ry @ rx, atol=1e-12)
+    x_sensor_in_g = np.array(quat_to_matrix(q)[0:3])
+    np.testing.assert_allclose(x_sensor_in_g, r_gs @ [1, 0, 0], atol=1e-12)

@@ -620,10 +620,13 @@ def quat_to_euler_deg(q: Sequence[float]) -> tuple[float, float, float]:
 
 
 def quat_to_matrix(q: Sequence[float]) -> tuple[float, ...]:
-    """The rotation matrix (sensor→world) of q=[w,x,y,z], row-major a..i."""
+    """The matrix output a..i of q=[w,x,y,z] in wire order: R_GS = [[a d g], [b e h], [c f i]].
+
+    MT0100P §4.3.3 (manual page 15) defines the DCM output so, i.e. a, b, c is the *first column*
+    of R_GS (the sensor x axis in G): the wire carries R_GS column by column (= R_SG row-major).
+    """
     w, x, y, z = q
-    return (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    )
+    r11, r12, r13 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    r21, r22, r23 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    r31, r32, r33 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    return (r11, r21, r31, r12, r22, r32, r13, r23, r33)
