@@ -461,3 +461,29 @@ def test_unique_names_never_clobber(tmp_path: Path) -> None:
     a.close()
     b.close()
     assert len(list(tmp_path.glob("*.mcap"))) == 2
+
+
+def test_fsync_runs_off_the_loop_and_its_failure_stops_recording(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, clock: FakeClock
+) -> None:
+    calls: list[str] = []
+    real_fsync = os.fsync
+
+    def failing_fsync(fd: int) -> None:
+        calls.append(threading.current_thread().name)
+        raise OSError(5, "Input/output error")
+
+    rec = McapRecorder(tmp_path, monotonic=clock, flush_s=1.0, fsync_s=1.0)
+    monkeypatch.setattr(os, "fsync", failing_fsync)
+    fill(rec, 20)
+    clock.t += 1.01
+    rec.poll()  # flush + background fsync (fails)
+    assert rec._fsync_thread is not None
+    rec._fsync_thread.join(5)
+    assert calls == ["limbd-mcap-fsync"]
+    clock.t += 1.01
+    rec.poll()  # the failure surfaces here, in the loop, as a status
+    assert rec.status()["state"] == "error" and "Input/output error" in rec.status()["error"]
+    fill(rec, 5)  # no exception
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    rec.close()

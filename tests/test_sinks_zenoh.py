@@ -357,3 +357,28 @@ def test_readme_ten_line_subscriber_runs_against_a_live_publisher(publisher: Zen
             proc.wait()
     assert lines[0].startswith(f"{PREFIX}/pose application/json;limbd.LimbPose ")
     assert "[0.0, 0.0, 0.5]" in lines[0]
+
+
+def test_config_file_is_loaded_and_our_keys_win(tmp_path: Path, endpoint: str) -> None:
+    """`[zenoh] config_file` (TLS, access control) is the base; listen/connect/multicast stay ours."""
+    from limbd.errors import ConfigError
+
+    f = tmp_path / "zenoh.json5"
+    f.write_text(
+        "{ // a JSON5 file, as zenohd uses\n"
+        "  scouting: { multicast: { enabled: true } },\n"
+        '  listen: { endpoints: ["tcp/0.0.0.0:7447"] },\n'
+        "  transport: { link: { tx: { lease: 3000 } } },\n"
+        "}\n"
+    )
+    cfg = build_config(listen=(endpoint,), config_file=str(f))
+    assert json.loads(cfg.get_json("listen/endpoints")) == [endpoint]
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(cfg.get_json("transport/link/tx/lease")) == 3000  # the file's own settings stay
+    pub = ZenohPublisher(ZenohConfig(listen=(endpoint,), config_file=str(f)), PREFIX, {})
+    pub.close()
+    with pytest.raises(ConfigError, match="config_file"):
+        build_config(config_file=str(tmp_path / "missing.json5"))
+    (tmp_path / "bad.json5").write_text("{ listen: ")
+    with pytest.raises(ConfigError, match="config_file"):
+        build_config(config_file=str(tmp_path / "bad.json5"))

@@ -51,7 +51,8 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append(f"gaps       {len(gaps)}")
     t0 = s["start_ns"] or 0
     for g in gaps[:20]:
-        lines.append(f"  at {(g['t_ns'] - t0) / 1e9:8.1f} s  {g['reason']}")
+        detail = ", ".join(f"{k}={v}" for k, v in sorted((g.get("detail") or {}).items()))
+        lines.append(f"  at {(g['t_ns'] - t0) / 1e9:8.1f} s  {g['reason']}" + (f" ({detail})" if detail else ""))
     if len(gaps) > 20:
         lines.append(f"  ... {len(gaps) - 20} more")
     topics = ", ".join(f"{k} {v}" for k, v in sorted(s["messages"].items()))

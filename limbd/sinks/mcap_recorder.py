@@ -4,8 +4,9 @@ Why it is built this way (ecosystem.md §2):
 - ``/xbus/raw`` keeps every received frame, so a session can be re-processed exactly later;
   the JSON channels carry the schema text from ``protocol/schemas/`` so any MCAP tool decodes them.
 - Crash safety: the writer ``flush()``es (closes the chunk) every ``flush_s`` and fsyncs every
-  ``fsync_s``; a killed daemon leaves ``NAME.mcap.part`` that :func:`recover` rewrites into a
-  readable ``NAME.mcap`` losing at most the last flush interval. Only a finished file is renamed
+  ``fsync_s`` (in a background thread, on a duplicate fd: the loop never waits for the disk);
+  a killed daemon leaves ``NAME.mcap.part`` that :func:`recover` rewrites into a readable
+  ``NAME.mcap`` losing at most the last flush interval. Only a finished file is renamed
   to ``.mcap``, so a ``.mcap`` is always complete.
 - Rotation by size or time keeps files small enough to copy and bounds the loss on a corrupt
   file; every file repeats schemas, channels and metadata so it stands alone.
@@ -117,6 +118,8 @@ class McapRecorder:
         self._bytes = 0
         self._closed = False
         self._opened = self._next_flush = self._next_fsync = 0.0
+        self._fsync_thread: threading.Thread | None = None
+        self._fsync_error: OSError | None = None
         with self._lock:
             self._open()
 
@@ -267,7 +270,7 @@ class McapRecorder:
             if self.state != OK:
                 return
             if now >= self._next_fsync:
-                self._guard(lambda: os.fsync(self._file.fileno()))
+                self._fsync_in_background()
                 self._next_fsync = now + self.fsync_s
             if self.state == OK and (self._bytes >= self.rotate_bytes or now - self._opened >= self.rotate_s):
                 self.rotate()
@@ -333,6 +336,35 @@ class McapRecorder:
             self.messages += 1
         if self._mono() >= self._next_flush:
             self.poll()
+
+    def _fsync_in_background(self) -> None:
+        """fsync on a duplicate fd in a thread: on an SD card it can take 100 ms, which the
+        100 Hz loop must not wait for. One at a time; a failure stops the recording at the next
+        poll, like any other write error."""
+        failed = self._fsync_error
+        if failed is not None:
+            self._fsync_error = None
+            self._fail(failed)
+            return
+        busy = self._fsync_thread
+        if busy is not None and busy.is_alive():
+            return
+        try:
+            fd = os.dup(self._file.fileno())
+        except Exception as exc:
+            self._fail(exc)
+            return
+
+        def sync() -> None:
+            try:
+                os.fsync(fd)
+            except OSError as exc:
+                self._fsync_error = exc
+            finally:
+                os.close(fd)
+
+        self._fsync_thread = threading.Thread(target=sync, name="limbd-mcap-fsync", daemon=True)
+        self._fsync_thread.start()
 
     def _guard(self, fn: Callable[[], Any]) -> None:
         try:
@@ -409,6 +441,8 @@ class McapRecorder:
         w, f, path = self._writer, self._file, self._path
         if w is None or f is None or path is None:
             return
+        if self._fsync_thread is not None:
+            self._fsync_thread.join(timeout=5.0)
         try:
             w.finish()
             f.flush()
