@@ -71,6 +71,7 @@ class PeerScript:
     error_with_bid: bool = True  # Error carries the failing bus id as a 2nd byte
     not_implemented: set[int] = field(default_factory=set)  # MIDs answered with Error 0x04
     silent: bool = False  # never answer anything
+    ignore: set[int] = field(default_factory=set)  # MIDs never answered
     keep_counter_bit: bool = False  # sensors keep their own sample counter whatever is set
     master_reply_bid: int = MASTER  # BID used in replies to master requests (CMT accepts 1)
     stream_frames: int = 5  # MTData frames sent after GoToMeasurement (None: until stopped)
@@ -218,7 +219,7 @@ class ScriptedPeer:
 
     def _handle(self, f: Frame) -> None:
         s = self.script
-        if s.silent:
+        if s.silent or f.mid in s.ignore:
             return
         if f.mid == 0x3F:
             self.events.append("wakeup_ack")

@@ -227,3 +227,18 @@ def test_garbage_between_frames_is_an_anomaly_not_a_failure(make):
     assert [type(i).__name__ for i in items] == ["Frame", "Anomaly", "Frame"]
     assert isinstance(items[1], Anomaly) and items[1].kind == "garbage"
     assert s.reader_stats()["garbage_bytes"] == 3
+
+
+def test_a_request_that_is_never_answered_is_retried_then_times_out(make):
+    peer, s = make(PeerScript(ignore={0x00}), timeout=0.2)  # retries=1 in the fixture
+    with pytest.raises(DeviceTimeout) as exc:
+        s.bring_up(100.0)
+    assert str(exc.value) == f"port {peer.path}: no answer to ReqDID (0x00) for bus id 0xFF within 0.2 s (2 tries)"
+    assert (exc.value.mid, exc.value.bid) == (0x00, 0xFF)
+    assert len(peer.frames_with(0x00)) == 2 and s.stats.retries == 1
+
+
+def test_a_device_without_initbus_is_not_an_xbus_master(make):
+    _, s = make(PeerScript(not_implemented={0x02}), master_id=0x00321F00)
+    with pytest.raises(BringUpError, match="0x00321F00 does not know InitBus: not an Xbus Master"):
+        s.bring_up(100.0)
