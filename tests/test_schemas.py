@@ -206,9 +206,30 @@ def test_foxglove_builders_validate_against_foxglove_schemas() -> None:
         tf = fx.frame_transforms(pose, pose["stamp_ns"])
         assert tf is not None
         m.validator(m.FRAME_TRANSFORMS).validate(json.loads(m.encode(tf)))
+        fast = json.loads(fx.frame_transforms_json(pose, pose["stamp_ns"]))  # what the recorder writes
+        m.validator(m.FRAME_TRANSFORMS).validate(fast)
+        assert _close(fast, json.loads(m.encode(tf)))
         scene = fx.scene_update(pose, pose["stamp_ns"])
         m.validator(m.SCENE_UPDATE).validate(json.loads(m.encode(scene)))
     m.validator(m.LOG).validate(fx.log_message(time.time_ns(), "warning", "link lost"))
+
+
+def _close(a: object, b: object) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) or isinstance(b, float):
+        return abs(a - b) < 1e-5  # type: ignore[operator]
+    return a == b
+
+
+def test_tf_json_fast_path_falls_back_on_non_finite() -> None:
+    pose = sample_pose(3)
+    pose["joints"]["hip"] = [float("nan"), 0.0, 1.0]
+    data = fx.frame_transforms_json(pose, 5)
+    assert data is not None and b"nan" not in data.lower().replace(b'"nan', b"")
+    json.loads(data)  # still valid JSON (NaN became null)
 
 
 def test_tf_chain_reproduces_joint_positions() -> None:

@@ -174,9 +174,9 @@ class McapRecorder:
             self._add("/limb/pose", payload if payload is not None else m.encode(msg), t, stamp, seq)
             if self.foxglove and self.state == OK:
                 try:
-                    tf = fx.frame_transforms(msg, stamp)
+                    tf = fx.frame_transforms_json(msg, stamp)
                     if tf is not None:
-                        self._add("/tf", m.encode(tf), t, stamp, seq)
+                        self._add("/tf", tf, t, stamp, seq)
                     if stamp >= self._next_scene_ns:
                         scene = fx.scene_update(msg, stamp)
                         if scene is not None:
