@@ -89,8 +89,8 @@ def test_huge_bogus_length_does_not_stall() -> None:
     for g in good[1:]:
         out += r.feed(g)
     frames = [e for e in out if isinstance(e, Frame)]
-    # all but the last LOOKAHEAD_CHAIN - 1 are out before the stream ends
-    assert len(frames) >= len(good) - 1 - 2
+    # all but the last one are out before the stream ends
+    assert len(frames) >= len(good) - 1 - 1
     out += r.close()
     assert [e.to_bytes() for e in out if isinstance(e, Frame)] == good[1:]
     assert r.stats.truncated == 1
@@ -118,3 +118,25 @@ def test_garbage_counted_and_offsets() -> None:
     assert out[1].offset == 3
     assert out[2] == Anomaly("garbage", 3 + len(g1), {"length": 10})
     assert r.stats.garbage_bytes == 13 and r.stats.resyncs == 2
+
+
+def test_lone_ack_after_a_cut_frame_is_not_held_back() -> None:
+    """GoToConfig case: a fresh reader sees the tail of a frame cut by the flush (with a stray
+    header claiming 110 bytes), then one ack and nothing more. The ack must come out now."""
+    r = FrameReader()
+    assert r.feed(b"\x13\x37" + bytes([0xFA, 0xFF, 0x32, 110]) + bytes(30)) == []
+    ack = encode_frame(0xFF, 0x31)
+    out = r.feed(ack)
+    assert [e.to_bytes() for e in out if isinstance(e, Frame)] == [ack]
+    assert [e.kind for e in out if isinstance(e, Anomaly)][:2] == ["garbage", "truncated"]
+
+
+def test_patient_reader_waits_only_while_recovering() -> None:
+    # a stray header near the end of the payload claims bytes beyond the frame
+    good = encode_frame(0xFF, 0x32, bytes(96) + bytes([0xFA, 0x01, 0x32, 0x40]) + bytes(4))
+    for patient in (False, True):
+        r = FrameReader(patient=patient)
+        first = r.feed(good)  # nothing before it: judged on what is there
+        assert [f.to_bytes() for f in first if isinstance(f, Frame)] == ([] if patient else [good])
+        out = first + r.feed(good) + r.close()
+        assert [f.to_bytes() for f in out if isinstance(f, Frame)] == [good, good]

@@ -9,8 +9,8 @@ mangles bytes, and logs are cut anywhere. ``FrameReader`` therefore
   end, so a garbage ``0xFA`` whose length covers real frames cannot swallow them;
 * does not wait for a huge bogus length when the buffer already holds a chain of valid frames
   after the pending header (look-ahead), so one bad byte cannot stall a live stream for 64 KiB;
-* rejects a checksum-valid candidate (1 in 256 for garbage) whose span cuts through a complete,
-  valid frame that straddles its end and is followed by another preamble;
+* rejects a checksum-valid candidate (1 in 256 for garbage) whose span is evidently cut
+  through real frames (see ``FrameReader._judge``);
 * counts every anomaly in ``stats`` (plain ints) and reports it in-band, in stream order.
 
 Hot path: ``bytearray.find`` for the preamble, one ``sum`` over the frame for the checksum, no
@@ -33,12 +33,19 @@ MAX_LEN = 0xFFFF
 ANOMALY_KINDS = ("garbage", "checksum", "truncated", "length_mismatch", "gap", "device_error")
 
 _PRE = b"\xfa"
-# A pending (incomplete) header is abandoned when this many contiguous valid frames follow it
-# inside the buffer: by chance, random payload bytes form such a chain with p ~ 2**-40.
+# Chain length (contiguous valid frames) that outweighs a checksum-valid candidate whose span
+# they cut through; random payload bytes form such a chain with p ~ 2**-40.
 LOOKAHEAD_CHAIN = 3
-# How many new bytes must arrive before the look-ahead runs again (bounds the cost of waiting
-# for a genuinely long frame fed one byte at a time).
-LOOKAHEAD_STEP = 64
+# A recovering reader waits at most this many bytes past a candidate's end for the evidence.
+MAX_DEFER = 2048
+ACCEPT, REJECT, WAIT = 0, 1, 2
+_DEAD, _FOUND, _OPEN = 0, 1, 2
+
+
+def _plausible_bid(bid: int) -> bool:
+    """0xFF (master), 0 (broadcast) or 1..63: every BID a real bus uses (an Awinda master has
+    up to 32 trackers). Only a tie-breaker between two checksum-valid readings of the bytes."""
+    return bid == BID_MASTER or bid < 64
 
 
 class Frame(NamedTuple):
@@ -122,13 +129,23 @@ class FrameReader:
     Never raises on input; call ``close()`` at end of stream to flush what is pending.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, patient: bool = False) -> None:
+        """``patient``: when recovering from corruption, hold a checksum-valid candidate until
+        the bytes that would show it is bogus have arrived (at most ``MAX_DEFER`` more bytes).
+        Right for files and continuous streams (``limbd decode``); wrong for request/reply
+        exchanges, where the bytes may never come — hence off by default."""
         self._buf = bytearray()
         self._base = 0  # stream offset of _buf[0]
         self._g_start = -1  # pending garbage run (stream offsets), -1 = none
         self._g_len = 0
-        self._la_next = 0  # stream offset (end of buffer) at which the look-ahead runs again
-        self._la_head = -1  # stream offset of the header the look-ahead state belongs to
+        # look-ahead behind a pending (incomplete) header, incremental so that a long genuine
+        # frame fed one byte at a time costs O(its length): the header it belongs to, where the
+        # scan for preambles has got to, and the preambles not yet settled (stream offsets)
+        self._la_head = -1
+        self._la_scan = 0
+        self._la_open: list[int] = []
+        self._patient = patient
+        self._anchor = -1  # stream offset just after the last frame (a frame there is trusted more)
         self.stats = ReaderStats()
 
     # -- public -------------------------------------------------------------------------
@@ -201,32 +218,128 @@ class FrameReader:
     def _chain(self, buf: bytearray, j: int, n: int, want: int) -> bool:
         """True if ``want`` contiguous valid frames start at ``j``."""
         for _ in range(want):
-            end = self._valid_at(buf, j, n)
-            if end < 0:
-                return False
-            j = end
             if j >= n:
+                return False
+            j = self._valid_at(buf, j, n)
+            if j < 0:
                 return False
         return True
 
-    def _straddled(self, buf: bytearray, start: int, end: int, n: int) -> bool:
-        """Does a valid frame start inside [start, end) and run past ``end``, followed by 0xFA?"""
-        j = buf.find(_PRE, start, end)
-        while j >= 0:
-            fend = self._valid_at(buf, j, n)
-            if fend > end and (fend == n or buf[fend] == PREAMBLE):
-                return True
-            j = buf.find(_PRE, j + 1, end)
-        return False
+    def _judge(self, buf: bytearray, i: int, start: int, end: int, n: int, patient: bool) -> int:
+        """Verdict on a checksum-valid candidate ending at ``end``: ACCEPT, REJECT or WAIT.
 
-    def _lookahead(self, buf: bytearray, i: int, n: int) -> int:
-        """Position of a chain of valid frames after the pending header at ``i``, else -1."""
-        j = buf.find(_PRE, i + 1)
+        Two claims compete: the candidate, and a chain of valid frames starting at a preamble
+        inside it (``start`` .. ``end - 1``) whose first frame to reach ``end`` is S. The
+        candidate loses when S ends exactly where it ends (its span is made of real frames);
+        or when S runs past ``end``, no preamble follows the candidate but a valid frame
+        follows S (or S ends where the received bytes end); or when the chain is
+        ``LOOKAHEAD_CHAIN`` frames long. That is the signature of a truncated frame (a
+        Bluetooth drop) or a garbage header whose span covers real frames and whose checksum
+        passed by chance (1/256). A genuine frame loses only on two independent 1/256
+        coincidences per stray 0xFA in its payload. Tie-breaker: a candidate whose BID no
+        device uses (see ``_plausible_bid``) loses to a straddling frame with a plausible one.
+
+        ``patient`` (a patient reader, and a candidate not directly after the previous frame,
+        i.e. while recovering): WAIT for the bytes that would settle it, at most ``MAX_DEFER``
+        bytes past ``end``.
+        """
+        cand_plausible = _plausible_bid(buf[i + 1])
+        j = buf.find(_PRE, start, end - 1)
         while j >= 0:
-            if self._chain(buf, j, n, LOOKAHEAD_CHAIN):
-                return j
-            j = buf.find(_PRE, j + 1)
+            verdict = self._judge_chain(buf, j, end, n, patient, cand_plausible)
+            if verdict != ACCEPT:
+                return verdict
+            j = buf.find(_PRE, j + 1, end - 1)
+        return ACCEPT
+
+    def _judge_chain(
+        self, buf: bytearray, p: int, end: int, n: int, patient: bool, cand_plausible: bool
+    ) -> int:
+        count = 0
+        crossed = False
+        after_candidate_is_pre = buf[end] == PREAMBLE if end < n else False
+        while True:
+            if p >= n:
+                # S ended exactly where the received bytes end
+                if crossed and not after_candidate_is_pre:
+                    return REJECT
+                return WAIT if patient else ACCEPT
+            if buf[p] != PREAMBLE:
+                return ACCEPT
+            _, fe = self._frame_end(buf, p, n)
+            if fe < 0 or fe > n:  # incomplete: the evidence is not here yet
+                if patient and (fe < 0 or fe - end <= MAX_DEFER):
+                    return WAIT
+                return ACCEPT
+            if sum(buf[p + 1 : fe]) & 0xFF:
+                return ACCEPT
+            count += 1
+            if not cand_plausible and _plausible_bid(buf[p + 1]):
+                return REJECT  # a real-looking frame inside beats a candidate with an impossible BID
+            if not crossed and fe >= end:
+                # S: the BID decides between a plausible and an impossible reading
+                s_plausible = _plausible_bid(buf[p + 1])
+                if s_plausible != cand_plausible:
+                    return REJECT if s_plausible else ACCEPT
+                if fe == end:
+                    return REJECT
+                crossed = True
+            elif crossed and not after_candidate_is_pre:
+                return REJECT  # a valid frame follows S, none follows the candidate
+            if crossed and count >= LOOKAHEAD_CHAIN:
+                return REJECT
+            p = fe
+
+    def _lookahead(self, buf: bytearray, i: int, n: int, anchored: bool) -> int:
+        """Position of evidence that the pending (incomplete) header at ``i`` is bogus, else -1.
+
+        Anchored header (directly after the previous frame: most likely a genuine long frame
+        still arriving): two chained valid frames (p ~ 2**-24 per stray 0xFA of a genuine
+        payload). Unanchored (after garbage, or the first bytes a fresh reader sees, e.g. the
+        tail of a frame cut by a GoToConfig flush followed by the ack): also one valid frame
+        ending exactly where the received bytes end — so that a lone ack is not held back
+        behind a partial frame that will never complete. Only evidence: the caller rescans
+        from ``i + 1`` so that frames before the chain (separated by garbage) are not skipped.
+        """
+        base = self._base
+        if self._la_head != base + i:
+            self._la_head, self._la_scan, self._la_open = base + i, base + i + 1, []
+        p = self._la_scan - base
+        find = buf.find
+        opened = self._la_open
+        while True:
+            q = find(_PRE, p)
+            if q < 0:
+                break
+            opened.append(base + q)
+            p = q + 1
+        self._la_scan = base + n
+        keep = []
+        for k, sj in enumerate(opened):
+            state = self._evidence(buf, sj - base, n, anchored)
+            if state == _FOUND:
+                self._la_open = keep + opened[k + 1 :]
+                return sj - base
+            if state == _OPEN:
+                keep.append(sj)
+        self._la_open = keep
         return -1
+
+    def _evidence(self, buf: bytearray, j: int, n: int, anchored: bool) -> int:
+        """Is the preamble at ``j`` the start of real frames? _FOUND, _DEAD or _OPEN (need bytes)."""
+        _, fe = self._frame_end(buf, j, n)
+        if fe < 0 or fe > n:
+            return _OPEN
+        if sum(buf[j + 1 : fe]) & 0xFF:
+            return _DEAD
+        if fe == n:
+            return _OPEN if anchored else _FOUND
+        if buf[fe] != PREAMBLE:
+            return _DEAD
+        _, fe2 = self._frame_end(buf, fe, n)
+        if fe2 < 0 or fe2 > n:
+            return _OPEN
+        return _DEAD if sum(buf[fe + 1 : fe2]) & 0xFF else _FOUND
 
     def _parse(self, out: list, final: bool) -> None:
         buf = self._buf
@@ -261,32 +374,31 @@ class FrameReader:
                         truncated_reported = True
                     pos = i + 1
                     continue
-                # wait for more bytes, unless a chain of real frames already follows
-                if self._la_head != base + i:
-                    self._la_head, self._la_next = base + i, 0
-                if base + n >= self._la_next:
-                    self._la_next = base + n + LOOKAHEAD_STEP
-                    j = self._lookahead(buf, i, n)
-                    if j >= 0:
-                        self._flush_garbage(out)
-                        stats.truncated += 1
-                        claimed = end - i - hdr - 1
-                        out.append(
-                            Anomaly("truncated", base + i, {"claimed_length": claimed, "available": j - i})
-                        )
-                        self._garbage(i + 1, j)
-                        pos = j
-                        continue
+                # wait for more bytes, unless real frames already follow
+                j = self._lookahead(buf, i, n, base + i == self._anchor)
+                if j >= 0:
+                    self._flush_garbage(out)
+                    stats.truncated += 1
+                    claimed = (end - i - hdr - 1) if end >= 0 else None
+                    out.append(Anomaly("truncated", base + i, {"claimed_length": claimed, "available": n - i}))
+                    # rescan from the next byte: frames between here and the evidence count too
+                    pos = i + 1
+                    continue
                 break
             bad_cs = sum(buf[i + 1 : end]) & 0xFF
-            if not bad_cs and (
-                find(_PRE, i + hdr, end - 1) < 0 or not self._straddled(buf, i + hdr, end - 1, n)
-            ):
+            verdict = ACCEPT
+            if not bad_cs and find(_PRE, i + hdr, end - 1) >= 0:
+                patient = self._patient and not final and base + i != self._anchor
+                verdict = self._judge(buf, i, i + hdr, end, n, patient)
+                if verdict == WAIT:
+                    break
+            if not bad_cs and verdict == ACCEPT:
                 if self._g_start >= 0:
                     self._flush_garbage(out)
                 out.append(Frame(buf[i + 1], buf[i + 2], bytes(buf[i + hdr : end - 1]), base + i))
                 stats.frames += 1
                 pos = end
+                self._anchor = base + end
             else:
                 self._flush_garbage(out)
                 stats.checksum_errors += 1
