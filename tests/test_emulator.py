@@ -250,7 +250,7 @@ def test_backpressure_drops_samples_in_realtime(make) -> None:
 
 
 def test_real_scenario_streams_the_walkers_signals(make, ports) -> None:
-    from limbd.sim.sources import scenario_source
+    from limbd.sim.sources import quat_multiply, scenario_source
 
     src = scenario_source("straight", rate_hz=100.0)
     rec = src.recording
@@ -264,7 +264,8 @@ def test_real_scenario_streams_the_walkers_signals(make, ports) -> None:
         for bid, seg in enumerate(rec.segments, 1):
             np.testing.assert_allclose(md.sensors[bid].acc, rec.acc[seg][k], rtol=1e-6, atol=1e-5)
             np.testing.assert_allclose(md.sensors[bid].gyr, rec.gyr[seg][k], rtol=1e-6, atol=1e-6)
-            np.testing.assert_allclose(md.sensors[bid].quat, rec.q_sensor[seg][k], atol=1e-6)
+            q_earth = quat_multiply(rec.q_earth_from_world, rec.q_sensor[seg][k])  # X north, as an MTx
+            np.testing.assert_allclose(md.sensors[bid].quat, q_earth, atol=1e-6)
 
 
 def test_host_period_resamples_the_walk_by_time(make, ports) -> None:
@@ -277,3 +278,22 @@ def test_host_period_resamples_the_walk_by_time(make, ports) -> None:
         md = decode_mtdata(f.data, devices)
         k = (2 * md.counter) % len(rec.t)
         np.testing.assert_allclose(md.sensors[1].acc, rec.acc["thigh"][k], rtol=1e-6)
+
+
+def test_stop_closes_every_fd_and_joins_the_thread(tmp_path) -> None:
+    import threading
+
+    def fds() -> int:
+        return len(os.listdir("/proc/self/fd"))
+
+    before, threads = fds(), threading.active_count()
+    for i in range(5):
+        emu = XbusMasterEmulator(SyntheticSource(fake_recording()), link=tmp_path / f"l{i}").start()
+        with serial.Serial(emu.path, 460800, timeout=0.05) as s:
+            s.write(encode_frame(0xFF, MID.GoToConfig))
+            s.read(16)
+        emu.stop()
+        emu.stop()  # idempotent
+        assert not emu.running and emu.path is None
+    assert fds() == before and threading.active_count() == threads
+    assert not list(tmp_path.iterdir())

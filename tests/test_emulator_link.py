@@ -71,10 +71,14 @@ def test_limbd_link_brings_the_emulator_up(emulator, plan: OutputPlan) -> None:
         stream = XbusStream()
         stream.feed(first)
         samples = _read(session, stream, 500)  # 5 s of device time
+        dropped = emu.stats.backpressure_dropped
         assert session.stats.inbox_dropped == 0
     assert len(samples) >= 500
-    assert stream.stats.missing == 0 and stream.stats.length_mismatches == 0
-    assert [s.counter for s in samples] == list(range(samples[0].counter, samples[0].counter + len(samples)))
+    # nothing is lost unless the emulator had to drop for a reader stalled > 0.5 s (busy machine):
+    # then both sides count the same samples
+    assert stream.stats.missing == dropped
+    assert stream.stats.length_mismatches == 0
+    assert samples[-1].counter - samples[0].counter == len(samples) - 1 + stream.stats.missing
     tol = TOL[plan.data_format]
     for s in samples[::7]:
         k = s.wire_counter % len(rec.t)

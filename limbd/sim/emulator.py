@@ -51,7 +51,9 @@ __all__ = ["XbusMasterEmulator"]
 log = logging.getLogger(__name__)
 
 #: Real time: pending output above this (on top of the kernel's ~22 KB) means nobody reads.
-BACKLOG_LIMIT = 8192
+#: 64 KiB is ~0.5 s of 3 MTx at 115200 baud — about what a Bluetooth stack buffers — so a reader
+#: stalled for a moment by a busy machine loses nothing, and one that stopped reading loses samples.
+BACKLOG_LIMIT = 65536
 #: Fast mode: keep about this much queued ahead of the reader.
 FAST_FILL = 4096
 #: Upper bound of samples produced in one loop turn (keeps commands answered during catch-up).

@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 if TYPE_CHECKING:
     from limbd.xbus.config import Configuration
 
-__all__ = ["ReplaySource", "SensorReading", "SyntheticSource", "load_replay", "scenario_source"]
+__all__ = ["ReplaySource", "SensorReading", "SyntheticSource", "load_replay", "quat_multiply", "scenario_source"]
 
 MID_CONFIGURATION = 0x0D
 MID_MTDATA = 0x32
@@ -40,7 +40,7 @@ MID_ERROR = 0x42
 
 @dataclass(frozen=True)
 class SensorReading:
-    """One sensor's physical reading at one instant (SI; quaternion [w, x, y, z] sensor→world)."""
+    """One sensor's physical reading at one instant (SI; quaternion [w, x, y, z] sensor→Xsens earth)."""
 
     acc: tuple[float, float, float]
     gyr: tuple[float, float, float]
@@ -67,12 +67,16 @@ class SyntheticSource:
         self.n_samples = len(recording.t)
         # Plain lists of tuples: the lookups happen per sample in the emulator thread and numpy
         # scalar access per element would cost more than the whole encoding.
+        # An MTx reports its orientation in the Xsens earth frame (X magnetic north, Z up), not in
+        # the walker's world frame (x forward): q_earth_from_world ⊗ q_sensor, as the .mtb writer.
+        q_ew = getattr(recording, "q_earth_from_world", None)
+        self.q_earth_from_world = tuple(float(v) for v in q_ew) if q_ew is not None else (1.0, 0.0, 0.0, 0.0)
         self._data = {
             seg: (
                 _rows(recording.acc[seg]),
                 _rows(recording.gyr[seg]),
                 _rows(recording.mag[seg]),
-                _rows(recording.q_sensor[seg]),
+                [quat_multiply(self.q_earth_from_world, q) for q in _rows(recording.q_sensor[seg])],
             )
             for seg in self.segments
         }
@@ -109,6 +113,18 @@ class SyntheticSource:
             temp = self._temp[seg][i] if self._temp else self.temperature_c
             out.append(SensorReading(acc[i], gyr[i], mag[i], q[i], temp))  # type: ignore[arg-type]
         return out
+
+
+def quat_multiply(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
+    """Hamilton product a ⊗ b of [w, x, y, z] quaternions."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return (
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    )
 
 
 def _rows(array: Any) -> list[tuple[float, ...]]:
