@@ -159,3 +159,23 @@ def test_limbd_sim_replays_a_file(tmp_path: Path, mtb) -> None:
         p.terminate()
         _out, err = p.communicate(timeout=10)
     assert p.returncode == 0, err
+
+
+def test_replay_of_a_limbd_sim_mtb_log(make, ports, tmp_path: Path) -> None:  # noqa: F811
+    from limbd import sim
+    from limbd.sim.mtb import write_mtb
+
+    rec = sim.generate("standstill", rate_hz=50.0)
+    path = tmp_path / "standstill.mtb"
+    write_mtb(rec, path, orientation="quat", data_format="fp1220")
+    written = [f for f in FrameReader().feed(path.read_bytes()) if isinstance(f, Frame)]
+    src = load_replay(path)
+    assert src.period == 2304 and len(src.frames) == len(written) - 1
+    emu = make(src, baudrate=921600)
+    c = Client(ports(emu.path))
+    c.request(MID.GoToConfig)
+    assert len(c.request(MID.InitBus).data) == 12
+    assert c.request(MID.ReqConfiguration).data == written[0].data
+    assert c.request(MID.GoToMeasurement).mid == MID.GoToMeasurementAck
+    got = c.mtdata(200)[:200]
+    assert [f.data for f in got] == [f.data for f in written[1:201]]
