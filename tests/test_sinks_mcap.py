@@ -487,3 +487,17 @@ def test_fsync_runs_off_the_loop_and_its_failure_stops_recording(
     fill(rec, 5)  # no exception
     monkeypatch.setattr(os, "fsync", real_fsync)
     rec.close()
+
+
+def test_recover_skips_a_part_that_a_live_recorder_holds(tmp_path: Path, clock: FakeClock) -> None:
+    live = McapRecorder(tmp_path, {"limbd": {"prefix": "limbd/x/right_leg"}}, monotonic=clock)
+    fill(live, 10)
+    assert recover(tmp_path) == []  # the live file is not touched
+    assert live.path is not None and live.path.exists()
+    live.close()
+    [done] = live.files
+    with open(done, "rb") as f:
+        records = list(make_reader(f).iter_metadata())
+    assert [md.name for md in records].count("limbd") == 1
+    meta = {md.name: md.metadata for md in records}
+    assert meta["limbd"]["prefix"] == "limbd/x/right_leg" and meta["limbd"]["version"]  # merged, one record

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fcntl
 import json
 import logging
 import os
@@ -253,6 +254,7 @@ class McapRecorder:
             "messages": self.messages,
             "files": len(self.files),
             "gaps": self.gaps,
+            "last_gap": self.last_gap,
             "error": self.error,
         }
 
@@ -394,6 +396,8 @@ class McapRecorder:
                 n += 1
             self._file = open(path, "wb")  # noqa: SIM115 - owned until _finish/_drop_file
             self._path = path
+            # Held while writing: recover() in another daemon instance must not take a live file.
+            fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
             w = Writer(self._file, chunk_size=self._chunk_size, compression=self._compression)
             w.start(profile="", library=f"limbd/{__version__}")
             self._channels = {}
@@ -414,17 +418,16 @@ class McapRecorder:
                 if schema_name not in schema_ids:
                     schema_ids[schema_name] = w.register_schema(schema_name, "jsonschema", m.schema_text(schema_name))
                 self._channels[topic] = w.register_channel(topic, "json", schema_ids[schema_name])
-            w.add_metadata(
-                "limbd",
-                {
-                    "version": __version__,
-                    "session": self._session,
-                    "file_index": str(self._index),
-                    "started_ns": str(self._clock_ns()),
-                },
-            )
+            own = {
+                "version": __version__,
+                "session": self._session,
+                "file_index": str(self._index),
+                "started_ns": str(self._clock_ns()),
+            }
+            w.add_metadata("limbd", {**self._metadata.get("limbd", {}), **own})  # one "limbd" record
             for key, value in self._metadata.items():
-                w.add_metadata(key, value)
+                if key != "limbd":
+                    w.add_metadata(key, value)
             self._writer = w
             self._writer.flush()  # header, schemas, channels, metadata on disk at once
             self._bytes = self._file.tell()
@@ -590,11 +593,23 @@ def _records(stream: Any) -> Iterable[Any]:
     yield from StreamReader(stream, skip_magic=False).records
 
 
+def _in_use(path: Path) -> bool:
+    """Whether a live recorder holds the file's lock (a killed one released it with its fds)."""
+    with open(path, "rb") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+        return False
+
+
 def recover(directory: str | os.PathLike[str]) -> list[Recovered]:
     """Recover every ``*.mcap.part`` in ``directory`` (call at start-up, before recording).
 
-    Never raises for a bad file: an empty or hopeless ``.part`` is reported with ``output=None``
-    and left in place for a human to look at.
+    Never raises for a bad file: an empty ``.part`` is removed, a hopeless one is reported with
+    ``output=None`` and left in place for a human to look at. A ``.part`` that a running recorder
+    holds (``flock``) is skipped, so a second daemon started on the same directory cannot take it.
     """
     d = Path(directory)
     results: list[Recovered] = []
@@ -602,6 +617,9 @@ def recover(directory: str | os.PathLike[str]) -> list[Recovered]:
         return results
     for part in sorted(d.glob(f"*.mcap{PART}")):
         try:
+            if _in_use(part):
+                log.info("not recovering %s: another process is writing it", part.name)
+                continue
             if part.stat().st_size == 0:
                 part.unlink()
                 results.append(Recovered(part, None, 0, False))
