@@ -20,6 +20,7 @@ class EstimatorConfig:
     beta_marg: float = 0.041  # Madgwick gain ζ (eq. 10), MARG, shank/thigh
     beta_imu: float = 0.033  # Madgwick gain ζ, IMU-only (no/disturbed magnetometer), shank/thigh
     beta_stance: float = 0.1  # foot gain while the foot is flat (stance-gated gain; 0 in swing)
+    beta_chain: float = 0.05  # shank/thigh gain while the foot is flat, with the chain-compensated gravity
     use_magnetometer: bool = True
     acc_reject: float = 0.15  # skip the gravity correction when |‖a‖/g - 1| exceeds this (swing)
     mag_norm_tol: float = 0.15  # field disturbed if ‖m‖ deviates from the aligned norm by this fraction
@@ -54,6 +55,7 @@ class EstimatorConfig:
     # foot sensor -> ankle joint centre in the foot frame (x fwd, y left, z up); default: instep
     # sensor 7 cm in front of the ankle at ankle height (measure it on the subject)
     ankle_offset_m: tuple[float, ...] = (-0.07, 0.0, 0.0)
+    joint_calib_s: float = 4.0  # s of walking buffered to locate ankle/knee centres (0 = off)
     max_foot_flat_s: float = 1.5  # a longer stance is a standstill: the next stride starts at heel-off
 
     def __post_init__(self) -> None:
@@ -61,6 +63,7 @@ class EstimatorConfig:
             "beta_marg": (0.0, 5.0),
             "beta_imu": (0.0, 5.0),
             "beta_stance": (0.0, 5.0),
+            "beta_chain": (0.0, 5.0),
             "acc_reject": (0.0, 10.0),
             "mag_norm_tol": (0.0, 1.0),
             "mag_dip_tol_deg": (0.0, 90.0),
@@ -81,6 +84,7 @@ class EstimatorConfig:
             "sigma_zupt": (1e-9, 10.0),
             "max_gap_s": (0.0, 3600.0),
             "max_foot_flat_s": (0.0, 3600.0),
+            "joint_calib_s": (0.0, 600.0),
             "acc_range": (1.0, 10000.0),
             "zupt_gyro_max": (0.0, 100.0),
             "zupt_lever_m": (0.0, 2.0),

@@ -25,8 +25,11 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
+import numpy as np
+
 from limbd.estimator.alignment import StillRun, initial_orientation
 from limbd.estimator.config import EstimatorConfig
+from limbd.estimator.joints import JointBuffer, hinge_axis, solve_joint
 from limbd.estimator.madgwick import madgwick_imu, madgwick_marg
 from limbd.estimator.quat import IDENTITY, Quat, qconj, qmul, qz, yaw_of
 from limbd.estimator.stance import StanceDetector
@@ -57,6 +60,7 @@ class _Segment:
         "rate_prev",
         "still_n",
         "still_s",
+        "u_func",
         "u_h0",
         "u_s",
         "w",
@@ -76,6 +80,7 @@ class _Segment:
         self.eps = 0.0  # yaw of this sensor's nav frame relative to the foot's nav frame
         self.u_s = (0.0, 0.0, 1.0)  # long axis in the sensor frame (gravity while standing)
         self.u_h0: tuple[float, float] | None = None  # long axis (nav, horizontal) at heel-off
+        self.u_func: tuple[float, float, float] | None = None  # long axis from the joint centres
         self.still_n = 0
         self.still_s = [0.0, 0.0, 0.0]
         self.w: Quat = IDENTITY  # segment -> world, this sample
@@ -173,8 +178,19 @@ class LimbEstimator:
         self._swing_buf: list[tuple[float, float, float, float]] = []
         self._swing_cap = max(8, round(10.0 * self.rate_hz))
         self._first_stride_done = False
+        self._moved = False
         self._bias_n = max(2, round(c.bias_still_s * self.rate_hz))
         self._bias_w2 = c.bias_gyro_max * c.bias_gyro_max
+        self.calibration: dict[str, float] = {}
+        self._ankle_sensor: tuple[float, float, float] | None = None
+        self._o_as: tuple[float, float, float] | None = None  # ankle in the shank sensor frame
+        self._ak_s: tuple[float, float, float] | None = None  # ankle -> knee, shank sensor frame
+        self._o_kt: tuple[float, float, float] | None = None  # knee in the thigh sensor frame
+        self._jbuf: JointBuffer | None = (
+            JointBuffer(segs, max(50, round(c.joint_calib_s * self.rate_hz)))
+            if c.joint_calib_s > 0 and "foot" in segs and "shank" in segs
+            else None
+        )
         self._acc_sat = 0.995 * c.acc_range
         self._q_rel = c.sigma_acc_rel * c.sigma_acc_rel
         self._zupt_w2 = c.zupt_gyro_max * c.zupt_gyro_max
@@ -338,6 +354,8 @@ class LimbEstimator:
             q = qmul(qz(yaw - yaw_of(q)), q)
             seg.q = q
             seg.bx, seg.by, seg.bz = gyr
+            if seg.u_func is not None:
+                continue  # functionally calibrated axes survive a re-levelling
             an = math.sqrt(sum(v * v for v in acc))
             seg.u_s = (acc[0] / an, acc[1] / an, acc[2] / an)
             # q_post such that q_pre ⊗ q ⊗ q_post = Rz(alpha)
@@ -499,6 +517,7 @@ class LimbEstimator:
                 self._t_sw = None
                 self._t_hs = None
                 self._p_stance = (kf.px, kf.py, kf.pz)
+                self._moved = True
                 self._swing_buf.clear()
                 self._record_heel_off()
             elif not stance:
@@ -512,13 +531,143 @@ class LimbEstimator:
                 elif ph == _SWING and wl > thr:
                     self._phase = _HEEL_STRIKE
                     self._t_hs = self._t_zero
+            rates = {"foot": (gx, gy, gz)} if self._jbuf is not None else None
+        else:
+            rates = None
         # shank and thigh
+        flat = foot is not None and self._stance.stance and self._o_as is not None and not missing
+        knee_acc = None
         for seg in (self._shank, self._thigh):
             if seg is not None:
                 r = readings.get(seg.name)
                 if r is not None:
-                    self._orient(seg, r, dt, -1.0)
+                    if flat:
+                        # foot flat: the ankle is fixed, so the shank's (and through the knee the
+                        # thigh's) sensor acceleration is known from its rotation: remove it and
+                        # correct the tilt against true gravity with the stance gain
+                        r, knee_acc = self._compensated(seg, r, dt, knee_acc)
+                        w = self._orient(seg, r, dt, c.beta_chain)
+                    else:
+                        w = self._orient(seg, r, dt, -1.0)
+                    if rates is not None:
+                        rates[seg.name] = w
+        jb = self._jbuf
+        if jb is not None and (self._first_stride_done or (self._mag_nav and self._moved)):
+            if missing or rates is None or len(rates) != len(self._segs):
+                jb.__init__(tuple(self._segs), jb.need)  # needs contiguous samples
+            else:
+                rows = {}
+                for name, seg in self._segs.items():
+                    q = qmul(seg.q_pre, seg.q)
+                    rows[name] = (*q, *rates[name], *readings[name].acc)
+                if jb.push(rows):
+                    self._calibrate_joints()
         return Update(self._pose(t, missing, stamp_ns), stride)
+
+    def _compensated(
+        self, seg: _Segment, r: ImuReading, dt: float, knee_acc: tuple[float, float, float] | None
+    ) -> tuple[ImuReading, tuple[float, float, float] | None]:
+        """Gravity seen by a shank/thigh sensor while the foot is flat (rigid rotation about the
+        fixed ankle; the thigh about the knee, whose acceleration the shank gives)."""
+        rp = seg.rate_prev
+        if rp is None:
+            return r, knee_acc
+        gx, gy, gz = r.gyr[0] - seg.bx, r.gyr[1] - seg.by, r.gyr[2] - seg.bz
+        dx, dy, dz = (gx - rp[0]) / dt, (gy - rp[1]) / dt, (gz - rp[2]) / dt
+
+        def gamma(o: tuple[float, float, float]) -> tuple[float, float, float]:
+            ox, oy, oz = o
+            cx, cy, cz = gy * oz - gz * oy, gz * ox - gx * oz, gx * oy - gy * ox  # ω × o
+            return (
+                dy * oz - dz * oy + gy * cz - gz * cy,
+                dz * ox - dx * oz + gz * cx - gx * cz,
+                dx * oy - dy * ox + gx * cy - gy * cx,
+            )
+
+        ax, ay, az = r.acc
+        if seg is self._shank:
+            ga = gamma(self._o_as)  # type: ignore[arg-type]
+            acc = (ax + ga[0], ay + ga[1], az + ga[2])  # sensor acc = Γ(−o_as): remove it
+            if self._ak_s is not None:
+                gk = gamma(self._ak_s)  # knee acceleration, shank frame
+                knee_acc = _rot(qmul(seg.q_pre, seg.q), gk)  # to world
+        else:
+            if knee_acc is None or self._o_kt is None:
+                return r, knee_acc
+            kt = _rot(qconj(qmul(seg.q_pre, seg.q)), knee_acc)  # world -> thigh sensor
+            gk = gamma(self._o_kt)
+            acc = (ax - kt[0] + gk[0], ay - kt[1] + gk[1], az - kt[2] + gk[2])
+        return ImuReading(acc, r.gyr, r.mag), knee_acc
+
+    def _calibrate_joints(self) -> None:
+        """Solve the ankle/knee joint centres from the buffered motion (see ``joints.py``)."""
+        jb = self._jbuf
+        self._jbuf = None
+        if jb is None:
+            return
+        foot, shank, thigh = self._foot, self._shank, self._thigh
+        info: dict[str, float] = {}
+        try:
+            qf, wf, af = jb.arrays("foot")
+            qs, ws, as_ = jb.arrays("shank")
+            o_af, o_as, res_a = solve_joint(qf, wf, af, qs, ws, as_, self.dt)
+            info["ankle_residual"] = res_a
+            u = o_as  # placeholder for typing
+            if thigh is not None:
+                qt, wt, at = jb.arrays("thigh")
+                o_ks, o_kt, res_k = solve_joint(qs, ws, as_, qt, wt, at, self.dt)
+                info["knee_residual"] = res_k
+                axis = o_ks - o_as
+                length = float(np.linalg.norm(axis))
+                info["shank_length_m"] = length
+                # the long axis is perpendicular to the knee flexion axis: removes the part of the
+                # axis that the hinge ambiguity (position along the hinge) leaves undetermined
+                j = hinge_axis(qs, ws, qt, wt)
+                axis = axis - float(axis @ j) * j
+                length = float(np.linalg.norm(axis))
+                u = axis / length if 0.2 < length < 0.7 else None
+            else:
+                u = None
+        except (np.linalg.LinAlgError, ValueError):
+            return
+        if not (np.all(np.isfinite(o_af)) and float(np.linalg.norm(o_af)) < 0.3):
+            return
+        # ankle offset: foot sensor frame -> the foot's anatomical frame (what _pose rotates)
+        assert foot is not None and shank is not None
+        self._off = _rot(qconj(foot.q_post), (float(o_af[0]), float(o_af[1]), float(o_af[2])))
+        self._ankle_sensor = (float(o_af[0]), float(o_af[1]), float(o_af[2]))
+        self._o_as = (float(o_as[0]), float(o_as[1]), float(o_as[2]))
+        if thigh is not None:
+            ak = o_ks - o_as
+            self._ak_s = (float(ak[0]), float(ak[1]), float(ak[2]))
+            self._o_kt = (float(o_kt[0]), float(o_kt[1]), float(o_kt[2]))
+        if u is not None:
+            self._set_long_axis(shank, (float(u[0]), float(u[1]), float(u[2])))
+            if thigh is not None:
+                # thigh: hip above the ankle while standing at alignment (no pelvis sensor)
+                a0 = _rot(qmul(foot.q_pre, foot.q0), self._ankle_sensor)
+                us0 = _rot(qmul(shank.q_pre, shank.q0), shank.u_func)  # type: ignore[arg-type]
+                k0 = (a0[0] + self.l1 * us0[0], a0[1] + self.l1 * us0[1], a0[2] + self.l1 * us0[2])
+                dx, dy = a0[0] - k0[0], a0[1] - k0[1]
+                h2 = self.l2 * self.l2 - dx * dx - dy * dy
+                if h2 > 0.0:
+                    ut0 = (dx / self.l2, dy / self.l2, math.sqrt(h2) / self.l2)
+                    ut = _rot(qconj(qmul(thigh.q_pre, thigh.q0)), ut0)
+                    self._set_long_axis(thigh, ut)
+        self.calibration = info
+
+    def _set_long_axis(self, seg: _Segment, u: tuple[float, float, float]) -> None:
+        """Tilt the segment's anatomical frame so that its z axis is ``u`` (sensor frame)."""
+        seg.u_func = u
+        ua = _rot(qconj(seg.q_post), u)  # in the current anatomical frame
+        # minimal rotation ẑ -> ua
+        cx, cy, cz = -ua[1], ua[0], 0.0  # ẑ × ua
+        w = 1.0 + ua[2]
+        n = math.sqrt(w * w + cx * cx + cy * cy + cz * cz)
+        if n < 1e-9:
+            return
+        seg.q_post = qmul(seg.q_post, (w / n, cx / n, cy / n, cz / n))
+        seg.u_s = u
 
     def _record_heel_off(self) -> None:
         if self._first_stride_done:
