@@ -55,7 +55,8 @@ def test_length_mismatch_error_and_mtdata2() -> None:
     (a,) = s.feed(Frame(0xFF, MID.MTData, bytes(50), 123))
     assert a == Anomaly("length_mismatch", 123, {"expected": 110, "got": 50})
     (e,) = s.feed(Frame(0xFF, MID.Error, b"\x1d\x02", 7))
-    assert e.kind == "device_error" and e.detail["code"] == 0x1D and e.detail["failing_bid"] == 2
+    assert e == Anomaly("device_error", 7, {"code": 0x1D, "bid": 2, "frame_bid": 0xFF,
+                                           "text": "No correct response from Motion Tracker during measurement"})
     (u,) = s.feed(Frame(1, MID.MTData2, bytes(20)))
     assert isinstance(u, Message) and u.fields["undecoded"] is True and s.stats.undecoded == 1
     passthrough = Anomaly("garbage", 0, {"length": 3})

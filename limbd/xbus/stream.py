@@ -161,9 +161,11 @@ class XbusStream:
             except MessageError:
                 err = None
             self.stats.device_errors += 1
-            detail: dict[str, Any] = {"bid": frame.bid}
+            # ``bid``: the failing device when the master names one, else the sender
+            detail: dict[str, Any] = {"code": None, "text": "malformed Error message", "bid": frame.bid,
+                                      "frame_bid": frame.bid}
             if err is not None:
-                detail.update(code=err.code, text=err.text, failing_bid=err.bid)
+                detail.update(code=err.code, text=err.text, bid=frame.bid if err.bid is None else err.bid)
                 if err.subcode is not None:
                     detail["subcode"] = err.subcode
             return [Anomaly("device_error", frame.offset, detail)]
