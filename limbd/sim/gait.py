@@ -50,6 +50,9 @@ TOE = np.array([0.16, 0.0, -ANKLE_HEIGHT_M])
 # Table III of the reference paper: mean share of each phase in the gait cycle.
 PHASE_FRACTIONS = {"heel_strike": 0.10, "foot_flat": 0.32, "heel_off": 0.19, "swing": 0.39}
 
+# Swing share change per second of cycle time below 1.2 s (level walking; ±0.04 at most).
+SWING_SHIFT_PER_S = 0.25
+
 # Reach margins: |hip − ankle| ≤ L1 + L2 − REACH_MARGIN_M at every instant (tested).
 REACH_MARGIN_M = 0.004
 _D_REST = 0.007  # standing: d = L − 7 mm  (knee flexed ~13°: "vertical-ish", never singular)
@@ -59,53 +62,54 @@ _D_STAIRS = 0.040  # mid-stance on a stair: the knee stays flexed
 
 
 # ---------------------------------------------------------------------------------------------
-# Second-order forward-mode differentiation
+# Third-order forward-mode differentiation
 # ---------------------------------------------------------------------------------------------
 class Jet:
-    """A value with its first and second time derivatives, propagated exactly by the chain rule.
+    """A value with its first three time derivatives, propagated exactly by the chain rule.
 
     Why: the IMU model needs p̈ and Ṙ of composite expressions (pivoting foot, inverse
-    kinematics, normalised cross products); carrying (v, v̇, v̈) through each operation gives them
-    analytically instead of by finite differences.
+    kinematics, normalised cross products); carrying (v, v̇, v̈, v⃛) through each operation gives
+    them analytically instead of by finite differences. The third derivative is carried so that
+    the swing can be joined to the pivoting phases with a continuous jerk (C³ paths): the
+    accelerometer signal is then C¹ and integrates cleanly at 100 Hz.
     """
 
-    __slots__ = ("d", "dd", "v")
+    __slots__ = ("d", "dd", "ddd", "v")
 
-    def __init__(self, v: Any, d: Any = None, dd: Any = None) -> None:
+    def __init__(self, v: Any, d: Any = None, dd: Any = None, ddd: Any = None) -> None:
         self.v = np.asarray(v, dtype=float)
         self.d = np.zeros_like(self.v) if d is None else np.asarray(d, dtype=float)
         self.dd = np.zeros_like(self.v) if dd is None else np.asarray(dd, dtype=float)
+        self.ddd = np.zeros_like(self.v) if ddd is None else np.asarray(ddd, dtype=float)
 
     @property
     def shape(self) -> tuple[int, ...]:
         return self.v.shape
 
     def __getitem__(self, key: Any) -> Jet:
-        return Jet(self.v[key], self.d[key], self.dd[key])
+        return Jet(self.v[key], self.d[key], self.dd[key], self.ddd[key])
+
+    def __setitem__(self, key: Any, other: Jet) -> None:
+        self.v[key], self.d[key], self.dd[key], self.ddd[key] = other.v, other.d, other.dd, other.ddd
 
     def __add__(self, o: Any) -> Jet:
         o = _jet(o)
-        return Jet(self.v + o.v, self.d + o.d, self.dd + o.dd)
+        return Jet(self.v + o.v, self.d + o.d, self.dd + o.dd, self.ddd + o.ddd)
 
     __radd__ = __add__
 
     def __sub__(self, o: Any) -> Jet:
         o = _jet(o)
-        return Jet(self.v - o.v, self.d - o.d, self.dd - o.dd)
+        return Jet(self.v - o.v, self.d - o.d, self.dd - o.dd, self.ddd - o.ddd)
 
     def __rsub__(self, o: Any) -> Jet:
         return _jet(o) - self
 
     def __neg__(self) -> Jet:
-        return Jet(-self.v, -self.d, -self.dd)
+        return Jet(-self.v, -self.d, -self.dd, -self.ddd)
 
     def __mul__(self, o: Any) -> Jet:
-        o = _jet(o)
-        return Jet(
-            self.v * o.v,
-            self.d * o.v + self.v * o.d,
-            self.dd * o.v + 2.0 * self.d * o.d + self.v * o.dd,
-        )
+        return _bilinear(np.multiply, self, o)
 
     __rmul__ = __mul__
 
@@ -113,7 +117,7 @@ class Jet:
         return self * jinv(_jet(o))
 
     def sum(self, axis: int = -1) -> Jet:
-        return Jet(self.v.sum(axis), self.d.sum(axis), self.dd.sum(axis))
+        return Jet(self.v.sum(axis), self.d.sum(axis), self.dd.sum(axis), self.ddd.sum(axis))
 
     def expand(self) -> Jet:
         """Add a trailing axis (to scale vectors by a scalar jet)."""
@@ -124,33 +128,41 @@ def _jet(x: Any) -> Jet:
     return x if isinstance(x, Jet) else Jet(x)
 
 
-def _apply(a: Jet, f: np.ndarray, f1: np.ndarray, f2: np.ndarray) -> Jet:
-    return Jet(f, f1 * a.d, f2 * a.d * a.d + f1 * a.dd)
+def _apply(a: Jet, f: np.ndarray, f1: np.ndarray, f2: np.ndarray, f3: np.ndarray) -> Jet:
+    """Chain rule (Faà di Bruno) up to the third derivative for a scalar function f(a)."""
+    d1, d2, d3 = a.d, a.dd, a.ddd
+    return Jet(f, f1 * d1, f2 * d1 * d1 + f1 * d2, f3 * d1 * d1 * d1 + 3.0 * f2 * d1 * d2 + f1 * d3)
 
 
 def jsin(a: Jet) -> Jet:
     s, c = np.sin(a.v), np.cos(a.v)
-    return _apply(a, s, c, -s)
+    return _apply(a, s, c, -s, -c)
 
 
 def jcos(a: Jet) -> Jet:
     s, c = np.sin(a.v), np.cos(a.v)
-    return _apply(a, c, -s, -c)
+    return _apply(a, c, -s, -c, s)
 
 
 def jsqrt(a: Jet) -> Jet:
     s = np.sqrt(a.v)
-    return _apply(a, s, 0.5 / s, -0.25 / (s * a.v))
+    return _apply(a, s, 0.5 / s, -0.25 / (s * a.v), 0.375 / (s * a.v * a.v))
 
 
 def jinv(a: Jet) -> Jet:
     r = 1.0 / a.v
-    return _apply(a, r, -r * r, 2.0 * r * r * r)
+    return _apply(a, r, -r * r, 2.0 * r * r * r, -6.0 * r * r * r * r)
 
 
 def _bilinear(f: Callable[[np.ndarray, np.ndarray], np.ndarray], a: Any, b: Any) -> Jet:
+    """Leibniz rule up to the third derivative for any bilinear product f(a, b)."""
     a, b = _jet(a), _jet(b)
-    return Jet(f(a.v, b.v), f(a.d, b.v) + f(a.v, b.d), f(a.dd, b.v) + 2.0 * f(a.d, b.d) + f(a.v, b.dd))
+    return Jet(
+        f(a.v, b.v),
+        f(a.d, b.v) + f(a.v, b.d),
+        f(a.dd, b.v) + 2.0 * f(a.d, b.d) + f(a.v, b.dd),
+        f(a.ddd, b.v) + 3.0 * f(a.dd, b.d) + 3.0 * f(a.d, b.dd) + f(a.v, b.ddd),
+    )
 
 
 def jdot(a: Any, b: Any) -> Jet:
@@ -178,6 +190,7 @@ def jstack(items: Sequence[Jet], axis: int = -1) -> Jet:
         np.stack([i.v for i in items], axis),
         np.stack([i.d for i in items], axis),
         np.stack([i.dd for i in items], axis),
+        np.stack([i.ddd for i in items], axis),
     )
 
 
@@ -192,42 +205,56 @@ def rot_yaw_pitch(yaw: Jet, pitch: Jet) -> Jet:
 
 
 # ---------------------------------------------------------------------------------------------
-# C² piecewise quintic Hermite curves
+# C³ piecewise Hermite curves
 # ---------------------------------------------------------------------------------------------
-class PiecewiseQuintic:
-    """Quintic Hermite interpolation through knots with prescribed value, rate and acceleration.
+def _hermite_matrix(order: int) -> np.ndarray:
+    """Inverse of the conditions matrix: derivatives 0..order at s = 0 and s = 1 → coefficients."""
+    n = 2 * (order + 1)
+    a = np.zeros((n, n))
+    for row in range(n):
+        sv, k = (0.0, row) if row <= order else (1.0, row - order - 1)
+        for j in range(k, n):
+            a[row, j] = math.factorial(j) / math.factorial(j - k) * sv ** (j - k)
+    return np.linalg.inv(a)
 
-    Why quintic: matching position, velocity and acceleration at every knot makes the curve C²,
-    so the accelerometer signal is continuous (no artificial steps between samples), and two
-    knots with equal values and zero derivatives give an *exactly* constant piece (rests).
+
+_HERMITE7 = _hermite_matrix(3)
+
+
+class PiecewiseHermite:
+    """Degree-7 Hermite interpolation through knots with prescribed value, rate, acceleration
+    and jerk (jerk 0 unless given).
+
+    Why: matching derivatives up to the jerk at every knot makes the curve C³, so the
+    accelerometer signal is C¹ (no kinks between samples for an integrator to trip over), and
+    two knots with equal values and zero derivatives give an *exactly* constant piece (rests).
     """
 
-    def __init__(self, t: Sequence[float], p: Any, v: Any = None, a: Any = None) -> None:
+    def __init__(self, t: Sequence[float], p: Any, v: Any = None, a: Any = None, j: Any = None) -> None:
         t_arr = np.asarray(t, dtype=float)
         p_arr = np.asarray(p, dtype=float)
         if p_arr.ndim == 1:
             p_arr = p_arr[:, None]
-        v_arr = np.zeros_like(p_arr) if v is None else np.asarray(v, dtype=float).reshape(p_arr.shape)
-        a_arr = np.zeros_like(p_arr) if a is None else np.asarray(a, dtype=float).reshape(p_arr.shape)
+        derivs = [p_arr]
+        for x in (v, a, j):
+            derivs.append(
+                np.zeros_like(p_arr) if x is None else np.asarray(x, dtype=float).reshape(p_arr.shape)
+            )
         if t_arr.ndim != 1 or len(t_arr) < 2 or np.any(np.diff(t_arr) <= 0):
             raise ValueError("knot times must be strictly increasing (at least two knots)")
         h = np.diff(t_arr)[:, None]
-        p0, p1 = p_arr[:-1], p_arr[1:]
-        vv0, vv1 = h * v_arr[:-1], h * v_arr[1:]
-        aa0, aa1 = h * h * a_arr[:-1], h * h * a_arr[1:]
-        dp = p1 - p0
-        c = np.empty((len(h), 6, p_arr.shape[1]))
-        c[:, 0] = p0
-        c[:, 1] = vv0
-        c[:, 2] = 0.5 * aa0
-        c[:, 3] = 10 * dp - 6 * vv0 - 4 * vv1 - 1.5 * aa0 + 0.5 * aa1
-        c[:, 4] = -15 * dp + 8 * vv0 + 7 * vv1 + 1.5 * aa0 - aa1
-        c[:, 5] = 6 * dp - 3 * vv0 - 3 * vv1 - 0.5 * aa0 + 0.5 * aa1
-        self.t, self.c, self.h = t_arr, c, h[:, 0]
+        rows = [derivs[k][:-1] * h**k for k in range(4)] + [derivs[k][1:] * h**k for k in range(4)]
+        b = np.stack(rows, axis=1)  # (pieces, 8, dim)
+        self.t, self.h = t_arr, h[:, 0]
+        self.c = np.einsum("ij,pjd->pid", _HERMITE7, b)
+        # exact rests: a piece between identical knots with zero derivatives is exactly constant
+        const = np.all(np.stack(rows[1:4] + rows[5:8]) == 0.0, axis=0) & (derivs[0][:-1] == derivs[0][1:])
+        self.c[:, 1:][np.broadcast_to(const[:, None, :], self.c[:, 1:].shape)] = 0.0
+        self.c[:, 0] = derivs[0][:-1]
         self.dim = p_arr.shape[1]
 
     @classmethod
-    def from_coefficients(cls, t: Sequence[float], c: np.ndarray) -> PiecewiseQuintic:
+    def from_coefficients(cls, t: Sequence[float], c: np.ndarray) -> PiecewiseHermite:
         """Pieces given directly as coefficients ``c[piece, power, dim]`` in s = (t − t_i)/h_i."""
         obj = cls.__new__(cls)
         obj.t = np.asarray(t, dtype=float)
@@ -243,20 +270,19 @@ class PiecewiseQuintic:
         s = ((tq - self.t[i]) / self.h[i])[:, None]
         c = self.c[i]
         deg = c.shape[1] - 1
-        v = c[:, deg].copy()
-        d = deg * c[:, deg]
-        dd = deg * (deg - 1) * c[:, deg]
-        for j in range(deg - 1, -1, -1):
-            v = v * s + c[:, j]
-            if j >= 1:
-                d = d * s + j * c[:, j]
-            if j >= 2:
-                dd = dd * s + j * (j - 1) * c[:, j]
-        if deg < 1:
-            d = np.zeros_like(v)
-        if deg < 2:
-            dd = np.zeros_like(v)
-        return Jet(v, d / h, dd / (h * h))
+        out = []
+        for k in range(4):  # value and derivatives by Horner on the differentiated coefficients
+            if k > deg:
+                out.append(np.zeros_like(out[0]))
+                continue
+            acc = np.zeros_like(c[:, 0])
+            for jj in range(deg, k - 1, -1):
+                acc = acc * s + (math.factorial(jj) / math.factorial(jj - k)) * c[:, jj]
+            out.append(acc / h**k)
+        return Jet(*out)
+
+
+PiecewiseQuintic = PiecewiseHermite  # the older name (C² quintic) — same interface
 
 
 def _poly_fit(h: float, conds: Sequence[tuple[float, int, float]]) -> np.ndarray:
@@ -338,7 +364,7 @@ class Plan:
 _STYLE: dict[str, dict[str, Any]] = {
     # z: (swing fraction, ankle height above the higher rest, is a peak); xy: (swing fraction,
     # fraction of the toe-off → heel-strike ankle displacement).
-    "level": {"pitch_to": 45.0, "pitch_hs": -20.0, "z": ((0.30, 0.105, True),), "xy": ()},
+    "level": {"pitch_to": 40.0, "pitch_hs": -18.0, "z": ((0.30, 0.105, True),), "xy": ()},
     "stairs_up": {
         "pitch_to": 35.0,
         "pitch_hs": -6.0,
@@ -384,17 +410,16 @@ def _timeline(plan: Plan) -> _Timeline:
         chord = yaw[m] + 0.5 * turn
         ankle[m + 1] = ankle[m] + (mv.length_m * math.cos(chord), mv.length_m * math.sin(chord), mv.rise_m)
         yaw[m + 1] = yaw[m] + turn
+        # Faster walking spends a larger share of the cycle in swing (and less in foot-flat).
+        shift = min(max(SWING_SHIFT_PER_S * (1.2 - mv.cycle_s), -0.04), 0.04) if mv.kind == "level" else 0.0
         t_ho[m] = re[m]
         t_to[m] = t_ho[m] + f["heel_off"] * mv.cycle_s
-        t_hs[m] = t_to[m] + f["swing"] * mv.cycle_s
+        t_hs[m] = t_to[m] + (f["swing"] + shift) * mv.cycle_s
         t_ff[m] = t_hs[m] + f["heel_strike"] * mv.cycle_s
         rs[m + 1] = t_ff[m]
         last = m == len(plan.moves) - 1
-        rest = (
-            plan.final_rest_s
-            if last
-            else (mv.rest_s if mv.rest_s is not None else f["foot_flat"] * mv.cycle_s)
-        )
+        ff = (f["foot_flat"] - shift) * mv.cycle_s
+        rest = plan.final_rest_s if last else (mv.rest_s if mv.rest_s is not None else ff)
         re[m + 1] = rs[m + 1] + rest
     return _Timeline(rs, re, ankle, yaw, t_ho, t_to, t_hs, t_ff, plan.moves, float(re[-1]))
 
@@ -430,7 +455,7 @@ def _pitch_yaw_curves(tl: _Timeline) -> tuple[PiecewiseQuintic, PiecewiseQuintic
         t_hs_dur = tl.t_ff[m] - tl.t_hs[m]
         th_to = math.radians(st["pitch_to"])
         th_hs = math.radians(st["pitch_hs"])
-        w_to = 1.5 * th_to / t_ho_dur  # still rotating heel-up at toe-off
+        w_to = 1.3 * th_to / t_ho_dur  # still rotating heel-up at toe-off
         w_hs = 1.2 * (-th_hs) / t_hs_dur  # foot slapping down after heel contact
         info.append({"pitch_to": th_to, "rate_to": w_to, "pitch_hs": th_hs, "rate_hs": w_hs})
         y0, y1 = tl.yaw[m], tl.yaw[m + 1]
@@ -455,7 +480,7 @@ def _pitch_yaw_curves(tl: _Timeline) -> tuple[PiecewiseQuintic, PiecewiseQuintic
 
 
 def _swing_curve(tl: _Timeline, info: list[dict[str, float]]) -> PiecewiseQuintic:
-    """Ankle path during each swing: C²-continuous with the pivoting at toe-off and heel strike."""
+    """Ankle path during each swing: C³-continuous with the pivoting at toe-off and heel strike."""
     kt: list[float] = []
     pieces: list[list[np.ndarray] | None] = []
     for m, mv in enumerate(tl.moves):
@@ -473,8 +498,16 @@ def _swing_curve(tl: _Timeline, info: list[dict[str, float]]) -> PiecewiseQuinti
         h = t1 - t0
         top = max(tl.ankle[m, 2], tl.ankle[m + 1, 2])
         p0, p1 = to_a.v[0], hs_a.v[0]
-        ends = [(0.0, 0, p0), (0.0, 1, to_a.d[0]), (0.0, 2, to_a.dd[0]), (1.0, 0, p1), (1.0, 1, hs_a.d[0]),
-                (1.0, 2, hs_a.dd[0])]
+        ends = [
+            (0.0, 0, p0),
+            (0.0, 1, to_a.d[0]),
+            (0.0, 2, to_a.dd[0]),
+            (0.0, 3, to_a.ddd[0]),
+            (1.0, 0, p1),
+            (1.0, 1, hs_a.d[0]),
+            (1.0, 2, hs_a.dd[0]),
+            (1.0, 3, hs_a.ddd[0]),
+        ]
         coefs = []
         for axis in range(3):
             conds = [(sv, order, float(val[axis])) for sv, order, val in ends]
@@ -499,7 +532,7 @@ def _swing_curve(tl: _Timeline, info: list[dict[str, float]]) -> PiecewiseQuinti
         if cs is not None:
             for axis, c in enumerate(cs):
                 arr[i, : len(c), axis] = c
-    return PiecewiseQuintic.from_coefficients(kt, arr)
+    return PiecewiseHermite.from_coefficients(kt, arr)
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -684,9 +717,9 @@ class _Walker:
         sw = phase == SWING
         if np.any(sw):
             s = self.swing(t[sw])
-            ankle.v[sw], ankle.d[sw], ankle.dd[sw] = s.v, s.d, s.dd
+            ankle[sw] = s
         # Rests are exact: the ankle is the rest pose, bit for bit.
-        ankle.v[ff], ankle.d[ff], ankle.dd[ff] = c[ff], 0.0, 0.0
+        ankle[ff] = Jet(c[ff])
         return ankle, rot, phase
 
     def kinematics(self, t: np.ndarray) -> Kinematics:
@@ -695,7 +728,10 @@ class _Walker:
         hxy = self.hip_xy(t)
         hz = self.hip_z(t)
         hip = Jet(
-            np.column_stack([hxy.v, hz.v]), np.column_stack([hxy.d, hz.d]), np.column_stack([hxy.dd, hz.dd])
+            *(
+                np.column_stack([x, z])
+                for x, z in zip((hxy.v, hxy.d, hxy.dd, hxy.ddd), (hz.v, hz.d, hz.dd, hz.ddd), strict=True)
+            )
         )
         psi = self.heading(t)[:, 0]
         zero = Jet(np.zeros(len(t)))

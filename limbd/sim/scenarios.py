@@ -32,7 +32,7 @@ SCENARIOS: dict[str, str] = {
     "stairs_down": "start on the top landing, one flight down (10 steps, -1.6 m), 2 level strides",
     "stairs": "one flight up, a U-turn on the landing, the parallel flight down (net height 0)",
     "stops": "walk, stop 3 s, walk, stop 4 s, walk (stance detection must hold long standstills)",
-    "speed_changes": "slow (0.95 m / 1.35 s) -> normal -> fast (1.5 m / 1.0 s) -> slow, stride by stride",
+    "speed_changes": "slow (0.95 m / 1.35 s) -> normal -> fast (1.4 m / 1.08 s) -> slow, stride by stride",
     "mixed": "straight, turns, a stop, speed changes, stairs up, U-turn, stairs down, back home",
 }
 
@@ -48,7 +48,7 @@ class _Builder:
 
     def _jit(self) -> float:
         return float(
-            np.clip(1.0 + self.var * self.rng.standard_normal(), 1.0 - 3 * self.var, 1.0 + 3 * self.var)
+            np.clip(1.0 + self.var * self.rng.standard_normal(), 1.0 - 2 * self.var, 1.0 + 2 * self.var)
         )
 
     def walk(self, n: int, length: float = 1.3, cycle: float = 1.2, turn: float = 0.0) -> _Builder:
@@ -150,15 +150,15 @@ def _speed_changes(b: _Builder) -> Plan:
         ]
     )
     for p in profile:  # 0 slow, 1 normal, 2 fast
-        length = float(np.interp(p, [0, 1, 2], [0.95, 1.3, 1.5]))
-        cycle = float(np.interp(p, [0, 1, 2], [1.35, 1.15, 1.0]))
+        length = float(np.interp(p, [0, 1, 2], [0.95, 1.3, 1.4]))
+        cycle = float(np.interp(p, [0, 1, 2], [1.35, 1.15, 1.08]))
         b.walk(1, length, cycle)
     return b.walk(1, 0.5, 1.35).plan()
 
 
 def _mixed(b: _Builder) -> Plan:
     b.walk(1, 0.65).walk(4).walk(2, 0.9, turn=-45.0).walk(3).walk(1, 0.8).stop(2.5)
-    b.walk(1, 0.8).walk(4, 1.1, turn=45.0).walk(3, 1.55, 1.0).walk(2, 0.95, 1.35)
+    b.walk(1, 0.8).walk(4, 1.1, turn=45.0).walk(3, 1.4, 1.08).walk(2, 0.95, 1.35)
     b.walk(1, 1.15).flight("up").walk(1, 0.6)
     _uturn(b).walk(1, 0.55)
     b.flight("down").walk(1, 1.0).walk(2, 0.9, turn=-45.0).walk(3).walk(1, 0.65)
