@@ -16,8 +16,8 @@ Why it is shaped like this:
 from __future__ import annotations
 
 import json
-import os
 import logging
+import os
 import signal
 import threading
 import time
@@ -185,12 +185,24 @@ class Daemon:
         dev = self.config.device
         port = open_port(self.port_url, dev.baudrate, timeout=0.05)
         session = DeviceSession(port, timeout=dev.timeout_s)
+        first = self.bus is None
+        if not first and self._resume(session):
+            # A Bluetooth link came back and the Xbus Master never stopped measuring with our
+            # configuration: no bring-up, so no sample is thrown away, and the counter gap
+            # tells exactly how many samples the outage cost.
+            self._session = session
+            assert self.pipeline is not None
+            self.pipeline.link_restarted()
+            self._set_link("connected")
+            log.info("port %s: device still measuring; resumed without bring-up", self.port_url)
+            if self.recorder is not None:
+                self.recorder.write_log("info", "link back, device still measuring: resumed")
+            return session
         try:
             bus = session.bring_up(dev.sample_rate_hz, OutputPlan.from_device_config(dev), baudrate=dev.baudrate)
         except BaseException:
             session.close()
             raise
-        first = self.bus is None
         self.bus = bus
         self._session = session
         assert self.pipeline is not None
@@ -210,6 +222,32 @@ class Daemon:
             self._ready_sent = True
             self.notifier.ready(self._status_line())
         return session
+
+    def _resume(self, session: Any, listen_s: float = 0.4) -> bool:
+        """Listen briefly: is the device streaming MTData of the layout we configured?"""
+        from limbd.xbus.frame import Frame
+
+        conf = self.bus.configuration if self.bus is not None else None
+        if conf is None:
+            return False
+        expected = 2 + sum(d.data_length for d in conf.devices)
+        seen: list[Any] = []
+        end = time.monotonic() + listen_s
+        while time.monotonic() < end:
+            try:
+                item = session.read(timeout=0.05)
+            except LimbdError:
+                return False
+            if item is None:
+                continue
+            seen.append(item)
+            if isinstance(item, Frame) and item.mid == 0x32:
+                if len(item.data) != expected:
+                    return False
+                for it in reversed(seen):
+                    session.push_front(it)
+                return True
+        return False
 
     def _stream(self, session: Any) -> None:
         from limbd.link.errors import LinkLost

@@ -50,9 +50,11 @@ class RecorderSink(Sink):
         if kind == "configuration":
             self.recorder.set_metadata("device", detail)
         elif kind in ("gap", "device_error", "length_mismatch"):
+            # a counter gap is "samples lost"; "limbd.gap" is reserved for link outages (mark_gap)
+            name = "limbd.samples_lost" if kind == "gap" else f"limbd.{kind}"
             level = "error" if kind == "device_error" else "warning"
             text = f"{kind}: " + ", ".join(f"{k}={v}" for k, v in detail.items())
-            self.recorder.write_log(level, text, self._log_time(), name=f"limbd.{kind}")
+            self.recorder.write_log(level, text, self._log_time(), name=name)
 
 
 class PublisherSink(Sink):

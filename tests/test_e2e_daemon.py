@@ -1,0 +1,245 @@
+"""End to end: the emulator on a real pty, ``limbd run`` as a subprocess, a plain zenoh subscriber
+in a third process, and the MCAP read back. Nothing is mocked.
+
+The emulator runs faster than real time (``--speed``) to keep the suite short; "the sample rate"
+below is therefore the emulator's effective rate, 100 Hz x speed.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from limbd.sinks.mcap_reader import iter_messages, read_summary
+from limbd.sinks.messages import validator
+
+HERE = Path(__file__).resolve().parent
+SPEED = 2.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _readline(proc: subprocess.Popen, timeout: float) -> str:
+    assert proc.stdout is not None
+    r, _, _ = select.select([proc.stdout], [], [], timeout)
+    if not r:
+        raise AssertionError(f"no output from {proc.args} within {timeout} s")
+    return proc.stdout.readline().strip()
+
+
+def _limbd(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "limbd", *args], text=True, **kw)
+
+
+class Session:
+    """sim + daemon + subscriber; ``finish()`` stops them in order and collects everything."""
+
+    def __init__(self, tmp: Path, seconds: float, faults: str = "", scenario: str = "straight") -> None:
+        self.tmp = tmp
+        self.link = tmp / "xbus"
+        self.rec = tmp / "rec"
+        self.port = _free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.sub_out = tmp / "sub.jsonl"
+        args = ["sim", "--scenario", scenario, "--link", str(self.link), "--speed", str(SPEED)]
+        if faults:
+            args += ["--faults", faults]
+        self.sim = _limbd(*args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        assert _readline(self.sim, 20).startswith("/dev/pts/")
+        self.sub = subprocess.Popen([sys.executable, str(HERE / "e2e_subscriber.py"), self.endpoint,
+                                     str(seconds), str(self.sub_out)], stdout=subprocess.PIPE, text=True)
+        assert _readline(self.sub, 20) == "ready"
+        self.daemon = _limbd("run", "--port", str(self.link), "--record-dir", str(self.rec), "--listen",
+                             self.endpoint, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+    def finish(self) -> None:
+        assert self.sub.wait(timeout=120) == 0
+        self.sim.send_signal(signal.SIGINT)
+        sim_out, _ = self.sim.communicate(timeout=20)
+        stats_line = next(line for line in sim_out.splitlines() if line.startswith("stats: "))
+        self.sim_stats = json.loads(stats_line[len("stats: "):])
+        time.sleep(0.5)  # the daemon drains what is still in the pty
+        self.daemon.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        _, self.daemon_err = self.daemon.communicate(timeout=20)
+        self.stop_s = time.monotonic() - t0
+        self.daemon_rc = self.daemon.returncode
+        self.received = [json.loads(line) for line in self.sub_out.read_text().splitlines()]
+        files = sorted(self.rec.glob("*.mcap"))
+        assert len(files) == 1, (files, self.daemon_err[-3000:])
+        self.mcap = files[0]
+
+    def kill(self) -> None:
+        for p in (self.daemon, self.sim, self.sub):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def session_factory(tmp_path):
+    made: list[Session] = []
+
+    def make(**kw) -> Session:
+        s = Session(tmp_path, **kw)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.kill()
+
+
+def _by_kind(rows):
+    out = collections.defaultdict(list)
+    for r in rows:
+        out[r["key"].rsplit("/", 2)[-1] if "/imu/" not in r["key"] else "imu"].append(r)
+    return out
+
+
+def test_live_session_end_to_end(session_factory):
+    s = session_factory(seconds=15.0)
+    s.finish()
+    assert s.daemon_rc == 0, s.daemon_err[-3000:]
+    assert s.stop_s < 5, "SIGTERM must finish the recording and close zenoh promptly"
+
+    got = _by_kind(s.received)
+    poses, strides, statuses = got["pose"], got["stride"], got["status"]
+    # poses arrive at the sample rate: measured between the first and last pose received
+    assert len(poses) > 500
+    span = (poses[-1]["recv_ns"] - poses[0]["recv_ns"]) / 1e9
+    rate = (len(poses) - 1) / span
+    assert 0.85 * 100 * SPEED < rate < 1.15 * 100 * SPEED, rate
+    seqs = [p["payload"]["seq"] for p in poses]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    assert len(strides) >= 5, "the straight walk has a stride every ~1.2 s of walking"
+    assert all(r["encoding"].startswith("application/json") for r in s.received)
+    assert "limbd.LimbPose" in poses[0]["encoding"]
+    assert statuses and statuses[-1]["payload"]["link"]["state"] == "connected"
+
+    # every message limbd emitted, live, validates against its published JSON Schema
+    schema_of = {"pose": "limbd.LimbPose", "stride": "limbd.Stride", "status": "limbd.Status", "imu": "limbd.ImuSample"}
+    for kind, rows in got.items():
+        check = validator(schema_of[kind])
+        for r in rows[:: max(1, len(rows) // 300)]:
+            check.validate(r["payload"])
+
+    # the recording holds every frame the emulator sent, and what was published
+    raw = [m for m in iter_messages(s.mcap, ["/xbus/raw"])]
+    mtdata = [m for m in raw if m.data[2] == 0x32]
+    # (the emulator may have streamed for a moment before limbd configured it: those samples
+    # belong to no session; from GoToMeasurement on, nothing may be missing up to the very last)
+    counters = [int.from_bytes(m.data[4:6], "big") for m in mtdata]
+    assert all((b - a) & 0xFFFF == 1 for a, b in itertools.pairwise(counters)), "a hole in the recording"
+    assert counters[-1] == s.sim_stats["last_counter"] & 0xFFFF, (counters[-1], s.sim_stats)
+    summary = read_summary(s.mcap)
+    assert summary["complete"] and summary["lost_samples"] == 0
+    assert summary["strides"] >= len(strides)
+    rec_strides = [m.json() for m in iter_messages(s.mcap, ["/limb/stride"])]
+    live = {st["payload"]["index"]: st["payload"]["length_m"] for st in strides}
+    for st in rec_strides:
+        if st["index"] in live:
+            assert st["length_m"] == pytest.approx(live[st["index"]], abs=1e-6)
+    for topic, name in (("/limb/pose", "limbd.LimbPose"), ("/limb/stride", "limbd.Stride"),
+                        ("/limb/status", "limbd.Status"), ("/tf", "foxglove.FrameTransforms"),
+                        ("/leg/scene", "foxglove.SceneUpdate")):
+        check = validator(name)
+        msgs = list(iter_messages(s.mcap, [topic]))
+        assert msgs, topic
+        for m in msgs[:: max(1, len(msgs) // 100)]:
+            check.validate(m.json())
+
+
+def test_link_drops_are_survived_and_marked(session_factory):
+    s = session_factory(seconds=14.0, faults="drop_after=3,drop_for=1,drops=2")
+    s.finish()
+    assert s.daemon_rc == 0, s.daemon_err[-3000:]
+    assert s.sim_stats["drops"] == 2
+    summary = read_summary(s.mcap)
+    assert len(summary["gaps"]) == 2, summary["gaps"]
+    statuses = [r["payload"] for r in s.received if r["key"].endswith("/status")]
+    assert max(st["reconnects"] for st in statuses) == 2
+    assert {"lost", "connected"} <= {st["link"]["state"] for st in statuses}
+    # reconnected within 2 s of the link coming back (drop_for = 1 s)
+    for gap in summary["gaps"]:
+        assert gap["detail"]["outage_s"] < 1.0 + 2.0, gap
+    # Every frame that made it onto the wire is in the (single) session recording: the only
+    # holes in the recorded counters are the samples due while the link was down, plus what
+    # was still in flight at each hang-up (the kernel flushes a hung-up tty's buffer; on this
+    # loaded 2-core machine the reader can lag by up to ~100 ms). A daemon that re-ran the
+    # bring-up instead of resuming would lose ~0.5 s more per drop and fail this.
+    raw = [m for m in iter_messages(s.mcap, ["/xbus/raw"]) if m.data[2] == 0x32]
+    counters = [int.from_bytes(m.data[4:6], "big") for m in raw]
+    assert counters[-1] == s.sim_stats["last_counter"] & 0xFFFF, "the recording runs to the last sample sent"
+    holes = sum(((b - a) & 0xFFFF) - 1 for a, b in itertools.pairwise(counters))
+    lost_link = s.sim_stats["samples_lost_link"]
+    assert lost_link > 0
+    in_flight = int(0.15 * 100 * SPEED)
+    assert lost_link <= holes <= lost_link + in_flight * s.sim_stats["drops"], (holes, lost_link)
+    # ... and the status counts every lost sample
+    assert statuses[-1]["lost_samples"] == holes
+    poses = [r for r in s.received if r["key"].endswith("/pose")]
+    assert poses and poses[-1]["payload"]["t"] > 0
+
+
+def test_missing_port_is_one_line_and_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "limbd", "run", "--port", str(tmp_path / "nope"), "--record-dir",
+                        str(tmp_path / "rec"), "--listen", f"tcp/127.0.0.1:{_free_port()}"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "nope" in lines[0] and "no such device" in lines[0], r.stderr
+    assert not (tmp_path / "rec").exists(), "nothing is created for a run that cannot start"
+
+
+@pytest.mark.parametrize(
+    ("toml", "needle"),
+    [
+        ("[body]\nside = 'middle'\n", "side must be"),
+        ("[device]\nbaudrate = 'fast'\n", "baudrate must be an integer"),
+        ("[segments]\nthigh = 2\nshank = 2\n", "both mapped"),
+        ("[zenoh]\nlisten = [1]\n", "must be a string"),
+    ],
+)
+def test_bad_config_is_one_line_and_exit_2(tmp_path, toml, needle):
+    cfg = tmp_path / "limbd.toml"
+    cfg.write_text(toml)
+    r = subprocess.run([sys.executable, "-m", "limbd", "run", "--config", str(cfg)],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and needle in lines[0] and str(cfg) in lines[0], r.stderr
+
+
+def test_contradicting_the_bus_is_exit_2(tmp_path):
+    """[segments] foot = 5 on a 3-sensor bus: the config contradicts the device."""
+    cfg = tmp_path / "limbd.toml"
+    cfg.write_text("[segments]\nthigh = 1\nshank = 2\nfoot = 5\n")
+    sim = _limbd("sim", "--scenario", "standstill", "--link", str(tmp_path / "xbus"), "--fast",
+                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        _readline(sim, 20)
+        r = subprocess.run([sys.executable, "-m", "limbd", "run", "--config", str(cfg), "--port",
+                            str(tmp_path / "xbus"), "--record-dir", str(tmp_path / "rec"), "--listen",
+                            f"tcp/127.0.0.1:{_free_port()}"], capture_output=True, text=True, timeout=30)
+    finally:
+        sim.kill()
+        sim.wait()
+    assert r.returncode == 2, r.stderr
+    assert "foot = 5" in r.stderr and "3 device" in r.stderr
+    os.environ.get("CI")  # nothing else to check: the recording of the refused session is finished
