@@ -700,7 +700,7 @@ class _Walker:
         rest_idx = (j + 3) // 4  # index of the rest pose the foot is at / pivots from
         move_idx = np.clip((j - 1) // 4, 0, max(len(tl.moves) - 1, 0))
         n = len(t)
-        c = np.empty((n, 3))
+        c = np.zeros((n, 3))
         r_piv = np.zeros((n, 3))
         ff = phase == FOOT_FLAT
         c[ff] = tl.ankle[rest_idx[ff]]
