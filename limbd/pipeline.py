@@ -27,7 +27,13 @@ from limbd.xbus.stream import Message, Sample, XbusStream
 
 
 class Sink:
-    """Receives what the pipeline produces. Subclasses override what they need; all no-ops here."""
+    """Receives what the pipeline produces. Subclasses override what they need; all no-ops here.
+
+    ``wants_payload = False`` tells the pipeline not to JSON-encode for this sink (encoding is
+    a third of the cost of an offline run); it then receives ``b""`` as ``payload``.
+    """
+
+    wants_payload = True
 
     def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
         """Every checksum-valid frame as it arrived (so a session can be re-processed exactly)."""
@@ -50,6 +56,7 @@ class Fanout(Sink):
 
     def __init__(self, sinks: Sequence[Sink]) -> None:
         self.sinks = list(sinks)
+        self.wants_payload = any(s.wants_payload for s in self.sinks)
 
     def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
         for s in self.sinks:
@@ -107,6 +114,7 @@ class Pipeline:
     ) -> None:
         self.config = config
         self.sink = sink or Sink()
+        self._encode = encode if self.sink.wants_payload else _no_payload
         self.session_start_ns = session_start_ns
         self.publish_imu = publish_imu
         self.stats = PipelineStats()
@@ -254,7 +262,7 @@ class Pipeline:
                     "gyr": list(reading.gyr),
                     "mag": None if reading.mag is None else list(reading.mag),
                 }
-                self.sink.imu(seg, msg, encode(msg))
+                self.sink.imu(seg, msg, self._encode(msg))
         if not readings:
             return
         out = est.update(t, readings, s.missing)
@@ -263,7 +271,7 @@ class Pipeline:
             pose["stamp_ns"] = stamp_ns
             self.last_pose = pose
             st.poses += 1
-            self.sink.pose(pose, encode(pose))
+            self.sink.pose(pose, self._encode(pose))
         if out.stride is not None:
             stride = out.stride.to_message()
             st.strides += 1
@@ -272,7 +280,7 @@ class Pipeline:
             if _finite(stride.get("length_3d_m")):
                 st.distance_3d_m += stride["length_3d_m"]
             self.strides.append(stride)
-            self.sink.stride(stride, encode(stride))
+            self.sink.stride(stride, self._encode(stride))
             if self._on_stride:
                 self._on_stride(stride)
 
@@ -289,6 +297,10 @@ class Pipeline:
     def realign(self) -> None:
         if self._estimator is not None:
             self._estimator.realign()
+
+
+def _no_payload(msg: Any) -> bytes:
+    return b""
 
 
 def _finite(x: Any) -> bool:

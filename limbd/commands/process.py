@@ -81,6 +81,8 @@ def _lists(data: Any) -> Any:
 
 
 class _Collect(Sink):
+    wants_payload = False
+
     def __init__(self) -> None:
         self.last_pose: dict[str, Any] | None = None
 
