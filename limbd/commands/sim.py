@@ -87,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
         print(emulator.path, flush=True)
         if args.link:
             print(f"link: {args.link} -> {emulator.path}", file=sys.stderr, flush=True)
+        elif faults.drops:
+            print("limbd sim: note: without --link the pty path changes at every link drop",
+                  file=sys.stderr, flush=True)
         end = None if args.duration is None else time.monotonic() + args.duration
         while not stop.is_set() and emulator.running:
             timeout = 0.2 if end is None else max(0.0, min(0.2, end - time.monotonic()))

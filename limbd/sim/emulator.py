@@ -105,6 +105,7 @@ class XbusMasterEmulator:
         self._slave = -1
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._wake_r, self._wake_w = -1, -1  # self-pipe: stop() and requests end a select() at once
         self._lock = threading.Lock()
         self._requests: list[Callable[[float], bytes]] = []
         self._out = bytearray()
@@ -124,6 +125,9 @@ class XbusMasterEmulator:
         """Create the pty (and link), power the device up, start the thread; returns self."""
         if self._thread is not None:
             raise RuntimeError("emulator already started")
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
         self._open_pty(time.monotonic())
         self._out += self.device.power_up(time.monotonic())
         self._thread = threading.Thread(target=self._run, name="xbus-emulator", daemon=True)
@@ -133,10 +137,16 @@ class XbusMasterEmulator:
     def stop(self) -> None:
         """Stop the thread, close the pty, remove the link. Idempotent."""
         self._stop.set()
+        self._wake()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
         self._close_pty()
         self.path = None
+        for fd in (self._wake_r, self._wake_w):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._wake_r = self._wake_w = -1
 
     def __enter__(self) -> XbusMasterEmulator:
         return self.start()
@@ -167,6 +177,12 @@ class XbusMasterEmulator:
     def _request(self, fn: Callable[[float], bytes]) -> None:
         with self._lock:
             self._requests.append(fn)
+        self._wake()
+
+    def _wake(self) -> None:
+        if self._wake_w >= 0:
+            with contextlib.suppress(OSError):
+                os.write(self._wake_w, b"!")
 
     # ------------------------------------------------------------------ pty
     def _open_pty(self, now: float) -> None:
@@ -347,13 +363,18 @@ class XbusMasterEmulator:
                 deadlines.append(t)
         timeout = max(0.0, min(deadlines) - time.monotonic())
         if not up:
-            self._stop.wait(timeout)
+            with contextlib.suppress(OSError, ValueError):
+                if select.select([self._wake_r], [], [], timeout)[0]:
+                    os.read(self._wake_r, 64)
             return
         fast_hungry = not self.realtime and dev.measuring and not dev.ended
         writers = [self._master] if self._out or fast_hungry else []
         if fast_hungry and not self._out:
             timeout = 0.0
         try:
-            select.select([self._master], writers, [], timeout)
+            readable, _, _ = select.select([self._master, self._wake_r], writers, [], timeout)
+            if self._wake_r in readable:
+                with contextlib.suppress(OSError):
+                    os.read(self._wake_r, 64)
         except (OSError, ValueError):
             self._stop.wait(timeout)
