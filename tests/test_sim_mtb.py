@@ -53,8 +53,11 @@ def test_configuration_first_then_one_mtdata_per_sample(rec, tmp_path) -> None:
     assert write_mtb(rec, tmp_path / "y.mtb") == size and (tmp_path / "y.mtb").read_bytes() == data
 
 
-def test_orientation_is_the_mtx_earth_frame(rec) -> None:
-    _, samples = _decode(b"".join(mtb_frames(rec, orientation="quat")))
+def test_orientation_world_or_mtx_earth_frame(rec) -> None:
+    _, plain = _decode(b"".join(mtb_frames(rec, orientation="quat")))
+    for bid, seg in enumerate(BUS_ORDER, start=1):  # default: q_sensor as is (like the emulator)
+        assert np.abs(np.array([s.sensors[bid].quat for s in plain]) - rec.q_sensor[seg]).max() < 1e-6
+    _, samples = _decode(b"".join(mtb_frames(rec, orientation="quat", earth_frame=True)))
     qe = rec.q_earth_from_world
     for bid, seg in enumerate(BUS_ORDER, start=1):
         got = np.array([s.sensors[bid].quat for s in samples])
@@ -86,6 +89,10 @@ def test_other_modes_decode(rec, kw) -> None:
     if kw.get("orientation") == "matrix":
         m = np.array([s.sensors[2].matrix for s in samples]).reshape(-1, 3, 3)
         assert np.abs(m @ m.transpose(0, 2, 1) - np.eye(3)).max() < 1e-5
+        # rows on the wire are the columns of R_GS: row 2 = the sensor z axis in world
+        w, x, y, z = rec.q_sensor["shank"].T
+        z_axis = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+        assert np.abs(m[:, 2] - z_axis).max() < 1e-5
 
 
 def test_raw_mode_round_trips_through_the_default_calibration(rec) -> None:

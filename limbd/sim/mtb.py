@@ -94,11 +94,12 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Wire order a..i = R_GS column by column (the sensor x, y, z axes in G)."""
     w, x, y, z = np.moveaxis(q, -1, 0)
     return np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
+        2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x),
+        2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y),
     ], axis=-1)
 
 
@@ -114,13 +115,15 @@ def _quat_to_euler_deg(q: np.ndarray) -> np.ndarray:
 def mtb_frames(
     rec: SimRecording, output: str = "calibrated", data_format: str = "float",
     orientation: str | None = None, temperature: bool = False, segments: Sequence[str] = BUS_ORDER,
-    counter_start: int = 0,
+    counter_start: int = 0, earth_frame: bool = False,
 ) -> list[bytes]:
     """The frames of the log: ``[Configuration, MTData, MTData, ...]``.
 
-    Orientation outputs are in the Xsens earth frame (X magnetic north, Z up), i.e. the
-    recording's ``q_sensor`` rotated by ``q_earth_from_world``; the matrix is written row by row
-    (sensor→earth), whose convention on real devices is unverified (xbus-protocol.md §9).
+    Orientation outputs are the recording's ``q_sensor`` (sensor→world, as the emulator sends
+    them); ``earth_frame=True`` rotates them into the Xsens earth frame (X magnetic north, Z up)
+    with ``q_earth_from_world``, as a real MTx would report. Euler = roll, pitch, yaw in degrees
+    (R = Rz·Ry·Rx); the matrix goes on the wire as R_GS column by column (MT0100P §4.3.3), the
+    same convention as ``limbd.sim.device``.
     """
     mode, settings = output_setup(output, data_format, orientation, temperature)
     cfg = configuration_for(rec.rate_hz, mode, settings, len(segments))
@@ -133,7 +136,9 @@ def mtb_frames(
             rows = [SensorData(raw=si_to_raw(a, g, m, TEMPERATURE_C)) for a, g, m in zip(acc, gyr, mag, strict=True)]
             per_seg.append(rows)
             continue
-        q_e = _qmul(np.broadcast_to(rec.q_earth_from_world, rec.q_sensor[seg].shape), rec.q_sensor[seg])
+        q_e = rec.q_sensor[seg]
+        if earth_frame:
+            q_e = _qmul(np.broadcast_to(rec.q_earth_from_world, q_e.shape), q_e)
         quat = euler = matrix = None
         if orientation == "quat":
             quat = q_e.tolist()
