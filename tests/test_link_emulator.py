@@ -91,3 +91,23 @@ def test_link_drop_is_reported_and_the_stable_path_reopens(emulator, tmp_path):
     with DeviceSession(open_port(str(link)), timeout=0.5) as again:
         info = again.bring_up(100.0, OutputPlan())
         assert len(info.devices) == 3 and _samples(again, 3)
+
+
+def test_probe_reads_a_measuring_emulator_and_puts_it_back(emulator):
+    import json
+    import subprocess
+    import sys
+
+    from limbd.sim.device import DeviceState
+
+    emu = emulator(baudrate=460800)
+    deadline = time.monotonic() + 3
+    while emu.device.state != DeviceState.MEASUREMENT and time.monotonic() < deadline:
+        time.sleep(0.02)  # no WakeUpAck within 500 ms: it measures with its stored outputs
+    r = subprocess.run([sys.executable, "-m", "limbd", "probe", emu.path, "--baudrate", "460800", "--json"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["was_measuring"] and d["state_after"] == "measurement" and d["restore_error"] is None
+    assert [x["device_id"] for x in d["devices"]] == [f"0x{i:08X}" for i in emu.device.device_ids]
+    assert emu.device.state == DeviceState.MEASUREMENT

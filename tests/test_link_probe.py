@@ -78,3 +78,13 @@ def test_probe_bad_config_is_exit_2_before_the_port_is_opened(tmp_path):
     cfg.write_text("[device]\noutput = 'fancy'\n")
     r = probe("/dev/rfcomm-limbd-missing", "--config", str(cfg))
     assert r.returncode == 2 and "bad.toml" in r.stderr and len(r.stderr.splitlines()) == 1
+
+
+def test_probe_reports_a_device_that_refuses_to_measure_again():
+    script = PeerScript(measuring_at_start=True, stream_frames=None, errors={0x10: 0x29})
+    with ScriptedPeer(script=script) as peer:
+        r = probe(peer.path, "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["state_after"] == "config" and "Error 0x29" in d["restore_error"]
+    assert r.stderr.startswith("limbd probe: warning: could not put the device back into Measurement")

@@ -32,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from limbd.link.errors import DeviceErrorReply, DeviceTimeout
     from limbd.link.port import open_port
     from limbd.link.session import DeviceSession
 
@@ -53,11 +54,20 @@ def run(args: argparse.Namespace) -> int:
         info = session.bring_up(None, configure=False, measure=False, info=True, baudrate=args.baudrate,
                                 listen=0.15)
         restored = False
+        restore_error = None
         if info.was_measuring and not args.stay_in_config:
-            session.go_to_measurement()
-            restored = True
+            # What we came for is read; a device that refuses to measure again (e.g. Error 0x29:
+            # its stored outputs do not fit this baud rate) is reported, not a failed probe.
+            try:
+                session.go_to_measurement()
+                restored = True
+            except (DeviceErrorReply, DeviceTimeout) as exc:
+                restore_error = str(exc)
+                print(f"limbd probe: warning: could not put the device back into Measurement: {exc}",
+                      file=sys.stderr)
     data = info.to_dict()
     data["state_after"] = "measurement" if restored else "config"
+    data["restore_error"] = restore_error
     other = link_budget(info.configuration, info.rate_hz or 1.0, args.baudrate,
                         2 if DEVICE_TX_STOP_BITS == 1 else 1)
     data["budget_alt_stop_bits"] = other.to_dict()
@@ -111,5 +121,7 @@ def _text(d: dict[str, Any], budget: str, alt: str) -> str:
         )
     lines.append(f"link budget {budget}  [assumes the device sends {DEVICE_TX_STOP_BITS} stop bit]")
     lines.append(f"  if 8N2     {alt}")
-    lines.append(f"state       left in {d['state_after']}{' (was measuring)' if d['was_measuring'] else ''}")
+    was = " (was measuring)" if d["was_measuring"] else ""
+    why = " (it refused to measure again, see the warning)" if d.get("restore_error") else ""
+    lines.append(f"state       left in {d['state_after']}{was}{why}")
     return "\n".join(lines) + "\n"
