@@ -217,7 +217,7 @@ def _open_when_back(path: str, timeout: float = 5.0) -> serial.Serial:
 
 def test_link_drop_and_reappearance_at_the_same_symlink(make, tmp_path) -> None:  # noqa: F811
     link = tmp_path / "rfcomm0"
-    faults = FaultSpec.parse("drop_after=0.8,drop_for=0.4")
+    faults = FaultSpec.parse("drop_after=1.2,drop_for=0.4")  # bring-up well before the drop
     emu = make(link=link, faults=faults, realtime=True, baudrate=921600)
     first = os.readlink(link)
     port = serial.Serial(str(link), 460800, timeout=0.05)

@@ -19,6 +19,9 @@ Behaviour (reference: ``shared/reference/xbus-protocol.md``):
 * Measurement state accepts GoToConfig, Reset and GoToMeasurement; anything else is answered
   with Error 0x04 (not valid in this state). MTData frames come from ``next_sample()``, paced
   by the caller.
+* Not emulated (answered with Error 0x04 "not implemented"): eMTS, ReqData, BusPower, SetBID,
+  SyncMode, OpMode, XM/MT error modes, filter/heading/alignment settings, XMPowerOff, and any Set
+  of an output mode/settings on the master itself.
 * Errors (Error 0x42 from BID 0xFF, ``[code]`` or ``[code, bid]`` when a device is concerned):
   0x04 unknown MID, a Set with the wrong length, a message not valid in this state or not for
   this BID; 0x03 SetPeriod outside 225..65535 ticks (≤ 512 Hz); 0x21 a BID that is not on the
@@ -32,6 +35,9 @@ Behaviour (reference: ``shared/reference/xbus-protocol.md``):
 * ReqDataLength to the master answers the whole MTData payload length (2 + Σ blocks); to BID n
   that device's block length. SetBaudrate takes effect at the next Reset (as on the device);
   on a pty the number only matters for the 0x29 budget.
+* A ``ReplaySource`` fixes the Configuration (master and device ids, modes, period) to the
+  recorded one: Sets are acknowledged but change nothing, so the data always matches what a
+  re-read Configuration says.
 * The XM sample counter restarts at ``FaultSpec.wrap_at`` (default 0) each time Measurement is
   entered, increments per sample (skipped ones included) and wraps at 65536. The source restarts
   too: sample n of a measurement is the scenario at t = n · period (a replay starts again at

@@ -19,7 +19,8 @@ key                 value        effect
                                  so a reader's garbage count matches exactly)
 ``bad_checksum``    probability  send an MTData frame with a corrupted checksum byte
 ``skip``            probability  skip a sample: the counter advances, no frame is sent
-``wrap_at``         0..65535     first XM sample counter (e.g. 65500 to see the wrap soon)
+``wrap_at``         0..65535     first XM sample counter (e.g. 65500 to see the wrap soon);
+                                 a replay keeps its recorded counters
 ``bus_error``       probability  replace a sample by Error 0x42 [0x1D, BID] (the XM's "no correct
                                  response from Motion Tracker"); the counter advances
 ``burst``           int ≥ 2      write MTData in bursts of this many frames at once after a

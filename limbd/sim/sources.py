@@ -3,7 +3,8 @@
 Two kinds, because they need different things from the device:
 
 * ``SyntheticSource`` gives *physical* readings (SI acc/gyr, mag in a.u., the sensor's own
-  orientation quaternion, temperature) for any time ``t``; the device encodes them in whatever
+  orientation quaternion in the Xsens earth frame — X magnetic north, Z up — temperature) for
+  any time ``t``; the device encodes them in whatever
   output mode and format the host configured, at whatever period the host set. Time is looked
   up by nearest sample, so a host asking for 50 Hz from a 100 Hz walk gets every second sample.
 * ``ReplaySource`` gives recorded *frames*: a ``.mtb`` log (raw concatenated Xbus frames) or a
