@@ -249,10 +249,11 @@ def test_backpressure_drops_samples_in_realtime(make) -> None:
     assert emu.running and math.isfinite(emu.stats.samples_lost)
 
 
-def test_real_scenario_streams_the_walkers_signals(make, ports) -> None:
+@pytest.mark.parametrize("earth_frame", [False, True])
+def test_real_scenario_streams_the_walkers_signals(make, ports, earth_frame: bool) -> None:
     from limbd.sim.sources import quat_multiply, scenario_source
 
-    src = scenario_source("straight", rate_hz=100.0)
+    src = scenario_source("straight", rate_hz=100.0, earth_frame=earth_frame)
     rec = src.recording
     emu = make(src, 3, baudrate=921600)
     c = Client(ports(emu.path))
@@ -264,8 +265,10 @@ def test_real_scenario_streams_the_walkers_signals(make, ports) -> None:
         for bid, seg in enumerate(rec.segments, 1):
             np.testing.assert_allclose(md.sensors[bid].acc, rec.acc[seg][k], rtol=1e-6, atol=1e-5)
             np.testing.assert_allclose(md.sensors[bid].gyr, rec.gyr[seg][k], rtol=1e-6, atol=1e-6)
-            q_earth = quat_multiply(rec.q_earth_from_world, rec.q_sensor[seg][k])  # X north, as an MTx
-            np.testing.assert_allclose(md.sensors[bid].quat, q_earth, atol=1e-6)
+            q = rec.q_sensor[seg][k]
+            if earth_frame:  # X magnetic north, as a real MTx
+                q = quat_multiply(rec.q_earth_from_world, q)
+            np.testing.assert_allclose(md.sensors[bid].quat, q, atol=1e-6)
 
 
 def test_host_period_resamples_the_walk_by_time(make, ports) -> None:

@@ -41,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "replay the lowest rate its recorded layout fits)")
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     parser.add_argument("--seed", type=int, default=0, help="walker seed (default 0)")
+    parser.add_argument("--earth-frame", action="store_true",
+                        help="orientation outputs in the Xsens earth frame (X magnetic north), as a real "
+                             "MTx; default: the walker's world frame, comparable with its truth")
     parser.add_argument("--no-loop", action="store_true",
                         help="stop streaming at the end of the scenario (a replay never loops)")
 
@@ -127,4 +130,5 @@ def _source(args: argparse.Namespace) -> Any:
         return load_replay(args.replay)
     from limbd.sim.sources import scenario_source
 
-    return scenario_source(args.scenario, rate_hz=args.rate, seed=args.seed, loop=not args.no_loop)
+    return scenario_source(args.scenario, rate_hz=args.rate, seed=args.seed, loop=not args.no_loop,
+                           earth_frame=args.earth_frame)

@@ -3,8 +3,8 @@
 Two kinds, because they need different things from the device:
 
 * ``SyntheticSource`` gives *physical* readings (SI acc/gyr, mag in a.u., the sensor's own
-  orientation quaternion in the Xsens earth frame — X magnetic north, Z up — temperature) for
-  any time ``t``; the device encodes them in whatever
+  orientation quaternion — sensor→world, or with ``earth_frame=True`` in the Xsens earth frame
+  X magnetic north, Z up, as a real MTx — temperature) for any time ``t``; the device encodes them in whatever
   output mode and format the host configured, at whatever period the host set. Time is looked
   up by nearest sample, so a host asking for 50 Hz from a 100 Hz walk gets every second sample.
 * ``ReplaySource`` gives recorded *frames*: a ``.mtb`` log (raw concatenated Xbus frames) or a
@@ -41,7 +41,7 @@ MID_ERROR = 0x42
 
 @dataclass(frozen=True)
 class SensorReading:
-    """One sensor's physical reading at one instant (SI; quaternion [w, x, y, z] sensor→Xsens earth)."""
+    """One sensor's physical reading at one instant (SI; quaternion [w, x, y, z] sensor→world/earth)."""
 
     acc: tuple[float, float, float]
     gyr: tuple[float, float, float]
@@ -59,7 +59,9 @@ class SyntheticSource:
 
     kind = "synthetic"
 
-    def __init__(self, recording: Any, *, loop: bool = True, temperature_c: float = 25.0) -> None:
+    def __init__(
+        self, recording: Any, *, loop: bool = True, temperature_c: float = 25.0, earth_frame: bool = False
+    ) -> None:
         self.recording = recording
         self.loop = loop
         self.temperature_c = temperature_c
@@ -68,19 +70,21 @@ class SyntheticSource:
         self.n_samples = len(recording.t)
         # Plain lists of tuples: the lookups happen per sample in the emulator thread and numpy
         # scalar access per element would cost more than the whole encoding.
-        # An MTx reports its orientation in the Xsens earth frame (X magnetic north, Z up), not in
-        # the walker's world frame (x forward): q_earth_from_world ⊗ q_sensor, as the .mtb writer.
+        # By default the orientation output is ``q_sensor`` (sensor→world, our world frame), as the
+        # .mtb writer does, so it compares directly with the truth; ``earth_frame=True`` reports it
+        # as a real MTx would, in the Xsens earth frame (X magnetic north, Z up):
+        # q_earth_from_world ⊗ q_sensor.
         q_ew = getattr(recording, "q_earth_from_world", None)
+        self.earth_frame = earth_frame
         self.q_earth_from_world = tuple(float(v) for v in q_ew) if q_ew is not None else (1.0, 0.0, 0.0, 0.0)
-        self._data = {
-            seg: (
-                _rows(recording.acc[seg]),
-                _rows(recording.gyr[seg]),
-                _rows(recording.mag[seg]),
-                [quat_multiply(self.q_earth_from_world, q) for q in _rows(recording.q_sensor[seg])],
+        self._data = {}
+        for seg in self.segments:
+            quats = _rows(recording.q_sensor[seg])
+            if earth_frame:
+                quats = [quat_multiply(self.q_earth_from_world, q) for q in quats]
+            self._data[seg] = (
+                _rows(recording.acc[seg]), _rows(recording.gyr[seg]), _rows(recording.mag[seg]), quats
             )
-            for seg in self.segments
-        }
         temp = getattr(recording, "temp", None)
         self._temp = {seg: [float(v) for v in temp[seg]] for seg in self.segments} if temp else None
 
@@ -133,7 +137,7 @@ def _rows(array: Any) -> list[tuple[float, ...]]:
 
 
 def scenario_source(
-    name: str, rate_hz: float = 100.0, *, seed: int = 0, loop: bool = True
+    name: str, rate_hz: float = 100.0, *, seed: int = 0, loop: bool = True, earth_frame: bool = False
 ) -> SyntheticSource:
     """A ``SyntheticSource`` for scenario ``name``; an unknown name is a ``UsageError``."""
     from limbd import sim
@@ -145,7 +149,7 @@ def scenario_source(
         recording = sim.generate(name, rate_hz=rate_hz, seed=seed)  # type: ignore[attr-defined]
     except (KeyError, ValueError) as exc:
         raise UsageError(f"scenario {name!r}: {exc}") from None
-    return SyntheticSource(recording, loop=loop)
+    return SyntheticSource(recording, loop=loop, earth_frame=earth_frame)
 
 
 @dataclass(frozen=True)
