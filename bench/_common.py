@@ -1,0 +1,170 @@
+"""Helpers shared by limbd's own benchmarks (pipeline, process, latency, daemon resources).
+
+Why a shared module: every bench must (a) measure limbd and a peer in the same run so that the
+ratio, not this noisy shared 2-core machine, is the result, (b) say how loaded the machine was,
+and (c) hand its figures to ``run_all.py`` as JSON. Keeping those three habits in one place
+keeps the benches comparable.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import statistics
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+BENCH_DIR = Path(__file__).resolve().parent
+REPO = BENCH_DIR.parent
+SEGMENTS = ("thigh", "shank", "foot")
+#: A monotonic-ish sanity bound so that no bench loop can run away.
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def free_port() -> int:
+    """A free TCP port on loopback (the zenoh endpoints of a bench never collide with a peer's)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def loadavg() -> tuple[float, float, float]:
+    """1/5/15-minute load averages: a p99 on a machine with load > cores is not an idle figure."""
+    return os.getloadavg()
+
+
+def machine_line() -> str:
+    """One line naming the conditions (Python, cores, load) printed at the top of every bench."""
+    la = loadavg()
+    n = os.cpu_count() or 1
+    idle = "idle" if la[0] < 0.5 * n else "NOT idle"
+    return (f"python {sys.version.split()[0]}, {n} cores, load average {la[0]:.2f} {la[1]:.2f} {la[2]:.2f} "
+            f"({idle}: 1-min load {'<' if idle == 'idle' else '>='} {0.5 * n:g})")
+
+
+def machine_info() -> dict[str, Any]:
+    la = loadavg()
+    n = os.cpu_count() or 1
+    return {"python": sys.version.split()[0], "cores": n, "loadavg": [round(x, 2) for x in la],
+            "idle": la[0] < 0.5 * n}
+
+
+def median(xs: Sequence[float]) -> float:
+    return float(statistics.median(xs)) if xs else float("nan")
+
+
+def percentile(sorted_xs: Sequence[float], p: float) -> float:
+    """Nearest-rank percentile of an already sorted list (no interpolation: a p99 is a real sample)."""
+    if not sorted_xs:
+        return float("nan")
+    k = max(0, min(len(sorted_xs) - 1, math.ceil(p / 100.0 * len(sorted_xs)) - 1))
+    return float(sorted_xs[k])
+
+
+def write_json(path: str | None, result: dict[str, Any]) -> None:
+    """The machine-readable result ``run_all.py`` collects (``--json PATH`` of every bench)."""
+    if path:
+        Path(path).write_text(json.dumps(result, indent=2) + "\n")
+
+
+# -- input data -----------------------------------------------------------------------------
+
+def mtb_bytes(rec: Any) -> list[bytes]:
+    """A ``SimRecording`` as the frames a 3-MTx Xbus Master sends: [Configuration, MTData, ...].
+
+    Calibrated float acc/gyr/mag (the daemon's default output, 115-byte MTData frames), built by
+    ``limbd.sim.mtb`` so the bench exercises exactly the bytes the real protocol path sees.
+    """
+    from limbd.sim.mtb import mtb_frames
+
+    return mtb_frames(rec)
+
+
+def long_plan(seconds: float, seed: int = 0) -> Any:
+    """A walk of at least ``seconds``: rectangle laps with stops and speed changes, no stairs.
+
+    Why not 10 x ``mixed`` glued together: at each seam the sensors would jump in orientation
+    and heading, which is no session a person records. One long ``Plan`` is one continuous walk
+    (closed laps, so it stays near the origin); stairs are left out because flights are placed
+    in space and repeated laps would walk through them.
+    """
+    import numpy as np
+
+    from limbd.sim.gait import Move, Plan
+
+    rng = np.random.default_rng([seed, 1])
+    moves: list[Move] = [Move(length_m=0.65)]
+    total = 6.0 + 2.0 + 1.2
+    lap = 0
+    while total < seconds:
+        length, cycle = ((1.3, 1.2), (0.95, 1.35), (1.4, 1.08))[lap % 3]
+        for side in (5, 2, 5, 2):
+            for _ in range(side):
+                j = float(np.clip(1 + 0.02 * rng.standard_normal(), 0.96, 1.04))
+                moves.append(Move(length_m=length * j, cycle_s=cycle * j))
+                total += cycle * j
+            for _ in range(2):
+                moves.append(Move(length_m=0.9, turn_deg=-45.0, cycle_s=1.2))
+                total += 1.2
+        moves[-1] = Move(length_m=0.9, turn_deg=-45.0, cycle_s=1.2, rest_s=3.0)
+        total += 3.0
+        lap += 1
+    moves.append(Move(length_m=0.65))
+    return Plan(moves=tuple(moves), initial_rest_s=6.0, final_rest_s=2.0)
+
+
+def write_long_mtb(path: Path, seconds: float, seed: int = 0) -> dict[str, Any]:
+    """Write a ≥ ``seconds`` 3-sensor calibrated session as ``.mtb``; returns its description.
+
+    Cached by name in the target directory (the 10-minute one takes ~30 s to synthesise).
+    """
+    from limbd.sim.gait import generate
+
+    meta_path = path.with_suffix(".json")
+    if path.exists() and meta_path.exists():
+        meta = json.loads(meta_path.read_text())
+        if meta.get("seconds_asked") == seconds and meta.get("seed") == seed:
+            return dict(meta)
+    rec = generate(long_plan(seconds, seed), seed=seed)
+    frames = mtb_bytes(rec)
+    data = b"".join(frames)
+    path.write_bytes(data)
+    meta = {"seconds_asked": seconds, "seed": seed, "duration_s": round(float(rec.t[-1]), 2),
+            "frames": len(frames) - 1, "bytes": len(data), "strides": len(rec.truth.strides)}
+    meta_path.write_text(json.dumps(meta))
+    return meta
+
+
+# -- /proc ------------------------------------------------------------------------------------
+
+def proc_cpu_s(pid: int) -> float:
+    """utime + stime of ``pid`` in seconds (all its threads), from ``/proc/PID/stat``."""
+    with open(f"/proc/{pid}/stat") as f:
+        text = f.read()
+    fields = text[text.rindex(")") + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # fields 14, 15 of stat(5)
+
+
+def proc_rss_mb(pid: int) -> float:
+    """VmRSS of ``pid`` in MB (10^6 bytes), from ``/proc/PID/status``."""
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024 / 1e6
+    return float("nan")
+
+
+def slope(xs: Sequence[float], ys: Sequence[float]) -> float:
+    """Least-squares slope dy/dx (no numpy needed)."""
+    n = len(xs)
+    if n < 2:
+        return float("nan")
+    mx, my = sum(xs) / n, sum(ys) / n
+    sxx = sum((x - mx) ** 2 for x in xs)
+    if sxx == 0:
+        return float("nan")
+    return sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx
