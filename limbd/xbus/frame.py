@@ -13,14 +13,15 @@ mangles bytes, and logs are cut anywhere. ``FrameReader`` therefore
   through real frames (see ``FrameReader._judge``);
 * counts every anomaly in ``stats`` (plain ints) and reports it in-band, in stream order.
 
-Hot path: ``bytearray.find`` for the preamble, one ``sum`` over the frame for the checksum, no
-per-byte Python loops.
+Hot path: ``bytearray.find`` for the preamble, one C-level pass over the frame for the checksum
+(``_cs_bad``), no per-byte Python loops.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from typing import Any, NamedTuple
+from zlib import adler32
 
 PREAMBLE = 0xFA
 BID_MASTER = 0xFF
@@ -33,6 +34,16 @@ MAX_LEN = 0xFFFF
 ANOMALY_KINDS = ("garbage", "checksum", "truncated", "length_mismatch", "gap", "device_error")
 
 _PRE = b"\xfa"
+_tuple_new = tuple.__new__
+
+
+def _cs_bad(body: bytes | bytearray) -> int:
+    """Non-zero unless BID..CS sums to 0 mod 256. Adler-32's A = 1 + Σbytes mod 65521 is that
+    sum exactly for up to 256 bytes (256·255 < 65521) and ~6x faster than ``sum`` in CPython."""
+    if len(body) <= 256:
+        return (adler32(body) - 1) & 0xFF
+    return sum(body) & 0xFF
+
 # Chain length (contiguous valid frames) that outweighs a checksum-valid candidate whose span
 # they cut through; random payload bytes form such a chain with p ~ 2**-40.
 LOOKAHEAD_CHAIN = 3
@@ -211,7 +222,7 @@ class FrameReader:
         if buf[j] != PREAMBLE:
             return -1
         _, end = self._frame_end(buf, j, n)
-        if end < 0 or end > n or sum(buf[j + 1 : end]) & 0xFF:
+        if end < 0 or end > n or _cs_bad(buf[j + 1 : end]):
             return -1
         return end
 
@@ -271,7 +282,7 @@ class FrameReader:
                 if patient and (fe < 0 or fe - end <= MAX_DEFER):
                     return WAIT
                 return ACCEPT
-            if sum(buf[p + 1 : fe]) & 0xFF:
+            if _cs_bad(buf[p + 1 : fe]):
                 return ACCEPT
             count += 1
             if not cand_plausible and _plausible_bid(buf[p + 1]):
@@ -330,7 +341,7 @@ class FrameReader:
         _, fe = self._frame_end(buf, j, n)
         if fe < 0 or fe > n:
             return _OPEN
-        if sum(buf[j + 1 : fe]) & 0xFF:
+        if _cs_bad(buf[j + 1 : fe]):
             return _DEAD
         if fe == n:
             return _OPEN if anchored else _FOUND
@@ -339,7 +350,7 @@ class FrameReader:
         _, fe2 = self._frame_end(buf, fe, n)
         if fe2 < 0 or fe2 > n:
             return _OPEN
-        return _DEAD if sum(buf[fe + 1 : fe2]) & 0xFF else _FOUND
+        return _DEAD if _cs_bad(buf[fe + 1 : fe2]) else _FOUND
 
     def _parse(self, out: list, final: bool) -> None:
         buf = self._buf
@@ -348,6 +359,9 @@ class FrameReader:
         stats = self.stats
         base = self._base
         find = buf.find
+        append = out.append
+        anchor = self._anchor
+        frames = 0
         truncated_reported = False
         while True:
             i = find(_PRE, pos)
@@ -358,7 +372,17 @@ class FrameReader:
             if i > pos:
                 self._garbage(pos, i)
             pos = i
-            hdr, end = self._frame_end(buf, i, n)
+            # header (inlined _frame_end: this loop runs once per frame)
+            if n - i < 4:
+                hdr, end = 0, -1
+            else:
+                ln = buf[i + 3]
+                if ln != EXT_LEN:
+                    hdr, end = 4, i + 5 + ln
+                elif n - i < 6:
+                    hdr, end = 0, -1
+                else:
+                    hdr, end = 6, i + 7 + (buf[i + 4] << 8 | buf[i + 5])
             if end < 0 or end > n:
                 if final:
                     if truncated_reported:
@@ -368,45 +392,45 @@ class FrameReader:
                         self._flush_garbage(out)
                         stats.truncated += 1
                         claimed = (end - i - hdr - 1) if end >= 0 else None
-                        out.append(
-                            Anomaly("truncated", base + i, {"claimed_length": claimed, "available": n - i})
-                        )
+                        append(Anomaly("truncated", base + i, {"claimed_length": claimed, "available": n - i}))
                         truncated_reported = True
                     pos = i + 1
                     continue
                 # wait for more bytes, unless real frames already follow
-                j = self._lookahead(buf, i, n, base + i == self._anchor)
+                j = self._lookahead(buf, i, n, base + i == anchor)
                 if j >= 0:
                     self._flush_garbage(out)
                     stats.truncated += 1
                     claimed = (end - i - hdr - 1) if end >= 0 else None
-                    out.append(Anomaly("truncated", base + i, {"claimed_length": claimed, "available": n - i}))
+                    append(Anomaly("truncated", base + i, {"claimed_length": claimed, "available": n - i}))
                     # rescan from the next byte: frames between here and the evidence count too
                     pos = i + 1
                     continue
                 break
-            bad_cs = sum(buf[i + 1 : end]) & 0xFF
+            bad_cs = (adler32(buf[i + 1 : end]) - 1) & 0xFF if end - i <= 257 else sum(buf[i + 1 : end]) & 0xFF
             verdict = ACCEPT
             if not bad_cs and find(_PRE, i + hdr, end - 1) >= 0:
-                patient = self._patient and not final and base + i != self._anchor
+                patient = self._patient and not final and base + i != anchor
                 verdict = self._judge(buf, i, i + hdr, end, n, patient)
                 if verdict == WAIT:
                     break
             if not bad_cs and verdict == ACCEPT:
                 if self._g_start >= 0:
                     self._flush_garbage(out)
-                out.append(Frame(buf[i + 1], buf[i + 2], bytes(buf[i + hdr : end - 1]), base + i))
-                stats.frames += 1
+                append(_tuple_new(Frame, (buf[i + 1], buf[i + 2], bytes(buf[i + hdr : end - 1]), base + i)))
+                frames += 1
                 pos = end
-                self._anchor = base + end
+                anchor = base + end
             else:
                 self._flush_garbage(out)
                 stats.checksum_errors += 1
                 detail: dict[str, Any] = {"length": end - i - hdr - 1}
                 if not bad_cs:
                     detail["reason"] = "span cuts through a valid frame"
-                out.append(Anomaly("checksum", base + i, detail))
+                append(Anomaly("checksum", base + i, detail))
                 pos = i + 1
+        stats.frames += frames
+        self._anchor = anchor
         if pos:
             del buf[:pos]
             self._base += pos

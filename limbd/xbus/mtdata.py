@@ -133,6 +133,49 @@ class MTDataCodec:
         self._nvalues = idx
         #: expected payload length in bytes
         self.expected = self._struct.size
+        self.decode = self._compile()  # type: ignore[method-assign]
+
+    def _compile(self):
+        """A decode function specialised for this layout (what ``decode`` does, without loops).
+
+        Generated source, like ``collections.namedtuple`` and ``dataclasses`` do: one unpack,
+        then tuple slices in a single expression — about 3x faster than interpreting the steps.
+        """
+        def expr(slot: int, start: int, count: int, conv: int) -> str:
+            if conv == 0:
+                return f"v[{start}]" if slot == 6 else f"v[{start}:{start + count}]"
+            if conv == 1:
+                items = [f"v[{k}] / F1220" for k in range(start, start + count)]
+            else:
+                items = [f"(v[{k + 1}] + v[{k}] / F1632)" for k in range(start, start + 2 * count, 2)]
+            return items[0] if slot == 6 else "(" + ", ".join(items) + ",)"
+
+        parts = []
+        for bid, steps, raw_temp in self._devices:
+            slots = ["None"] * 8
+            for slot, start, count, conv in steps:
+                slots[slot] = expr(slot, start, count, conv)
+                if slot == 7 and raw_temp:
+                    slots[6] = f"raw_temp(v[{start + 9}])"
+            parts.append(f"{bid}: tnew(SD, ({', '.join(slots)},))")
+        counter = f"v[{self._counter_index}]" if self._counter_index >= 0 else "None"
+        if self.xbus:
+            counter = "v[0]"
+        src = (
+            "def decode(payload):\n"
+            f"    if len(payload) != {self.expected}:\n"
+            f"        raise LengthMismatch({self.expected}, len(payload))\n"
+            "    v = unpack(payload)\n"
+            f"    return tnew(MTData, ({counter}, {{{', '.join(parts)}}}))\n"
+        )
+        env = {
+            "unpack": self._struct.unpack, "tnew": tuple.__new__, "SD": SensorData, "MTData": MTData,
+            "LengthMismatch": LengthMismatch, "F1220": _F1220, "F1632": _F1632, "raw_temp": _raw_temp,
+        }
+        exec(src, env)  # only our own format strings and integers go into src
+        fn = env["decode"]
+        fn.__doc__ = MTDataCodec.decode.__doc__
+        return fn
 
     def decode(self, payload: bytes | bytearray | memoryview) -> MTData:
         """Decode one payload; raises ``LengthMismatch`` if its length is not ``expected``."""
