@@ -33,7 +33,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import serial
@@ -74,7 +74,6 @@ class SessionStats:
     inbox_dropped: int = 0
     stale_discarded: int = 0
     flushes: int = 0
-    reader: dict[str, int] = field(default_factory=dict)  # FrameReader counters, summed over resets
 
 
 @dataclass
@@ -352,30 +351,24 @@ class DeviceSession:
             self.saw_measurement = True
 
     def flush_input(self) -> None:
-        """Forget the partial frame we hold, so the ack is parsed from a clean start (GoToConfig only).
+        """Drop what was received and not consumed yet (GoToConfig only; see the module doc).
 
-        Not ``tcflush``: the reader thread drains the OS buffer continuously anyway, and flushing
-        it from another thread races the reader's ``select``/``read`` — pyserial then reads 0
-        bytes and reports "device reports readiness to read but returned no data", i.e. a
-        hang-up that never happened (seen on a pty with a streaming peer). Bytes still in flight
-        are parsed normally; stale MTData among them ends in the inbox, which bring-up discards.
+        CMT ``tcflush``es here because it reads synchronously and would have to wade through the
+        measurement backlog to find the ack. Our reader thread drains the OS buffer continuously,
+        so the equivalent is to forget the queued frames — not to ``tcflush``: that races the
+        reader's ``select``/``read``, and pyserial then reports "device reports readiness to read
+        but returned no data", a hang-up that never happened (seen on a pty with a streaming
+        peer). The parser keeps its partial frame: the bytes in flight are a valid frame's.
         """
         with self._cond:
-            self._accumulate_reader_stats()
-            self._frames = FrameReader()
+            self.stats.stale_discarded += len(self._inbox)
+            self._inbox.clear()
             self.stats.flushes += 1
 
-    def _accumulate_reader_stats(self) -> None:
-        for k, v in self._frames.stats.as_dict().items():
-            self.stats.reader[k] = self.stats.reader.get(k, 0) + v
-
     def reader_stats(self) -> dict[str, int]:
-        """FrameReader counters since the session started (across GoToConfig flushes)."""
+        """The FrameReader's counters (frames, bytes, garbage_bytes, checksum_errors, ...)."""
         with self._cond:
-            out = dict(self.stats.reader)
-            for k, v in self._frames.stats.as_dict().items():
-                out[k] = out.get(k, 0) + v
-            return out
+            return self._frames.stats.as_dict()
 
     def go_to_measurement(self) -> None:
         """GoToMeasurement (0x10); the ack comes before the first MTData."""
