@@ -8,6 +8,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from limbd.sim.device import (
     DEFAULT_MASTER_ID,
@@ -287,3 +289,36 @@ def test_euler_and_matrix_helpers_agree() -> None:
     np.testing.assert_allclose(r_gs, rz @ ry @ rx, atol=1e-12)
     x_sensor_in_g = np.array(quat_to_matrix(q)[0:3])
     np.testing.assert_allclose(x_sensor_in_g, r_gs @ [1, 0, 0], atol=1e-12)
+
+_FUZZ_SOURCE = SyntheticSource(fake_recording(50))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(
+        st.one_of(
+            st.binary(max_size=40),
+            st.builds(
+                lambda bid, mid, data: encode_frame(bid, mid, data),
+                st.sampled_from([0x00, 0x01, 0x02, 0x03, 0x04, 0x09, 0xFF]),
+                st.integers(0, 255),
+                st.binary(max_size=8),
+            ),
+        ),
+        max_size=30,
+    )
+)
+def test_any_host_bytes_give_only_valid_frames(chunks: list[bytes]) -> None:
+    """Whatever the host sends, the device answers with well-formed frames and keeps going."""
+    d = XbusMasterDevice(_FUZZ_SOURCE, 3, baudrate=921600)
+    out = bytearray(d.power_up(0.0))
+    for i, chunk in enumerate(chunks):
+        out += d.receive(chunk, 0.01 * i)
+        out += d.poll(0.01 * i)
+        if d.measuring:
+            out += d.next_sample()
+    items = FrameReader().feed(bytes(out))
+    assert all(isinstance(x, Frame) for x in items), [x for x in items if not isinstance(x, Frame)]
+    for f in items:
+        if f.mid == MID.Error:
+            assert f.data[0] in set(ErrorCode), f
