@@ -7,7 +7,7 @@ either the reply a caller is waiting for, or goes to the *inbox* that the daemon
 - **Nothing is thrown away before a write.** ethzasl's driver drains the input before every
   command (xbus-protocol.md §8.1.5) and so loses acks and data in flight. Only GoToConfig flushes,
   as Xsens' CMT does, because there the stale measurement stream is worthless by definition; our
-  flush drops the partial frame held by the parser, not the OS buffer (see ``flush_input``).
+  flush drops the queued, unconsumed frames, not the OS buffer (see ``flush_input``).
 - **MTData while waiting for an ack is normal** (the device may still be measuring, or a Set is
   answered between two samples): such frames go to the inbox, never count as a failed request.
 - **Replies are matched by MID and BID, liberally.** A request to the master (BID 0xFF) accepts
