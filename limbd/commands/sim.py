@@ -32,7 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fast", action="store_true",
                         help="as fast as the reader reads (no real-time pacing)")
     parser.add_argument("--faults", default="", metavar="SPEC",
-                        help="e.g. drop_after=5,drop_for=1,garbage=0.01,skip=0.01 (see limbd.sim.faults)")
+                        help="comma-separated key[=value]: drop_after=S, drop_for=S, drops=N, garbage=P, "
+                             "bad_checksum=P, skip=P, wrap_at=N, bus_error=P, burst=N, overflow[=S], seed=N "
+                             "(P per sample; see limbd.sim.faults)")
     parser.add_argument("--sensors", type=int, default=3, metavar="N", help="MTx on the bus (default 3)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                         help="walker rate and power-up sample rate (default 100)")
