@@ -263,21 +263,29 @@ class PiecewiseHermite:
         obj.dim = obj.c.shape[2]
         return obj
 
+    def _derivative_coefficients(self) -> list[np.ndarray]:
+        dcs = getattr(self, "_dcs", None)
+        if dcs is None:
+            c = self.c
+            dcs = [c]
+            for _ in range(3):
+                c = c[:, 1:] * np.arange(1, c.shape[1])[None, :, None] if c.shape[1] > 1 else c[:, :1] * 0.0
+                dcs.append(c)
+            self._dcs = dcs
+        return dcs
+
     def __call__(self, tq: Any) -> Jet:
         tq = np.asarray(tq, dtype=float)
         i = np.clip(np.searchsorted(self.t, tq, side="right") - 1, 0, len(self.h) - 1)
         h = self.h[i][:, None]
         s = ((tq - self.t[i]) / self.h[i])[:, None]
-        c = self.c[i]
-        deg = c.shape[1] - 1
         out = []
-        for k in range(4):  # value and derivatives by Horner on the differentiated coefficients
-            if k > deg:
-                out.append(np.zeros_like(out[0]))
-                continue
-            acc = np.zeros_like(c[:, 0])
-            for jj in range(deg, k - 1, -1):
-                acc = acc * s + (math.factorial(jj) / math.factorial(jj - k)) * c[:, jj]
+        for k, dc in enumerate(self._derivative_coefficients()):  # Horner on each derivative
+            c = dc[i]
+            acc = c[:, -1].copy()
+            for jj in range(c.shape[1] - 2, -1, -1):
+                acc *= s
+                acc += c[:, jj]
             out.append(acc / h**k)
         return Jet(*out)
 
