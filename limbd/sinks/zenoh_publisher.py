@@ -88,6 +88,10 @@ class ZenohPublisher:
             multicast_scouting=zenoh_config.multicast_scouting,
             config_file=zenoh_config.config_file,
         )
+        if not zenoh_config.config_file:  # a user's own file tunes the transport itself
+            # Express poses take one batch each, and the REAL_TIME queue holds 2 by default: a
+            # 2 ms CPU hiccup on a busy 2-core host dropped ~2 % of poses. 8 batches = 80 ms.
+            cfg.insert_json5("transport/link/tx/queue/size/real_time", "8")
         self._session = open_session(cfg, f"publishing on {self.prefix}")
         try:
             s = self._session
