@@ -142,10 +142,13 @@ class Daemon:
             self._set_link("connecting")
             try:
                 session = self._connect()
-            except UsageError:
-                if self.bus is None:
-                    raise  # wrong from the start: the user must fix it
-                log.warning("port %s: not there (yet); retrying in %.1f s", self.port_url, backoff)
+            except UsageError as exc:
+                if self.bus is None and _user_must_fix(exc):
+                    raise  # wrong from the start (path, permission, link budget): exit 2
+                attempts += 1
+                if self.bus is None and attempts >= FIRST_CONNECT_TRIES:
+                    raise
+                log.warning("%s; retrying in %.1f s", exc, backoff)
                 session = None
             except LimbdError as exc:
                 attempts += 1
@@ -403,6 +406,14 @@ class Daemon:
                 log.info("recording finished: %s", f)
         if self.publisher is not None:
             self.publisher.close()
+
+
+def _user_must_fix(exc: UsageError) -> bool:
+    """A port that exists but cannot be opened *now* (a Bluetooth peer out of range answers
+    EHOSTDOWN, EIO, ...) is worth retrying; a wrong path, a permission, a budget is not."""
+    from limbd.link.errors import PortOpenError
+
+    return not (isinstance(exc, PortOpenError) and exc.reason.startswith("cannot open"))
 
 
 def _recover(recover: Callable[[str], Any], directory: str) -> list[Any]:
