@@ -300,3 +300,16 @@ def test_stop_closes_every_fd_and_joins_the_thread(tmp_path) -> None:
         assert not emu.running and emu.path is None
     assert fds() == before and threading.active_count() == threads
     assert not list(tmp_path.iterdir())
+
+
+def test_link_never_replaces_a_real_file(tmp_path) -> None:
+    import threading
+
+    target = tmp_path / "rfcomm0"
+    target.write_text("not a pty")
+    threads = threading.active_count()
+    fds = len(os.listdir("/proc/self/fd"))
+    with pytest.raises(FileExistsError):
+        XbusMasterEmulator(SyntheticSource(fake_recording()), link=target).start()
+    assert target.read_text() == "not a pty"
+    assert len(os.listdir("/proc/self/fd")) == fds and threading.active_count() == threads

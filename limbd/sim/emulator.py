@@ -128,7 +128,11 @@ class XbusMasterEmulator:
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
-        self._open_pty(time.monotonic())
+        try:
+            self._open_pty(time.monotonic())
+        except BaseException:
+            self.stop()
+            raise
         self._out += self.device.power_up(time.monotonic())
         self._thread = threading.Thread(target=self._run, name="xbus-emulator", daemon=True)
         self._thread.start()
@@ -186,10 +190,13 @@ class XbusMasterEmulator:
 
     # ------------------------------------------------------------------ pty
     def _open_pty(self, now: float) -> None:
+        if self.link is not None and os.path.lexists(self.link) and not os.path.islink(self.link):
+            # never replace a real file or device node (``--link /dev/rfcomm0`` by mistake)
+            raise FileExistsError(f"{self.link} exists and is not a symlink; not replacing it")
         master, slave = os.openpty()
+        self._master, self._slave = master, slave
         tty.setraw(slave)
         os.set_blocking(master, False)
-        self._master, self._slave = master, slave
         self.path = os.ttyname(slave)
         if self.link is not None:
             tmp = self.link.with_name(f".{self.link.name}.{os.getpid()}.tmp")
