@@ -403,7 +403,13 @@ def simulate_imu(
         heel=heel - origin,
         toe=toe - origin,
     )
-    info = {"mounts": mounts, "spec": spec, "exact": {"acc": acc_true, "gyr": gyr_true, "mag": mag_true}}
+    info = {
+        "mounts": mounts,
+        "spec": spec,
+        "exact": {"acc": acc_true, "gyr": gyr_true, "mag": mag_true},
+        "shank_length_m": kin.shank_length_m,
+        "thigh_length_m": kin.thigh_length_m,
+    }
     return SimRecording(
         rate_hz=float(rate_hz),
         t=kin.t,
