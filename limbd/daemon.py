@@ -275,6 +275,9 @@ class Daemon:
                     log.exception("pipeline failed on %s", type(item).__name__)
                 if isinstance(item, Frame):
                     stale = False
+                    if item.mid == 0x3E:  # WakeUp: the Xbus Master restarted and now sits in Config
+                        log.warning("port %s: the device restarted (WakeUp); bringing it up again", self.port_url)
+                        return
             if self._realign.is_set():
                 self._realign.clear()
                 pipeline.realign()

@@ -61,6 +61,9 @@ class Session:
             args += ["--faults", faults]
         self.sim = _limbd(*args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         assert _readline(self.sim, 20).startswith("/dev/pts/")
+        deadline = time.monotonic() + 10
+        while not self.link.exists() and time.monotonic() < deadline:  # the symlink follows the path line
+            time.sleep(0.02)
         self.sub = subprocess.Popen([sys.executable, str(HERE / "e2e_subscriber.py"), self.endpoint,
                                      str(seconds), str(self.sub_out)], stdout=subprocess.PIPE, text=True)
         assert _readline(self.sub, 20) == "ready"
