@@ -18,7 +18,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from limbd.errors import UsageError
+from limbd.errors import RuntimeFailure, UsageError
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +117,14 @@ def run(args: argparse.Namespace) -> int:
     sent = 0
     started = time.monotonic()
     try:
-        pub = ZenohPublisher(zc, prefix, info, replay=True)
+        try:
+            pub = ZenohPublisher(zc, prefix, info, replay=True)
+        except RuntimeFailure as exc:
+            if "in use" in str(exc):
+                raise RuntimeFailure(
+                    f"{exc} (a daemon already listens there? use --listen with another port)"
+                ) from None
+            raise
         if args.wait > 0:
             deadline = time.monotonic() + args.wait
             while not pub.matching_pose_subscribers and time.monotonic() < deadline:

@@ -104,4 +104,5 @@ def _first_line(exc: BaseException) -> str:
     line = text.splitlines()[0]
     # zenoh appends " at /root/.cargo/.../file.rs:NN." source locations: noise for a user
     cut = line.find(" at /")
-    return line[:cut] if cut > 0 else line
+    line = line[:cut] if cut > 0 else line
+    return line.replace("[", "").replace("]", "")
