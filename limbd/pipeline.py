@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,6 +22,7 @@ from limbd.estimator.limb import LimbEstimator
 from limbd.estimator.types import ImuReading
 from limbd.sinks.messages import encode
 from limbd.xbus.calibration import RawCalibration, raw_to_si
+from limbd.xbus.config import MODE_RAW
 from limbd.xbus.frame import Anomaly, Frame, FrameReader
 from limbd.xbus.stream import Message, Sample, XbusStream
 
@@ -110,7 +111,6 @@ class Pipeline:
         *,
         session_start_ns: int = 0,
         publish_imu: bool = True,
-        on_stride: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
         self.config = config
         self.sink = sink or Sink()
@@ -120,14 +120,12 @@ class Pipeline:
         self.stats = PipelineStats()
         self.strides: list[dict[str, Any]] = []
         self.last_pose: dict[str, Any] | None = None
-        self._on_stride = on_stride
         self._reader = FrameReader()
         self._stream = XbusStream()
         self._estimator: LimbEstimator | None = None
         self._estimator_key: tuple[tuple[str, ...], float] = ((), 0.0)
         self._bid_to_segment: dict[int, str] = {}
         self._calibration: dict[int, RawCalibration] = {}
-        self._raw_mode = config.device.output == "raw"
         self._counter0: int | None = None
         self._rate_hz = 0.0
         self._raw_seq = 0
@@ -180,10 +178,13 @@ class Pipeline:
         assert conf is not None
         self._bid_to_segment = map_segments(self.config, [d.device_id for d in conf.devices])
         self._rate_hz = self._stream.sample_rate_hz or 0.0
-        if self._raw_mode:
-            self._calibration = {
-                bid: calibration_for(self.config, seg) for bid, seg in self._bid_to_segment.items()
-            }
+        # Raw or calibrated is read from what each device says it sends, not from our config:
+        # an .mtb from another tool, or a recording made in raw mode, decodes either way.
+        self._calibration = {
+            bid: calibration_for(self.config, seg)
+            for bid, seg in self._bid_to_segment.items()
+            if conf.devices[bid - 1].output_mode & MODE_RAW
+        }
         segs = tuple(self._bid_to_segment.values())
         if self._estimator is None or self._estimator_key != (segs, self._rate_hz):
             self._estimator = LimbEstimator(
@@ -281,14 +282,13 @@ class Pipeline:
                 st.distance_3d_m += stride["length_3d_m"]
             self.strides.append(stride)
             self.sink.stride(stride, self._encode(stride))
-            if self._on_stride:
-                self._on_stride(stride)
 
     def _reading(self, bid: int, data: Any) -> ImuReading | None:
-        if self._raw_mode:
+        calib = self._calibration.get(bid)
+        if calib is not None:
             if data.raw is None:
                 return None
-            acc, gyr, mag, _temp = raw_to_si(data.raw, self._calibration[bid])
+            acc, gyr, mag, _temp = raw_to_si(data.raw, calib)
             return ImuReading(tuple(acc), tuple(gyr), tuple(mag))
         if data.acc is None or data.gyr is None:
             return None
