@@ -382,3 +382,34 @@ def test_config_file_is_loaded_and_our_keys_win(tmp_path: Path, endpoint: str) -
     (tmp_path / "bad.json5").write_text("{ listen: ")
     with pytest.raises(ConfigError, match="config_file"):
         build_config(config_file=str(tmp_path / "bad.json5"))
+
+
+def test_killed_daemon_token_disappears_within_a_second(endpoint: str) -> None:
+    """kill -9 of the publishing process: subscribers see the token go (TCP close), not after the lease."""
+    code = textwrap.dedent(
+        f"""
+        import time
+        from limbd.config import ZenohConfig
+        from limbd.sinks.zenoh_publisher import ZenohPublisher
+        pub = ZenohPublisher(ZenohConfig(listen=("{endpoint}",)), "{PREFIX}", {{}})
+        print("up", flush=True)
+        time.sleep(30)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    c = Client(endpoint)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "up"
+        events = c.subscribe(f"{PREFIX}/alive", liveliness=True, timeout=5)
+        first = next(events)
+        assert first.kind == "put"
+        proc.kill()
+        t0 = time.monotonic()
+        gone = next(events)
+        assert gone.kind == "delete" and time.monotonic() - t0 < 1.5
+        events.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=5)
+        c.close()
