@@ -1,0 +1,102 @@
+"""The pipeline on synthetic logs in every output mode the daemon can configure.
+
+Same walk, same seed: raw (host calibration) and fixed-point outputs must give the same strides
+as calibrated float, within what their quantisation allows. Real files, real decoder, no mocks.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from limbd.config import Config, config_from_dict
+from limbd.errors import ConfigError
+from limbd.pipeline import Pipeline, Sink
+from limbd.sim.gait import generate
+from limbd.sim.mtb import mtb_frames
+
+
+class Collect(Sink):
+    def __init__(self) -> None:
+        self.poses: list[dict] = []
+        self.strides: list[dict] = []
+        self.events: list[tuple[str, dict]] = []
+        self.raw_frames = 0
+
+    def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
+        self.raw_frames += 1
+
+    def pose(self, msg, payload):
+        self.poses.append(msg)
+
+    def stride(self, msg, payload):
+        self.strides.append(msg)
+
+    def event(self, kind, detail):
+        self.events.append((kind, detail))
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return generate("straight", rate_hz=100.0, seed=3)
+
+
+def _run(frames: list[bytes], config: Config) -> tuple[Pipeline, Collect]:
+    sink = Collect()
+    p = Pipeline(config, sink)
+    for f in frames:
+        p.feed(f)
+    p.finish()
+    return p, sink
+
+
+@pytest.fixture(scope="module")
+def reference(walk):
+    return _run(mtb_frames(walk), Config())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "config"),
+    [
+        ({"output": "raw"}, {"device": {"output": "raw"}}),
+        ({"output": "raw"}, {}),  # raw is recognised from the Configuration, whatever our config says
+        ({"data_format": "fp1220"}, {}),
+        ({"data_format": "fp1632"}, {}),
+        ({"orientation": "quat", "temperature": True}, {}),
+    ],
+)
+def test_every_output_mode_gives_the_same_walk(walk, reference, kwargs, config):
+    ref_pipe, ref = reference
+    pipe, got = _run(mtb_frames(walk, **kwargs), config_from_dict(config))
+    assert pipe.stats.samples == ref_pipe.stats.samples == walk.n
+    assert len(got.strides) == len(ref.strides) == len(walk.truth.strides)
+    for a, b in zip(got.strides, ref.strides, strict=True):
+        assert a["length_m"] == pytest.approx(b["length_m"], abs=0.01)  # 16-bit raw ADC vs float
+    assert got.events[0][0] == "configuration"
+    assert got.raw_frames == walk.n + 1
+
+
+def test_segment_mapping_by_device_id(walk):
+    frames = mtb_frames(walk)
+    from limbd.sim.mtb import DEVICE_IDS
+
+    foot_did = DEVICE_IDS[2]
+    cfg = config_from_dict({"segments": {"thigh": 0, "shank": 0, "foot": f"0x{foot_did:08X}"}})
+    _, got = _run(frames, cfg)
+    assert set(got.poses[0]["segments"]) == {"foot"}
+    assert len(got.strides) == len(walk.truth.strides)
+
+
+def test_a_segment_the_bus_does_not_have_is_a_config_error(walk):
+    cfg = config_from_dict({"segments": {"thigh": 0, "shank": 0, "foot": "0x00ABCDEF"}})
+    with pytest.raises(ConfigError, match="not on the bus"):
+        _run(mtb_frames(walk)[:5], cfg)
+
+
+def test_lost_samples_are_counted_and_bridged(walk):
+    frames = mtb_frames(walk)
+    holes = set(range(1500, 1510)) | {2000}
+    pipe, got = _run([f for i, f in enumerate(frames) if i - 1 not in holes], Config())
+    assert pipe.stats.lost_samples == len(holes) and pipe.stats.gaps == 2
+    flagged = [p for p in got.poses if p["missing"]]
+    assert sorted(p["missing"] for p in flagged) == [1, 10]
+    assert len(got.strides) == len(walk.truth.strides)
