@@ -202,6 +202,8 @@ def test_commands_absent_by_default_and_only_documented_when_enabled(
         assert json.loads(ok.ok.payload.to_bytes()) == {"ok": True, "command": "realign"}
         [bad] = list(c2._require().get("limbd/other/left_leg/command", payload=b'{"command":"set_period"}', timeout=2))
         assert bad.err is not None and "unknown command" in bad.err.payload.to_string()
+        wild = list(c2._require().get("limbd/**?command=realign", timeout=2))
+        assert all(r.ok is not None for r in wild) and len(wild) == 1  # info only; no command, no error
         assert got == ["realign"]
         assert c2.info()[0]["commands"] == ["realign"]
     finally:

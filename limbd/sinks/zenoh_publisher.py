@@ -264,6 +264,8 @@ class ZenohPublisher:
         query.reply(self.keys["pose"], latest[0], encoding=self._encoding(m.LIMB_POSE), attachment=latest[1])
 
     def _answer_command(self, query: Any) -> None:
+        if str(query.key_expr) != self.keys["command"]:
+            return  # a wildcard get (e.g. limbd/**) is not a command: commands are addressed exactly
         name, args = _parse_command(query)
         enc = zenoh.Encoding.APPLICATION_JSON
         if name not in COMMANDS:
