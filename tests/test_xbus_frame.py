@@ -5,6 +5,8 @@ from __future__ import annotations
 import random
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from limbd.xbus import messages as m
 from limbd.xbus.frame import Anomaly, Frame, FrameReader, checksum, encode_frame
@@ -140,3 +142,26 @@ def test_patient_reader_waits_only_while_recovering() -> None:
         assert [f.to_bytes() for f in first if isinstance(f, Frame)] == ([] if patient else [good])
         out = first + r.feed(good) + r.close()
         assert [f.to_bytes() for f in out if isinstance(f, Frame)] == [good, good]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    frames=st.lists(
+        st.tuples(st.integers(0, 255), st.integers(0, 255), st.binary(max_size=700)), min_size=1, max_size=8
+    ),
+    chunks=st.lists(st.integers(1, 900), min_size=1, max_size=20),
+)
+def test_hypothesis_encode_then_read_back(frames, chunks) -> None:
+    raw = [encode_frame(b, mid, d) for b, mid, d in frames]
+    stream = b"".join(raw)
+    r = FrameReader()
+    out: list = []
+    i = k = 0
+    while i < len(stream):
+        step = chunks[k % len(chunks)]
+        out += r.feed(stream[i : i + step])
+        i, k = i + step, k + 1
+    out += r.close()
+    got = [e for e in out if isinstance(e, Frame)]
+    assert [(f.bid, f.mid, f.data) for f in got] == frames
+    assert [f.offset for f in got] == [sum(map(len, raw[:j])) for j in range(len(raw))]
