@@ -1,0 +1,61 @@
+"""A real limbd recording replayed on Zenoh: every replayed message validates and is marked.
+
+fixture .mtb --limbd process--> .mcap --limbd replay--> plain zenoh subscriber (another process).
+"""
+
+from __future__ import annotations
+
+import json
+import select
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from limbd.sinks.mcap_reader import iter_messages
+from limbd.sinks.messages import validator
+
+REPO = Path(__file__).resolve().parents[1]
+HERE = Path(__file__).resolve().parent
+
+SCHEMAS = {"pose": "limbd.LimbPose", "stride": "limbd.Stride", "status": "limbd.Status", "imu": "limbd.ImuSample"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_replayed_messages_validate_and_are_marked(tmp_path):
+    rec = tmp_path / "stops.mcap"
+    r = subprocess.run([sys.executable, "-m", "limbd", "process", str(REPO / "fixtures" / "stops.mtb"), "--out",
+                        str(rec), "--summary", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    recorded_strides = [m.json() for m in iter_messages(rec, ["/limb/stride"])]
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    out = tmp_path / "sub.jsonl"
+    sub = subprocess.Popen([sys.executable, str(HERE / "e2e_subscriber.py"), endpoint, "9", str(out)],
+                           stdout=subprocess.PIPE, text=True)
+    try:
+        assert select.select([sub.stdout], [], [], 20)[0] and sub.stdout.readline().strip() == "ready"
+        replay = subprocess.run([sys.executable, "-m", "limbd", "replay", str(rec), "--speed", "8", "--listen",
+                                 endpoint], capture_output=True, text=True, timeout=60)
+        assert replay.returncode == 0, replay.stderr
+        assert sub.wait(timeout=30) == 0
+    finally:
+        if sub.poll() is None:
+            sub.kill()
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    kinds: dict[str, list[dict]] = {}
+    for row in rows:
+        kind = "imu" if "/imu/" in row["key"] else row["key"].rsplit("/", 1)[-1]
+        kinds.setdefault(kind, []).append(row["payload"])
+    assert len(kinds.get("pose", [])) > 1000, {k: len(v) for k, v in kinds.items()}
+    for kind, payloads in kinds.items():
+        check = validator(SCHEMAS[kind])
+        for p in payloads:
+            check.validate(p)
+            assert p.get("replay") is True, kind
+    assert [s["index"] for s in kinds["stride"]] == [s["index"] for s in recorded_strides]
