@@ -79,3 +79,25 @@ def test_through_reader() -> None:
     r, s = FrameReader(), XbusStream()
     events = [ev for item in r.feed(stream) + r.close() for ev in s.feed(item)]
     assert sum(isinstance(e, Sample) for e in events) == 100
+
+
+def test_length_mismatch_names_the_configured_length() -> None:
+    # the device claims 40 bytes per block, its mode says 36: the anomaly carries both
+    devs = tuple(c.DeviceSetup(0x00320000 + i, 40, c.MODE_CALIB, 0) for i in range(3))
+    s = XbusStream(configuration=c.Configuration(master_id=0x00100042, devices=devs))
+    (a,) = s.feed(Frame(0xFF, MID.MTData, bytes(122)))
+    assert a.kind == "length_mismatch" and a.detail == {"expected": 110, "got": 122, "configured": 122}
+
+
+def test_xbus_mts_with_their_own_counter_enabled() -> None:
+    """§4.4 (UNVERIFIED): MTs on an Xbus with the counter bit set. Decoded either way: with the
+    2 bytes per block if they are there, without them if the devices' DataLength says so."""
+    with_cnt = tuple(c.DeviceSetup.for_output(0x00320000 + i, c.MODE_CALIB, c.SET_TIMESTAMP_COUNTER)
+                     for i in range(3))
+    s = XbusStream(configuration=c.Configuration(master_id=0x00100042, devices=with_cnt))
+    (x,) = s.feed(Frame(0xFF, MID.MTData, encode_mtdata(5, [SD] * 3, with_cnt)))
+    assert isinstance(x, Sample) and x.wire_counter == 5 and x.sensors[2] == SD
+    stripped = tuple(c.DeviceSetup(d.device_id, 36, d.output_mode, d.output_settings) for d in with_cnt)
+    s = XbusStream(configuration=c.Configuration(master_id=0x00100042, devices=stripped))
+    (x,) = s.feed(_data(6))  # 2 + 3 * 36 bytes
+    assert isinstance(x, Sample) and x.wire_counter == 6 and x.sensors[3] == SD

@@ -76,7 +76,9 @@ def raw_temperature(word: int | np.ndarray) -> float | np.ndarray:
     return (w - 0x10000 if w >= 0x8000 else w) / 256.0
 
 
-def raw_to_si(raw10: Sequence[int] | np.ndarray, calib: RawCalibration | None = None):
+def raw_to_si(
+    raw10: Sequence[int] | np.ndarray, calib: RawCalibration | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float | np.ndarray]:
     """``(acc m/s², gyr rad/s, mag a.u., temp °C)`` from the 10 raw words of one sample.
 
     ``raw10`` may also be an ``(N, 10)`` array: then acc/gyr/mag are ``(N, 3)`` arrays and temp

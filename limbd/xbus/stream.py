@@ -18,10 +18,10 @@ Nothing here raises on device input: a payload that does not fit is a ``length_m
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, NamedTuple
 
-from limbd.xbus.config import Configuration, DeviceSetup, UnsupportedLayout, rate_for_period
+from limbd.xbus.config import SET_TIMESTAMP_MASK, Configuration, DeviceSetup, UnsupportedLayout, rate_for_period
 from limbd.xbus.frame import Anomaly, Frame
 from limbd.xbus.messages import MessageError, decode_message, parse_configuration, parse_error
 from limbd.xbus.mid import MID
@@ -96,6 +96,8 @@ class XbusStream:
         self._devices: tuple[DeviceSetup, ...] | None = None
         self._codec: MTDataCodec | None = None
         self._codec_error: str | None = None
+        self._configured_length: int | None = None
+        self._alt_codec: MTDataCodec | None = None
         self._last: int | None = None  # last wire counter
         self._unwrapped = -1
         self.stats = StreamStats()
@@ -122,13 +124,24 @@ class XbusStream:
     # -- state ----------------------------------------------------------------------------
     def _set_devices(self, devices: tuple[DeviceSetup, ...], xbus: bool) -> None:
         self._devices = devices
+        self._configured_length = (2 if xbus else 0) + sum(d.data_length for d in devices)
         self._last = None
+        self._alt_codec = None
         try:
             self._codec = codec_for(devices, xbus)
             self._codec_error = None
         except (UnsupportedLayout, KeyError) as exc:
             self._codec = None
             self._codec_error = str(exc)
+            return
+        if xbus and any(d.output_settings & SET_TIMESTAMP_MASK for d in devices):
+            # §4.4 UNVERIFIED case: MTs on an Xbus with their own counter enabled. If the XM
+            # drops those counters (the devices' DataLength says so), decode without them.
+            stripped = tuple(replace(d, output_settings=d.output_settings & ~SET_TIMESTAMP_MASK)
+                             for d in devices)
+            alt = codec_for(stripped, xbus)
+            if alt.expected == self._configured_length != self._codec.expected:
+                self._alt_codec = alt
 
     def _set_configuration(self, cfg: Configuration) -> None:
         self.configuration = cfg
@@ -184,29 +197,40 @@ class XbusStream:
         try:
             counter, sensors = codec.decode(frame.data)
         except LengthMismatch as exc:
+            alt = self._alt_codec
+            if alt is not None and len(frame.data) == alt.expected:
+                counter, sensors = alt.decode(frame.data)
+                return self._sample(counter, sensors, frame.offset)
             self.stats.length_mismatches += 1
-            return [Anomaly("length_mismatch", frame.offset, {"expected": exc.expected, "got": exc.got})]
+            detail: dict[str, Any] = {"expected": exc.expected, "got": exc.got}
+            if self._configured_length is not None and self._configured_length != exc.expected:
+                # the devices' own DataLength disagrees with their modes: say so, it is the clue
+                detail["configured"] = self._configured_length
+            return [Anomaly("length_mismatch", frame.offset, detail)]
+        return self._sample(counter, sensors, frame.offset)
+
+    def _sample(self, counter: int | None, sensors: dict[int, SensorData], offset: int) -> list[Event]:
         stats = self.stats
         stats.samples += 1
         last = self._last
         if counter is None:  # lone MT without a counter: count samples
             self._unwrapped += 1
-            return [Sample(self._unwrapped, None, sensors, 0, frame.offset)]
+            return [Sample(self._unwrapped, None, sensors, 0, offset)]
         if last is None:
             self._unwrapped = counter if self._unwrapped < 0 else self._unwrapped + 1
             self._last = counter
-            return [Sample(self._unwrapped, counter, sensors, 0, frame.offset)]
+            return [Sample(self._unwrapped, counter, sensors, 0, offset)]
         delta = (counter - last) & 0xFFFF
         self._last = counter
         if delta == 1:
             self._unwrapped += 1
-            return [Sample(self._unwrapped, counter, sensors, 0, frame.offset)]
+            return [Sample(self._unwrapped, counter, sensors, 0, offset)]
         if delta == 0:
             stats.duplicates += 1
-            return [Sample(self._unwrapped, counter, sensors, 0, frame.offset)]
+            return [Sample(self._unwrapped, counter, sensors, 0, offset)]
         missing = delta - 1
         stats.gaps += 1
         stats.missing += missing
         self._unwrapped += delta
-        gap = Anomaly("gap", frame.offset, {"before": last, "after": counter, "missing": missing})
-        return [gap, Sample(self._unwrapped, counter, sensors, missing, frame.offset)]
+        gap = Anomaly("gap", offset, {"before": last, "after": counter, "missing": missing})
+        return [gap, Sample(self._unwrapped, counter, sensors, missing, offset)]
