@@ -1,0 +1,203 @@
+"""``limbd process`` on a 10-minute 3-sensor session, as a multiple of real time, beside a peer.
+
+    python bench/bench_process.py [--seconds 600] [--runs 3] [--json OUT.json]
+
+Input: one continuous synthetic walk of ≥ ``--seconds`` (rectangle laps, stops, speed changes;
+``_common.long_plan``) written as a 3-MTx calibrated-float ``.mtb`` (cached in the temp dir:
+synthesising 10 minutes takes a while). Measured, median of ``--runs``:
+
+* **subprocess**: ``python -m limbd process FILE --summary S.json`` — from spawn to exit, so
+  interpreter start-up and imports are in it. Both its wall time (what a user waits for) and
+  its CPU time (user + sys from ``wait4``: the "one core" figure, which stays meaningful when
+  the shared machine is overloaded and wall time is not). Real-time factor = session duration /
+  time. Also the summary's own ``processing_s`` (the processing loop alone, wall).
+* the same **with ``--out OUT.mcap``** (poses, /tf, /leg/scene, strides, IMU written to MCAP).
+* **in-process**: ``limbd.commands.process.process_file`` (no start-up), without and with ``out``.
+
+Peer (same run): ahrs ``Madgwick.updateMARG`` × 3 over a slice of the same session's samples
+(pre-decoded numpy rows: orientation only, no decoding, no position, no output). Its real-time
+factor is 1 / (CPU seconds per sample × 100 Hz). Target: limbd ≥ 300× real time (subprocess,
+CPU time, without ``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import REPO, machine_info, machine_line, median, write_json, write_long_mtb
+
+TARGET_RT = 300.0
+
+
+def cache_dir() -> Path:
+    d = Path(tempfile.gettempdir()) / "limbd-bench"
+    d.mkdir(exist_ok=True)
+    return d
+
+
+def run_subprocess(src: Path, out: Path | None, work: Path) -> tuple[float, float, dict[str, Any]]:
+    """(wall s, CPU s (user+sys, from wait4), summary) of one ``python -m limbd process``."""
+    summary = work / "summary.json"
+    cmd = [sys.executable, "-m", "limbd", "process", str(src), "--summary", str(summary)]
+    if out is not None:
+        cmd += ["--out", str(out)]
+    env = dict(os.environ)
+    env.setdefault("PYTHONPATH", str(REPO))
+    err = work / "stderr.txt"
+    t0 = time.perf_counter()
+    with open(err, "wb") as ef:
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=ef, env=env, cwd=str(work))
+    try:
+        _pid, status, ru = os.wait4(p.pid, 0)  # wait4: the child's own rusage, not all children's
+    finally:
+        p.returncode = 0  # reaped here; keep Popen from waiting again
+    wall = time.perf_counter() - t0
+    rc = os.waitstatus_to_exitcode(status)
+    if rc != 0:
+        raise SystemExit(f"bench_process: {' '.join(cmd)} exited {rc}: {err.read_text()[-2000:]}")
+    return wall, ru.ru_utime + ru.ru_stime, json.loads(summary.read_text())
+
+
+def run_inprocess(src: Path, out: Path | None) -> tuple[float, float]:
+    """(wall s, CPU s of this process) of one ``process_file``."""
+    from limbd.commands.process import process_file
+    from limbd.config import Config
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    process_file(src, Config(), out=str(out) if out else None)
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def ahrs_rt_factor(src: Path, n: int) -> tuple[float, float]:
+    """(µs per sample, real-time factor) of ahrs Madgwick × 3 on ``n`` samples of the session."""
+    import numpy as np
+    from ahrs.filters import Madgwick
+
+    from limbd.xbus.frame import Frame, FrameReader
+    from limbd.xbus.stream import Sample, XbusStream
+
+    reader, stream = FrameReader(), XbusStream()
+    rows: list[dict[int, Any]] = []
+    with open(src, "rb") as f:
+        data = f.read(115 * (n + 2000) + 4096)  # enough frames for n samples after the standstill
+    for fr in reader.feed(data):
+        if isinstance(fr, Frame):
+            for ev in stream.feed(fr):
+                if isinstance(ev, Sample):
+                    rows.append(ev.sensors)
+    rows = rows[700 : 700 + n]  # past the initial standstill, as limbd is timed on the whole walk
+    arr = {b: (np.array([r[b].acc for r in rows]), np.array([r[b].gyr for r in rows]),
+               np.array([r[b].mag for r in rows])) for b in (1, 2, 3)}
+    f = Madgwick(frequency=100.0, gain=0.041)
+    q = {b: np.array([1.0, 0.0, 0.0, 0.0]) for b in arr}
+    upd = f.updateMARG
+    m = len(rows)
+    t0 = time.thread_time()
+    for i in range(m):
+        for b, (acc, gyr, mag) in arr.items():
+            q[b] = upd(q[b], gyr[i], acc[i], mag[i])
+    us = (time.thread_time() - t0) / m * 1e6
+    return us, 1e6 / (us * 100.0)
+
+
+def run(seconds: float = 600.0, runs: int = 3, ahrs_samples: int = 3000) -> dict[str, Any]:
+    print(machine_line())
+    src = cache_dir() / f"session_{int(seconds)}s.mtb"
+    t0 = time.perf_counter()
+    meta = write_long_mtb(src, seconds)
+    print(f"input: {src} ({meta['duration_s']:.0f} s, {meta['frames']} MTData frames x 3 sensors, "
+          f"{meta['bytes'] / 1e6:.1f} MB, {meta['strides']} true strides; ready in {time.perf_counter() - t0:.1f} s)")
+    duration = float(meta["duration_s"])
+    keys = ("sub", "sub_out", "inproc", "inproc_out")
+    wall: dict[str, list[float]] = {k: [] for k in keys}
+    cpu: dict[str, list[float]] = {k: [] for k in keys}
+    loop_s: list[float] = []
+    ahrs: list[float] = []
+    last: dict[str, Any] = {}
+    out_size = 0
+    with tempfile.TemporaryDirectory(prefix="limbd-bench-process-") as tmp:
+        work = Path(tmp)
+        for i in range(runs):  # interleaved: a burst of load on the shared machine hits every variant
+            for k in keys:
+                out = work / f"{k}{i}.mcap" if k.endswith("_out") else None
+                if k.startswith("sub"):
+                    w, c, s = run_subprocess(src, out, work)
+                    if out is None:
+                        loop_s.append(float(s["processing_s"]))
+                        last = s
+                else:
+                    w, c = run_inprocess(src, out)
+                wall[k].append(w)
+                cpu[k].append(c)
+                if out is not None:
+                    out_size = out.stat().st_size
+                    out.unlink()
+            ahrs.append(ahrs_rt_factor(src, ahrs_samples)[0])
+            print(f"  run {i + 1}/{runs}: " + ", ".join(f"{k} {wall[k][-1]:.2f} s wall / {cpu[k][-1]:.2f} s cpu"
+                                                         for k in keys) + f", ahrs {ahrs[-1]:.0f} us/sample",
+                  flush=True)
+    rt_wall = {k: duration / median(v) for k, v in wall.items()}
+    rt_cpu = {k: duration / median(v) for k, v in cpu.items()}
+    rt_loop = duration / median(loop_s)
+    ahrs_us = median(ahrs)
+    ahrs_rt = 1e6 / (ahrs_us * 100.0)
+    print(f"session {duration:.0f} s: {last['samples']} samples, {last['poses']} poses, {last['n_strides']} strides "
+          f"({meta['strides']} true), {last['distance_m']:.1f} m; median of {runs} runs")
+    print(f"  {'':<46s} {'wall s':>7s} {'x real time':>11s} {'cpu s':>7s} {'x real time':>11s} {'/ peer':>7s}")
+    labels = {
+        "sub": "python -m limbd process FILE --summary S",
+        "sub_out": "  ... --out OUT.mcap",
+        "inproc": "process_file() in-process",
+        "inproc_out": "  ... out=OUT.mcap",
+    }
+    for k in keys:
+        print(f"  {labels[k]:<46s} {median(wall[k]):7.2f} {rt_wall[k]:10.1f}x {median(cpu[k]):7.2f} "
+              f"{rt_cpu[k]:10.1f}x {rt_cpu[k] / ahrs_rt:6.2f}x")
+    print(f"  {'  subprocess processing loop (summary)':<46s} {median(loop_s):7.2f} {rt_loop:10.1f}x")
+    print(f"  {'peer: ahrs Madgwick.updateMARG x 3 only':<46s} {'':>7s} {'':>11s} {ahrs_us * 1e-4 * duration:7.2f} "
+          f"{ahrs_rt:10.1f}x  ({ahrs_us:.0f} us/sample cpu, {ahrs_samples} samples, extrapolated)")
+    met = rt_cpu["sub"] >= TARGET_RT
+    print(f"  target >= {TARGET_RT:g}x real time (subprocess, cpu): {'met' if met else 'MISSED'} "
+          f"({rt_cpu['sub']:.0f}x; wall {rt_wall['sub']:.0f}x; with --out {rt_cpu['sub_out']:.0f}x); "
+          f"--out file {out_size / 1e6:.1f} MB")
+    return {
+        "bench": "process",
+        "machine": machine_info(),
+        "session_s": duration,
+        "frames": meta["frames"],
+        "strides": last["n_strides"],
+        "rt_cpu": {k: round(v, 1) for k, v in rt_cpu.items()},
+        "rt_wall": {k: round(v, 1) for k, v in rt_wall.items()},
+        "rt_subprocess_loop_wall": round(rt_loop, 1),
+        "ahrs_us_per_sample": round(ahrs_us, 1),
+        "rt_ahrs_peer": round(ahrs_rt, 1),
+        "target_rt": TARGET_RT,
+        "met": met,
+        "out_mb": round(out_size / 1e6, 2),
+        "runs": {"wall_s": wall, "cpu_s": cpu, "loop_s": loop_s, "ahrs_us": ahrs},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=600.0, help="session length (default 10 minutes)")
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--ahrs-samples", type=int, default=3000)
+    ap.add_argument("--json", metavar="OUT.json")
+    args = ap.parse_args(argv)
+    write_json(args.json, run(args.seconds, args.runs, args.ahrs_samples))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
