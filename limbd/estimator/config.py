@@ -42,6 +42,8 @@ class EstimatorConfig:
     hysteresis: float = 2.0  # leave stance only when a statistic exceeds hysteresis × λ
     min_stance_s: float = 0.03  # a stance must last this long (ZUPT and stride boundary)
     min_swing_s: float = 0.25  # shorter swings are glitches inside one stance
+    move_gyro: float = 0.15  # rad/s: a stance sample rotating faster counts as the foot leaving
+    move_acc: float = 0.4  # m/s²: ... or with ‖a‖ this far from g (look-back re-integration)
     phase_gyro_threshold: float = 0.6  # rad/s on the foot's sagittal rate for toe-off / heel-strike
     # --- trajectory (strapdown eqs. 14-15 + ZUPT Kalman filter) ---
     sigma_acc: float = 0.5  # m/s², process noise of the velocity random walk
@@ -80,6 +82,8 @@ class EstimatorConfig:
             "min_stance_s": (0.0, 10.0),
             "min_swing_s": (0.0, 10.0),
             "phase_gyro_threshold": (0.0, 50.0),
+            "move_gyro": (0.0, 100.0),
+            "move_acc": (0.0, 100.0),
             "sigma_acc": (1e-9, 100.0),
             "sigma_zupt": (1e-9, 10.0),
             "max_gap_s": (0.0, 3600.0),

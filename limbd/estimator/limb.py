@@ -23,6 +23,7 @@ from "knee ahead" to "ankle ahead" during every swing, i.e. against the walking 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -179,8 +180,13 @@ class LimbEstimator:
         self._swing_cap = max(8, round(10.0 * self.rate_hz))
         self._first_stride_done = False
         self._moved = False
+        self._p_still: tuple[float, float, float] | None = None
+        self._lookback: deque[tuple] = deque(maxlen=2 * max(self._stance._acc.n, self._stance._gyr.n) + 4)
+        self._move_w2 = c.move_gyro * c.move_gyro
         self._bias_n = max(2, round(c.bias_still_s * self.rate_hz))
         self._bias_w2 = c.bias_gyro_max * c.bias_gyro_max
+        self._beta_marg, self._beta_imu = c.beta_marg, c.beta_imu
+        self._acc_reject, self._mag_tol = c.acc_reject, c.mag_norm_tol
         self.calibration: dict[str, float] = {}
         self._ankle_sensor: tuple[float, float, float] | None = None
         self._o_as: tuple[float, float, float] | None = None  # ankle in the shank sensor frame
@@ -382,7 +388,6 @@ class LimbEstimator:
         dev = math.sqrt(ax * ax + ay * ay + az * az) * self._inv_g - 1.0
         if dev < 0.0:
             dev = -dev
-        c = self.config
         w2 = gx * gx + gy * gy + gz * gz
         # gyro bias re-estimation while perfectly still
         if w2 < self._bias_w2 and dev < 0.02:
@@ -401,7 +406,7 @@ class LimbEstimator:
             st = seg.still_s
             st[0] = st[1] = st[2] = 0.0
         if beta_gate < 0.0:
-            marg_b, imu_b = (c.beta_marg, c.beta_imu) if dev < c.acc_reject else (0.0, 0.0)
+            marg_b, imu_b = (self._beta_marg, self._beta_imu) if dev < self._acc_reject else (0.0, 0.0)
         else:
             marg_b = imu_b = beta_gate
         m = r.mag
@@ -409,7 +414,7 @@ class LimbEstimator:
         if m is not None and marg_b > 0.0 and seg.mag_norm > 0.0 and self._mag_nav:
             mx, my, mz = m
             mn = math.sqrt(mx * mx + my * my + mz * mz)
-            if mn > 0.0 and abs(mn / seg.mag_norm - 1.0) < c.mag_norm_tol:
+            if mn > 0.0 and abs(mn / seg.mag_norm - 1.0) < self._mag_tol:
                 w, x, y, z = seg.q
                 sd = (
                     2.0 * (x * z - w * y) * mx
@@ -433,8 +438,12 @@ class LimbEstimator:
             iz = (pz + gz) * h + k * (px * gy - py * gx)
         else:
             ix, iy, iz = gx * dt, gy * dt, gz * dt
-        ang = math.sqrt(ix * ix + iy * iy + iz * iz)
-        f = (math.tan(0.5 * ang) / (0.5 * ang) if 1e-9 < ang < 3.0 else 1.0) / dt
+        a2 = ix * ix + iy * iy + iz * iz
+        if a2 < 0.16:  # tan(a/2)/(a/2) by its series (error < 1e-7 below 0.4 rad per sample)
+            f = (1.0 + a2 * (1.0 / 12.0 + a2 * (1.0 / 120.0 + a2 * (17.0 / 20160.0)))) / dt
+        else:
+            ang = math.sqrt(a2)
+            f = (math.tan(0.5 * ang) / (0.5 * ang) if ang < 3.0 else 1.0) / dt
         ix *= f
         iy *= f
         iz *= f
@@ -495,6 +504,9 @@ class LimbEstimator:
                 if w2 < self._zupt_w2:
                     # a foot still rolling about heel or toe moves its sensor at ≈ ‖ω‖·lever
                     kf.zupt(self._lever2 * w2)
+                an = math.sqrt(ax * ax + ay * ay + az * az)
+                moving = w2 > self._move_w2 or abs(an - self.g) > c.move_acc
+                self._lookback.append((anx, any_, anz, dt, moving, kf.px, kf.py, kf.pz))
             else:
                 p_before = None
                 if len(self._swing_buf) < self._swing_cap:
@@ -513,10 +525,10 @@ class LimbEstimator:
                 self._phase = _FOOT_FLAT
             elif event == 2:
                 self._phase = _HEEL_OFF
-                self._t_ho = t
+                self._t_ho = t - self._reintegrate((anx, any_, anz, dt))
                 self._t_sw = None
                 self._t_hs = None
-                self._p_stance = (kf.px, kf.py, kf.pz)
+                self._p_stance = self._p_still or (kf.px, kf.py, kf.pz)
                 self._moved = True
                 self._swing_buf.clear()
                 self._record_heel_off()
@@ -575,27 +587,18 @@ class LimbEstimator:
         gx, gy, gz = r.gyr[0] - seg.bx, r.gyr[1] - seg.by, r.gyr[2] - seg.bz
         dx, dy, dz = (gx - rp[0]) / dt, (gy - rp[1]) / dt, (gz - rp[2]) / dt
 
-        def gamma(o: tuple[float, float, float]) -> tuple[float, float, float]:
-            ox, oy, oz = o
-            cx, cy, cz = gy * oz - gz * oy, gz * ox - gx * oz, gx * oy - gy * ox  # ω × o
-            return (
-                dy * oz - dz * oy + gy * cz - gz * cy,
-                dz * ox - dx * oz + gz * cx - gx * cz,
-                dx * oy - dy * ox + gx * cy - gy * cx,
-            )
-
         ax, ay, az = r.acc
         if seg is self._shank:
-            ga = gamma(self._o_as)  # type: ignore[arg-type]
+            ga = _gamma(gx, gy, gz, dx, dy, dz, self._o_as)  # type: ignore[arg-type]
             acc = (ax + ga[0], ay + ga[1], az + ga[2])  # sensor acc = Γ(−o_as): remove it
             if self._ak_s is not None:
-                gk = gamma(self._ak_s)  # knee acceleration, shank frame
+                gk = _gamma(gx, gy, gz, dx, dy, dz, self._ak_s)  # knee acceleration, shank frame
                 knee_acc = _rot(qmul(seg.q_pre, seg.q), gk)  # to world
         else:
             if knee_acc is None or self._o_kt is None:
                 return r, knee_acc
             kt = _rot(qconj(qmul(seg.q_pre, seg.q)), knee_acc)  # world -> thigh sensor
-            gk = gamma(self._o_kt)
+            gk = _gamma(gx, gy, gz, dx, dy, dz, self._o_kt)
             acc = (ax - kt[0] + gk[0], ay - kt[1] + gk[1], az - kt[2] + gk[2])
         return ImuReading(acc, r.gyr, r.mag), knee_acc
 
@@ -668,6 +671,43 @@ class LimbEstimator:
             return
         seg.q_post = qmul(seg.q_post, (w / n, cx / n, cy / n, cz / n))
         seg.u_s = u
+
+    def _reintegrate(self, current: tuple[float, float, float, float]) -> float:
+        """The stance just ended, but the trailing windows noticed the motion a few samples late
+        and those samples were zero-velocity updated. Re-integrate them from the last still
+        sample (buffered, at most a window or two: O(1) per stride). Returns the time moved."""
+        lb = self._lookback
+        k = 0
+        for item in reversed(lb):
+            if not item[4]:
+                break
+            k += 1
+        moved = 0.0
+        if 0 < k < len(lb):
+            items = list(lb)
+            base = items[-k - 1]
+            px, py, pz = base[5], base[6], base[7]
+            vx = vy = vz = 0.0
+            a0x, a0y, a0z = base[0], base[1], base[2]
+            for item in [*items[-k:], current]:
+                ix, iy, iz, dt = item[0], item[1], item[2], item[3]
+                h = 0.5 * dt
+                nvx, nvy, nvz = vx + (a0x + ix) * h, vy + (a0y + iy) * h, vz + (a0z + iz) * h
+                px += (vx + nvx) * h
+                py += (vy + nvy) * h
+                pz += (vz + nvz) * h
+                vx, vy, vz = nvx, nvy, nvz
+                a0x, a0y, a0z = ix, iy, iz
+                moved += dt
+            kf = self._kf
+            kf.px, kf.py, kf.pz = px, py, pz
+            kf.vx, kf.vy, kf.vz = vx, vy, vz
+            self._p_still = (base[5], base[6], base[7])
+            moved -= current[3]
+        else:
+            self._p_still = None
+        lb.clear()
+        return moved
 
     def _record_heel_off(self) -> None:
         if self._first_stride_done:
@@ -831,10 +871,23 @@ class LimbEstimator:
             self._stance.stance if foot is not None else False,
             self._stride_index,
             missing,
-            tuple(seg.mag_used for seg in self._seg_list),
+            [seg.mag_used for seg in self._seg_list],
             self._provisional,
             self.segment_names,
         )
+
+
+def _gamma(
+    gx: float, gy: float, gz: float, dx: float, dy: float, dz: float, o: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """Γ o = ω̇ × o + ω × (ω × o): acceleration of the point o of a body rotating with ω, ω̇."""
+    ox, oy, oz = o
+    cx, cy, cz = gy * oz - gz * oy, gz * ox - gx * oz, gx * oy - gy * ox
+    return (
+        dy * oz - dz * oy + gy * cz - gz * cy,
+        dz * ox - dx * oz + gz * cx - gx * cz,
+        dx * oy - dy * ox + gx * cy - gy * cx,
+    )
 
 
 def _qmul3(a: Quat, b: Quat, c: Quat) -> Quat:

@@ -8,6 +8,7 @@ Objects use ``__slots__`` and plain tuples because one ``LimbPose`` is built for
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -72,7 +73,7 @@ class LimbPose:
         stance: bool,
         stride: int,
         missing: int,
-        mag_used: tuple[bool, ...],
+        mag_used: Sequence[bool],
         frame_provisional: bool,
         segment_names: tuple[str, ...] = (),
     ) -> None:

@@ -1,0 +1,84 @@
+"""Accuracy on real data (gaitmap example, foot only) and on the synthetic walker (limbd.sim).
+
+Bounds are a little looser than what ``bench/bench_accuracy.py`` measures (see the report in
+docs/architecture.md), so a regression fails but noise in the last digit does not.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench"))
+
+GAITMAP = ROOT / ".." / "shared" / "datasets" / "gaitmap_example"
+
+
+@pytest.mark.skipif(not (GAITMAP / "imu_sample.csv").exists(), reason="gaitmap example data not available")
+def test_gaitmap_left_foot_strides() -> None:
+    """Real NilsPod data, 204.8 Hz, no magnetometer, gyro converted from deg/s."""
+    from bench_accuracy import GAITMAP_ACC_RANGE, gaitmap_score
+    from gaitmap_data import load_gaitmap
+
+    d = load_gaitmap(GAITMAP, "left")
+    assert d.gyr.max() < 20.0  # rad/s after the conversion (the CSV holds up to 613 deg/s)
+    from limbd.estimator import EstimatorConfig
+
+    g = gaitmap_score(GAITMAP, "left", "ours", EstimatorConfig(acc_range=GAITMAP_ACC_RANGE))
+    assert g["detected"] == g["true"] == 28
+    mae = float(np.mean(g["abs_errs"]))
+    assert mae < 0.036  # measured 2.9 cm; gaitmap's own RTS-Kalman: 4.2 cm (both feet)
+    p = gaitmap_score(GAITMAP, "left", "paper", EstimatorConfig(acc_range=GAITMAP_ACC_RANGE))
+    assert mae < float(np.mean(p["abs_errs"]))  # better than the paper's bare velocity reset
+
+
+sim = pytest.importorskip("limbd.sim.gait")
+
+
+@pytest.fixture(scope="module")
+def bench():
+    import bench_accuracy
+
+    return bench_accuracy
+
+
+@pytest.mark.parametrize(
+    ("scenario", "max_dist_pct", "max_mae_m", "max_knee_m"),
+    [("straight", 0.4, 0.006, 0.08), ("stairs_up", 1.0, 0.008, 0.09)],
+)
+def test_synthetic_walks(bench, scenario: str, max_dist_pct: float, max_mae_m: float, max_knee_m: float) -> None:
+    rec = sim.generate(scenario, seed=0)
+    res = bench.run_ours(rec)
+    s = bench.score(rec, res)
+    assert s["detected"] == s["true"] and s["extra"] == 0
+    assert abs(s["dist_err_pct"]) < max_dist_pct
+    assert s["mae_m"] < max_mae_m
+    assert s["knee_rmse_m"] < max_knee_m
+    base = bench.score(rec, bench.run_paper(rec))
+    assert abs(s["dist_err_pct"]) < abs(base["dist_err_pct"])
+    # heights: stairs climb, level walking stays level
+    dz = sum(st["height_change_m"] for st in res["strides"])
+    assert dz == pytest.approx(sum(t["height_change_m"] for t in rec.truth.strides), abs=0.05)
+
+
+def test_synthetic_chain_lengths_and_knee_after_calibration(bench) -> None:
+    """Once the joint centres are calibrated, the shank vector (knee − ankle) is right."""
+    rec = sim.generate("straight", seed=1)
+    from limbd.estimator import EstimatorConfig, LimbEstimator
+
+    est = LimbEstimator(EstimatorConfig(), ("thigh", "shank", "foot"), rec.rate_hz)
+    errs = []
+    for i, r in enumerate(bench.readings_of(rec, ("thigh", "shank", "foot"))):
+        p = est.update(float(rec.t[i]), r).pose
+        if p is None:
+            continue
+        assert math.dist(p.knee, p.ankle) == pytest.approx(0.43, abs=1e-9)
+        if est.calibration:
+            errs.append(np.subtract(p.knee, p.ankle) - (rec.truth.knee[i] - rec.truth.ankle[i]))
+    assert est.calibration and abs(est.calibration["shank_length_m"] - 0.43) < 0.02
+    assert float(np.sqrt(np.mean(np.sum(np.square(errs), axis=1)))) < 0.02

@@ -1,0 +1,75 @@
+"""Initial alignment: roll/pitch from gravity, yaw from the magnetometer, misplacement removed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from limbd.estimator import EstimatorConfig, ImuReading, LimbEstimator
+from limbd.estimator.alignment import initial_orientation
+from limbd.estimator.quat import from_euler_zyx, qrot, qrot_inv, to_euler_zyx
+
+G = 9.81
+FIELD = (math.cos(math.radians(60)), 0.0, -math.sin(math.radians(60)))  # world x = magnetic north
+
+
+@pytest.mark.parametrize(
+    ("roll", "pitch", "yaw"), [(0.0, 0.0, 0.0), (10.0, -20.0, 30.0), (-35.0, 15.0, -120.0), (80.0, 5.0, 170.0)]
+)
+def test_recovers_roll_pitch_yaw(roll: float, pitch: float, yaw: float) -> None:
+    q_true = from_euler_zyx(math.radians(roll), math.radians(pitch), math.radians(yaw))
+    acc = qrot_inv(q_true, (0.0, 0.0, G))
+    mag = qrot_inv(q_true, FIELD)
+    q, used = initial_orientation(acc, mag, True)
+    assert used
+    r, p, y = (math.degrees(v) for v in to_euler_zyx(q))
+    assert (r, p) == pytest.approx((roll, pitch), abs=1e-9)
+    assert math.remainder(y - yaw, 360.0) == pytest.approx(0.0, abs=1e-9)
+    q0, used0 = initial_orientation(acc, None, True)
+    assert not used0
+    assert to_euler_zyx(q0)[2] == pytest.approx(0.0, abs=1e-12)  # yaw 0 without magnetometer
+
+
+def _static(q_sensor, n):
+    acc = qrot_inv(q_sensor, (0.0, 0.0, G))
+    mag = qrot_inv(q_sensor, FIELD)
+    return [ImuReading(acc, (0.0, 0.0, 0.0), mag)] * n
+
+
+@pytest.mark.parametrize("use_mag", [True, False])
+def test_misplacement_removed_all_segments_share_the_ground_frame(use_mag: bool) -> None:
+    """Arbitrarily rotated sensors standing still: every segment's anatomical frame = world."""
+    rng = np.random.default_rng(3)
+    qs = {s: from_euler_zyx(*rng.uniform(-0.6, 0.6, size=2), rng.uniform(-3, 3)) for s in ("thigh", "shank", "foot")}
+    est = LimbEstimator(EstimatorConfig(use_magnetometer=use_mag, forward="sensor_x"), list(qs), 100.0)
+    assert est.state == "aligning"
+    pose = None
+    streams = {s: _static(q, 200) for s, q in qs.items()}
+    for i in range(200):
+        u = est.update(i / 100.0, {s: streams[s][i] for s in qs})
+        pose = u.pose or pose
+    assert est.state == "tracking" and pose is not None
+    for s, q in pose.segments.items():
+        # segment long axis (z) is vertical and the frames coincide: q = identity
+        assert q[0] == pytest.approx(1.0, abs=1e-6), s
+    # the long axis of a standing segment is the gravity direction
+    assert pose.knee == pytest.approx((pose.ankle[0], pose.ankle[1], pose.ankle[2] + 0.43), abs=1e-3)
+    assert pose.angles_deg[1] == pytest.approx(0.0, abs=0.05)
+
+
+def test_alignment_waits_for_a_standstill() -> None:
+    est = LimbEstimator(EstimatorConfig(align_time_s=0.5), ["foot"], 100.0)
+    moving = ImuReading((1.0, 0.0, 9.81), (1.0, 0.0, 0.0), None)
+    still = ImuReading((0.0, 0.0, 9.81), (0.0, 0.0, 0.0), None)
+    for i in range(300):
+        assert est.update(i / 100.0, {"foot": moving}).pose is None
+    got = [est.update(3 + i / 100.0, {"foot": still}).pose for i in range(60)]
+    assert got[40] is None and got[-1] is not None  # 0.5 s of stillness needed
+
+
+def test_gravity_rotation_helper_roundtrip() -> None:
+    q = from_euler_zyx(0.3, -0.2, 1.0)
+    v = (0.1, -0.4, 2.0)
+    assert qrot(q, qrot_inv(q, v)) == pytest.approx(v, abs=1e-12)
