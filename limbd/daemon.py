@@ -15,6 +15,7 @@ Why it is shaped like this:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -89,11 +90,30 @@ class Daemon:
     # -- main ------------------------------------------------------------------------------
     def run(self) -> int:
         try:
+            self._start_emulator_if_asked()
             self._open_sinks()
             self._loop()
         finally:
             self._close()
         return 0
+
+    def _start_emulator_if_asked(self) -> None:
+        """``--port sim:SCENARIO`` runs the emulated Xbus Master in this process (DESIGN's sim: URL)."""
+        if not self.port_url.startswith("sim:"):
+            return
+        import tempfile
+
+        from limbd.sim.emulator import XbusMasterEmulator
+        from limbd.sim.sources import scenario_source
+
+        scenario = self.port_url[4:] or "mixed"
+        source = scenario_source(scenario, rate_hz=self.config.device.sample_rate_hz)
+        link = os.path.join(tempfile.mkdtemp(prefix="limbd-sim-"), "xbus")
+        self._emulator = XbusMasterEmulator(source, 3, link=link, baudrate=self.config.device.baudrate).start()
+        log.info("emulated Xbus Master (scenario %s) on %s", scenario, self._emulator.path)
+        self.port_url = link
+
+    _emulator: Any = None
 
     def _open_sinks(self) -> None:
         cfg = self.config
@@ -409,6 +429,10 @@ class Daemon:
                 log.info("recording finished: %s", f)
         if self.publisher is not None:
             self.publisher.close()
+        if self._emulator is not None:
+            self._emulator.stop()
+            with contextlib.suppress(OSError):
+                os.rmdir(os.path.dirname(self.port_url))
 
 
 def _user_must_fix(exc: UsageError) -> bool:

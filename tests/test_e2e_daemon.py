@@ -246,3 +246,21 @@ def test_contradicting_the_bus_is_exit_2(tmp_path):
     assert r.returncode == 2, r.stderr
     assert "foot = 5" in r.stderr and "3 device" in r.stderr
     os.environ.get("CI")  # nothing else to check: the recording of the refused session is finished
+
+
+def test_builtin_emulator_url_and_echo(tmp_path):
+    """``--port sim:SCENARIO`` runs the emulator in-process; ``limbd echo`` sees the daemon's poses."""
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    daemon = _limbd("run", "--port", "sim:straight", "--no-record", "--listen", endpoint,
+                    stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        echo = subprocess.run([sys.executable, "-m", "limbd", "echo", "limbd/**/status", "--connect", endpoint,
+                               "--count", "3", "--timeout", "20"], capture_output=True, text=True, timeout=60)
+        assert echo.returncode == 0, echo.stderr
+        statuses = [json.loads(line) for line in echo.stdout.splitlines()]
+        assert len(statuses) == 3
+        assert any(s.get("value", s).get("link", {}).get("state") == "connected" for s in statuses), statuses
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        _, err = daemon.communicate(timeout=20)
+    assert daemon.returncode == 0, err[-2000:]

@@ -17,7 +17,8 @@ LOG_LEVEL = logging.INFO
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="limbd.toml (default: built-in defaults)")
-    p.add_argument("--port", metavar="PORT", help="overrides [device] port (a tty path or socket://host:port)")
+    p.add_argument("--port", metavar="PORT",
+                   help="overrides [device] port: a tty path, socket://host:port, or sim:SCENARIO (built-in emulator)")
     p.add_argument("--record-dir", metavar="DIR", help="overrides [recording] dir")
     p.add_argument("--no-record", action="store_true", help="do not record (live publishing only)")
     p.add_argument("--listen", metavar="ENDPOINT", action="append",
