@@ -60,7 +60,7 @@ def keep_publishing(pub: ZenohPublisher, proc: subprocess.Popen, limit_s: float 
 def recording(tmp_path: Path) -> Path:
     """A finished recording: 1 s of poses at 100 Hz, IMU, 2 strides, statuses, a gap."""
     meta = {
-        "device": {"devices": [{"bus_id": 1, "device_id": "0x00321F07", "segment": "foot"}]},
+        "device": {"devices": [{"bid": 1, "device_id": "0x00321F07", "segment": "foot"}]},
         # as the daemon writes it: the whole config as one JSON string
         "config": {
             "json": json.dumps({"zenoh": {"key_prefix": "limbd/recorded/{side}_leg"}, "body": {"side": "left"}})

@@ -79,7 +79,7 @@ def clock() -> FakeClock:
 
 def test_round_trip_every_channel_with_schema_names(tmp_path: Path, clock: FakeClock) -> None:
     meta = {
-        "device": {"devices": [{"bus_id": 1, "device_id": "0x00321F07", "segment": "thigh"}]},
+        "device": {"devices": [{"bid": 1, "device_id": "0x00321F07", "segment": "thigh"}]},
         "config": {"body": {"side": "right"}},
     }
     rec = McapRecorder(tmp_path, meta, monotonic=clock)
@@ -127,7 +127,7 @@ def test_round_trip_every_channel_with_schema_names(tmp_path: Path, clock: FakeC
     assert s["frames"] == 250 and s["poses"] == 250 and s["strides"] == 2
     assert s["distance_m"] == pytest.approx(2.6)
     assert s["lost_samples"] == 1  # the last status's counter
-    assert s["devices"] == [{"bus_id": 1, "device_id": "0x00321F07", "segment": "thigh"}]
+    assert s["devices"] == [{"bid": 1, "device_id": "0x00321F07", "segment": "thigh"}]
     assert s["gaps"] == [{"t_ns": T0 + 2_000_000_000, "reason": "link lost", "detail": {"missing": 7}}]
     assert s["duration_s"] == pytest.approx(2.49, abs=0.02)
     assert list(iter_raw_frames(files[0])) == [frame(i) for i in range(250)]

@@ -59,7 +59,7 @@ def endpoint() -> str:
 
 @pytest.fixture
 def publisher(endpoint: str) -> Iterator[ZenohPublisher]:
-    pub = ZenohPublisher(ZenohConfig(listen=(endpoint,)), PREFIX, {"devices": [{"bus_id": 1}]})
+    pub = ZenohPublisher(ZenohConfig(listen=(endpoint,)), PREFIX, {"devices": [{"bid": 1}]})
     yield pub
     pub.close()
 
@@ -173,8 +173,8 @@ def test_info_and_latest_pose_queryables(publisher: ZenohPublisher, client: Clie
     assert latest is not None and latest.seq == 2 and latest.knee == (0.0, 0.0, 0.5)
     [info] = client.info()
     m.validator(m.DEVICE_INFO).validate(info)
-    assert info["prefix"] == PREFIX and info["devices"] == [{"bus_id": 1}] and info["commands"] == []
-    publisher.set_info({"devices": [{"bus_id": 1}, {"bus_id": 2}]})
+    assert info["prefix"] == PREFIX and info["devices"] == [{"bid": 1}] and info["commands"] == []
+    publisher.set_info({"devices": [{"bid": 1}, {"bid": 2}]})
     assert len(client.info()[0]["devices"]) == 2
     # encoding and attachment on the query reply too
     [reply] = [r for r in client._require().get(f"{PREFIX}/pose", timeout=2) if r.ok]

@@ -136,7 +136,8 @@ class ZenohPublisher:
     def publish_stride(self, msg: Mapping[str, Any], payload: bytes | None = None) -> bytes:
         """Publish a ``limbd.Stride``."""
         data = payload if payload is not None else self._encode(msg)
-        self._put(self._stride_pub, data, m.pack_attachment(msg.get("index", 0), time.time_ns(), self.replay))
+        att = m.pack_attachment(msg.get("index", 0), msg.get("stamp_ns") or time.time_ns(), self.replay)
+        self._put(self._stride_pub, data, att)
         return data
 
     def publish_imu(self, segment: str, msg: Mapping[str, Any], payload: bytes | None = None) -> bytes:
