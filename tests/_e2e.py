@@ -354,10 +354,11 @@ class RawAccount:
     counters: list[int] = field(default_factory=list)
 
 
-def raw_account(path: str | Path) -> RawAccount:
+def raw_account(*paths: str | Path) -> RawAccount:
+    """The account of one recording, or of a session's rotated files taken in order."""
     acc = RawAccount()
     prev: int | None = None
-    for m in iter_messages(path, ["/xbus/raw"]):
+    for m in (msg for path in paths for msg in iter_messages(path, ["/xbus/raw"])):
         mid = m.data[2]
         if mid == MID.Configuration:
             acc.configurations += 1

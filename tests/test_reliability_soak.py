@@ -80,11 +80,11 @@ def _soak(tmp: Path, *, speed: float, drops: int, drop_after: float, drop_for: f
         status_times = [t for t, _p in sub.received.statuses()]
         sub.close()
         log = daemon.log()
-    files = sorted(rec.glob("*.mcap"))
-    assert len(files) == 1, (files, log[-2000:])
+    files = sorted(rec.glob("*.mcap"))  # one session; at 20x it rotates at 64 MiB
+    assert files and not list(rec.glob("*.part")), (sorted(rec.iterdir()), log[-2000:])
     return {
         "sim": sim_stats, "rc": rc, "stop_s": stop_s, "statuses": statuses, "status_times": status_times,
-        "ups": watcher.ups(), "downs": watcher.downs(), "mcap": files[0], "log": log,
+        "ups": watcher.ups(), "downs": watcher.downs(), "mcaps": files, "log": log,
         "wall_s": time.monotonic() - started, "speed": speed, "alive_checks": alive_checks,
         "drop_for": drop_for,
     }
@@ -99,8 +99,10 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
     assert sim["drops"] == drops and sim["reconnects"] == drops
 
     # --- reconnects: one gap per drop; back within RECONNECT_LIMIT_S of the link's return ------
-    summary = read_summary(r["mcap"])
-    gaps = summary["gaps"]
+    summaries = [read_summary(f) for f in r["mcaps"]]
+    assert all(s["complete"] for s in summaries)
+    summary = summaries[-1]
+    gaps = [g for s in summaries for g in s["gaps"]]
     assert len(gaps) == drops, gaps
     last = statuses[-1]
     # the final status came after the emulator stopped (its own "lost" of the end of the stream)
@@ -126,7 +128,7 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
     assert max(outages) < r["drop_for"] + RECONNECT_LIMIT_S, outages
 
     # --- every intact frame is in the recording ---------------------------------------------
-    acc = raw_account(r["mcap"])
+    acc = raw_account(*r["mcaps"])
     assert acc.duplicates == 0
     generated = (sim["samples_sent"] + sim["samples_skipped"] + sim["bus_errors"] + sim["samples_lost_link"]
                  + sim["backpressure_dropped"])
@@ -154,7 +156,7 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
     assert last["lost_samples"] == acc.holes, (last["lost_samples"], acc.holes)
     # ... = the emulator's counted losses + the flushed frames inside the stream (not the trailing)
     assert last["lost_samples"] == sim["samples_lost"] + in_flight - trailing
-    assert last["samples"] == acc.mtdata and last["frames"] == summary["frames"]
+    assert last["samples"] == acc.mtdata and last["frames"] == sum(s["frames"] for s in summaries)
     # Bus errors: each one the emulator put on the wire is a device_error, but for those a hang-up
     # flushed (bounded by the in-flight count).
     assert sim["bus_errors"] - in_flight <= last["device_errors"] <= sim["bus_errors"]
@@ -197,6 +199,7 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
         "backpressure_dropped": sim["backpressure_dropped"],
         "bytes_discarded": sim["bytes_discarded"],
         "pty_capacity": pty_capacity(),
+        "files": len(r["mcaps"]),
     }
 
 
