@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from limbd.xbus import config as c
 from limbd.xbus import messages as m
 from limbd.xbus.frame import Anomaly, Frame, FrameReader, encode_frame
@@ -101,3 +104,27 @@ def test_xbus_mts_with_their_own_counter_enabled() -> None:
     s = XbusStream(configuration=c.Configuration(master_id=0x00100042, devices=stripped))
     (x,) = s.feed(_data(6))  # 2 + 3 * 36 bytes
     assert isinstance(x, Sample) and x.wire_counter == 6 and x.sensors[3] == SD
+
+
+@settings(max_examples=150, deadline=None)
+@given(start=st.integers(0, 0xFFFF), steps=st.lists(st.integers(1, 3000), max_size=60))
+def test_hypothesis_unwrap_and_gaps(start: int, steps: list[int]) -> None:
+    s = XbusStream(configuration=CFG)
+    true = start
+    events = s.feed(_data(start))
+    for k in steps:
+        true += k
+        events += s.feed(_data(true & 0xFFFF))
+    samples = [e for e in events if isinstance(e, Sample)]
+    assert samples[-1].counter == true and samples[0].counter == start
+    assert sum(x.missing for x in samples) == s.stats.missing == sum(k - 1 for k in steps)
+    assert s.stats.gaps == sum(k > 1 for k in steps)
+
+
+@settings(max_examples=300, deadline=None)
+@given(mid=st.integers(0, 255), bid=st.integers(0, 255), data=st.binary(max_size=400),
+       configured=st.booleans())
+def test_hypothesis_any_frame_never_raises(mid: int, bid: int, data: bytes, configured: bool) -> None:
+    s = XbusStream(configuration=CFG if configured else None)
+    for ev in s.feed(Frame(bid, mid, data)):
+        assert isinstance(ev, (Sample, Message, Anomaly))
