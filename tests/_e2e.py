@@ -152,7 +152,8 @@ class Daemon:
 
     def __init__(self, tmp: Path, port: str | Path, *, record_dir: str | Path | None = None,
                  listen: str | None = None, config: str | Path | None = None,
-                 extra: tuple[str, ...] = (), name: str = "daemon") -> None:
+                 extra: tuple[str, ...] = (), name: str = "daemon",
+                 preexec_fn: Callable[[], None] | None = None) -> None:
         self.listen = listen or f"tcp/127.0.0.1:{free_port()}"
         self.log_path = tmp / f"{name}.log"
         args = ["run", "--port", str(port), "--listen", self.listen]
@@ -162,7 +163,8 @@ class Daemon:
             args += ["--config", str(config)]
         args += list(extra)
         self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()/kill()
-        self.proc = subprocess.Popen(limbd_cmd(*args), stdout=subprocess.DEVNULL, stderr=self._log, text=True)
+        self.proc = subprocess.Popen(limbd_cmd(*args), stdout=subprocess.DEVNULL, stderr=self._log, text=True,
+                                     preexec_fn=preexec_fn)
         self.returncode: int | None = None
 
     @property
