@@ -54,11 +54,12 @@ PHASE_FRACTIONS = {"heel_strike": 0.10, "foot_flat": 0.32, "heel_off": 0.19, "sw
 SWING_SHIFT_PER_S = 0.25
 
 # Reach margins: |hip − ankle| ≤ L1 + L2 − REACH_MARGIN_M at every instant (tested).
-REACH_MARGIN_M = 0.004
-_D_REST = 0.007  # standing: d = L − 7 mm  (knee flexed ~13°: "vertical-ish", never singular)
+REACH_MARGIN_M = 0.0025
+_D_REST = 0.003  # standing: d = L − 3 mm  (knee flexed ~9°: "vertical-ish", never singular)
 _D_PEAK = 0.008  # walking mid-stance
-_D_TROUGH = 0.020  # double support (heel strike, toe-off) target
+_D_TROUGH = 0.012  # double support (heel strike) target
 _D_STAIRS = 0.040  # mid-stance on a stair: the knee stays flexed
+_MIN_DROP_M = 0.01  # smallest pelvis drop at double support
 
 
 # ---------------------------------------------------------------------------------------------
@@ -609,20 +610,28 @@ def _hip_curves(
     hip_xy = PiecewiseQuintic(t_a, xy_a, _catmull_rom(t_a, xy_a, st_a))
     heading = PiecewiseQuintic(t_a, yaw_a, _catmull_rom(t_a, yaw_a[:, None], st_a))
 
-    # Height: the peaks above, plus troughs at toe-off and heel strike limited by the reach.
+    # Height: the peaks above, plus the two double-support troughs of each stride: at this foot's
+    # heel strike (limited by the reach) and at the other foot's (early in heel-off, mirrored:
+    # the same drop). A pelvis bobs twice per stride; a minimum drop of 1 cm keeps it doing so.
     d_tr = reach + REACH_MARGIN_M - _D_TROUGH
     tz = list(t_a)
     zz = list(peak_z)
     sz = list(st_a)
-    t_extra = np.concatenate([tl.t_ho, tl.t_to, tl.t_hs, tl.t_ff])
-    if len(t_extra):
-        anc = ankle_at(t_extra)
-        dxy = hip_xy(t_extra).v - anc[:, :2]
-        nominal = np.interp(t_extra, t_a, peak_z)
+    if len(tl.moves):
+        t_hs = tl.t_hs
+        anc = ankle_at(t_hs)
+        dxy = hip_xy(t_hs).v - anc[:, :2]
+        nominal = np.interp(t_hs, t_a, peak_z)
         lim = anc[:, 2] + np.sqrt(np.maximum(d_tr**2 - np.sum(dxy**2, axis=1), 0.0))
-        tz += list(t_extra)
-        zz += list(np.minimum(nominal, lim))
-        sz += [False] * len(t_extra)
+        drop = np.maximum(nominal - lim, _MIN_DROP_M)
+        t_cd = tl.t_ho + 0.4 * (tl.t_to - tl.t_ho)
+        anc_c = ankle_at(t_cd)
+        dxy_c = hip_xy(t_cd).v - anc_c[:, :2]
+        lim_c = anc_c[:, 2] + np.sqrt(np.maximum(d_tr**2 - np.sum(dxy_c**2, axis=1), 0.0))
+        z_cd = np.minimum(np.interp(t_cd, t_a, peak_z) - drop, lim_c)
+        tz += list(t_hs) + list(t_cd)
+        zz += list(nominal - drop) + list(z_cd)
+        sz += [False] * (2 * len(t_hs))
     # Refine: wherever the interpolated hip would still come closer than 2 mm to the reach
     # limit, add a knot lowered to the trough target there, and rebuild (a few passes suffice).
     grid = np.arange(0.0, tl.t_end, 0.004)
@@ -634,14 +643,17 @@ def _hip_curves(
         hip_z = PiecewiseQuintic(tz_a, zz_a, _catmull_rom(tz_a, zz_a[:, None], sz_a))
         zg = hip_z(grid).v[:, 0]
         dist = np.sqrt(np.sum(dxy_g**2, axis=1) + (zg - anc_g[:, 2]) ** 2)
-        over = dist > reach - 0.002
+        over = dist > reach - 0.0003  # standing (L - 3 mm) is never flagged
         peaks = np.flatnonzero(over[1:-1] & (dist[1:-1] >= dist[:-2]) & (dist[1:-1] >= dist[2:])) + 1
         if len(peaks) == 0:
             break
+        tz_l = np.asarray(tz)
+        moving = np.flatnonzero(~np.asarray(sz))
         for i in peaks:
-            if np.min(np.abs(tz_a - grid[i])) < 0.08:
-                j = int(np.argmin(np.abs(np.asarray(tz) - grid[i])))
-                zz[j] -= 1.2 * (dist[i] - (reach - 0.004)) + 0.001  # lower the nearby knot instead
+            gap = np.abs(tz_l - grid[i])
+            j = int(moving[np.argmin(gap[moving])])
+            if gap[j] < 0.08:  # lower the nearby (moving) knot; standing knots are never touched
+                zz[j] -= 1.2 * (dist[i] - (reach - 0.0015)) + 0.0005
                 continue
             lim = anc_g[i, 2] + math.sqrt(max(d_tr**2 - float(np.sum(dxy_g[i] ** 2)), 0.0))
             tz.append(float(grid[i]))
