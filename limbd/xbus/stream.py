@@ -27,6 +27,7 @@ from limbd.xbus.messages import MessageError, decode_message, parse_configuratio
 from limbd.xbus.mid import MID
 from limbd.xbus.mtdata import LengthMismatch, MTDataCodec, SensorData, codec_for
 
+_tuple_new = tuple.__new__
 _MTDATA = int(MID.MTData)
 _CONFIGURATION = int(MID.Configuration)
 _ERROR = int(MID.Error)
@@ -189,6 +190,17 @@ class XbusStream:
 
     def _mtdata(self, frame: Frame) -> list[Event]:
         codec = self._codec
+        data = frame.data
+        if codec is not None and len(data) == codec.expected:
+            counter, sensors = codec.decode(data)
+            last = self._last
+            if last is not None and counter is not None and (counter - last) & 0xFFFF == 1:
+                # the steady state, kept short: one sample, no gap
+                self._last = counter
+                self._unwrapped += 1
+                self.stats.samples += 1
+                return [_tuple_new(Sample, (self._unwrapped, counter, sensors, 0, frame.offset))]
+            return self._sample(counter, sensors, frame.offset)
         if codec is None:
             self.stats.length_mismatches += 1
             reason = self._codec_error or "MTData before any Configuration"
