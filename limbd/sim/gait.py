@@ -2,12 +2,15 @@
 
 Why it is built this way: every signal limbd is tested against comes from here, so the IMU
 readings must be *exactly* the derivatives of the reported trajectories. Everything is therefore
-an analytic function of time: the plan (rest poses, phase timing) becomes C² piecewise-quintic
-Hermite curves for the foot pitch, yaw, swing path and the hip; the foot pivots rigidly about its
-toe (heel-off) and heel (heel-strike); the knee comes from two-link inverse kinematics. All of
-that is evaluated with second-order forward-mode differentiation (``Jet``: value, d/dt, d²/dt²),
-so velocities, accelerations and angular rates are exact at every sample, at any rate, with no
-numerical differentiation and no internal oversampling.
+an analytic function of time: the plan (rest poses, phase timing) becomes C³ piecewise
+Hermite curves (degree 7) for the foot pitch, yaw and the hip, and one smooth polynomial per
+swing for the ankle path, joined to the pivoting phases with matching jerk; the foot pivots
+rigidly about its toe (heel-off) and heel (heel-strike); the knee comes from two-link inverse
+kinematics. All of that is evaluated with third-order forward-mode differentiation (``Jet``:
+value, d/dt, d²/dt², d³/dt³), so velocities, accelerations and angular rates are exact at every
+sample, at any rate, with no numerical differentiation and no internal oversampling; the
+accelerometer signal is C¹, so a good strapdown recovers the foot path to < 1 mm per stride at
+100 Hz (tests/test_sim_imu.py).
 
 Frames (see also docs/architecture.md):
 
@@ -291,9 +294,6 @@ class PiecewiseHermite:
         return Jet(*out)
 
 
-PiecewiseQuintic = PiecewiseHermite  # the older name (C² quintic) — same interface
-
-
 def _poly_fit(h: float, conds: Sequence[tuple[float, int, float]]) -> np.ndarray:
     """Coefficients (in s ∈ [0, 1]) of the unique polynomial meeting ``(s, order, value)`` conditions.
 
@@ -443,17 +443,7 @@ def _pivot_ankle(c: np.ndarray, r_pivot: np.ndarray, yaw: Jet, pitch: Jet) -> tu
     return Jet(c) + jmatvec(r, -np.asarray(r_pivot)), r
 
 
-@dataclass
-class _Curves:
-    pitch: PiecewiseQuintic
-    yaw: PiecewiseQuintic
-    swing: PiecewiseQuintic
-    hip_xy: PiecewiseQuintic
-    hip_z: PiecewiseQuintic
-    heading: PiecewiseQuintic
-
-
-def _pitch_yaw_curves(tl: _Timeline) -> tuple[PiecewiseQuintic, PiecewiseQuintic, list[dict[str, float]]]:
+def _pitch_yaw_curves(tl: _Timeline) -> tuple[PiecewiseHermite, PiecewiseHermite, list[dict[str, float]]]:
     kt: list[float] = [0.0]
     kp: list[tuple[float, float]] = [(0.0, 0.0)]
     ky: list[tuple[float, float]] = [(0.0, 0.0)]
@@ -482,13 +472,13 @@ def _pitch_yaw_curves(tl: _Timeline) -> tuple[PiecewiseQuintic, PiecewiseQuintic
     ky.append((tl.yaw[-1], 0.0))
     kp_a, ky_a = np.array(kp), np.array(ky)
     return (
-        PiecewiseQuintic(kt, kp_a[:, 0], kp_a[:, 1]),
-        PiecewiseQuintic(kt, ky_a[:, 0], ky_a[:, 1]),
+        PiecewiseHermite(kt, kp_a[:, 0], kp_a[:, 1]),
+        PiecewiseHermite(kt, ky_a[:, 0], ky_a[:, 1]),
         info,
     )
 
 
-def _swing_curve(tl: _Timeline, info: list[dict[str, float]]) -> PiecewiseQuintic:
+def _swing_curve(tl: _Timeline, info: list[dict[str, float]]) -> PiecewiseHermite:
     """Ankle path during each swing: C³-continuous with the pivoting at toe-off and heel strike."""
     kt: list[float] = []
     pieces: list[list[np.ndarray] | None] = []
@@ -533,7 +523,7 @@ def _swing_curve(tl: _Timeline, info: list[dict[str, float]]) -> PiecewiseQuinti
         kt.append(t1)
         pieces.append(None)  # the gap until the next toe-off: unused
     if not kt:
-        return PiecewiseQuintic([0.0, 1.0], np.zeros((2, 3)))
+        return PiecewiseHermite([0.0, 1.0], np.zeros((2, 3)))
     pieces.pop()
     deg = max(len(c) for cs in pieces if cs is not None for c in cs)
     arr = np.zeros((len(pieces), deg, 3))
@@ -562,7 +552,7 @@ def _catmull_rom(t: np.ndarray, p: np.ndarray, still: np.ndarray) -> np.ndarray:
 
 def _hip_curves(
     tl: _Timeline, ankle_at: Callable[[np.ndarray], np.ndarray], reach: float
-) -> tuple[PiecewiseQuintic, PiecewiseQuintic, PiecewiseQuintic]:
+) -> tuple[PiecewiseHermite, PiecewiseHermite, PiecewiseHermite]:
     """Pelvis path of the instrumented hip: over the ankle at mid-stance, lowest at double support.
 
     Why these knots: a real hip passes over the stance ankle at mid-stance with the knee almost
@@ -607,8 +597,8 @@ def _hip_curves(
     st_a = np.asarray(still)[order]
     yaw_a = np.asarray(yaw_k)[order]
     peak_z = np.asarray(z_k)[order]
-    hip_xy = PiecewiseQuintic(t_a, xy_a, _catmull_rom(t_a, xy_a, st_a))
-    heading = PiecewiseQuintic(t_a, yaw_a, _catmull_rom(t_a, yaw_a[:, None], st_a))
+    hip_xy = PiecewiseHermite(t_a, xy_a, _catmull_rom(t_a, xy_a, st_a))
+    heading = PiecewiseHermite(t_a, yaw_a, _catmull_rom(t_a, yaw_a[:, None], st_a))
 
     # Height: the peaks above, plus the two double-support troughs of each stride: at this foot's
     # heel strike (limited by the reach) and at the other foot's (early in heel-off, mirrored:
@@ -640,7 +630,7 @@ def _hip_curves(
     for _ in range(6):
         order = np.argsort(tz, kind="stable")
         tz_a, zz_a, sz_a = np.asarray(tz)[order], np.asarray(zz)[order], np.asarray(sz)[order]
-        hip_z = PiecewiseQuintic(tz_a, zz_a, _catmull_rom(tz_a, zz_a[:, None], sz_a))
+        hip_z = PiecewiseHermite(tz_a, zz_a, _catmull_rom(tz_a, zz_a[:, None], sz_a))
         zg = hip_z(grid).v[:, 0]
         dist = np.sqrt(np.sum(dxy_g**2, axis=1) + (zg - anc_g[:, 2]) ** 2)
         over = dist > reach - 0.0003  # standing (L - 3 mm) is never flagged
