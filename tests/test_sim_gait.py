@@ -253,3 +253,25 @@ def test_custom_plan_and_quintic_exact() -> None:
     j = pq(np.array([0.0, 1.0, 3.0 - 1e-12]))
     assert np.allclose(j.v[:, 0], [0.0, 2.0, -1.0]) and np.allclose(j.d[:, 0], [1.0, 0.5, 0.0])
     assert np.allclose(j.dd[:, 0], [0.0, -2.0, 3.0], atol=1e-6)
+
+
+def test_heel_off_pivots_on_the_toe_heel_strike_on_the_heel_turns_in_swing(recs: dict) -> None:
+    r = recs["figure8"]
+    tr = r.truth
+    for code, point in ((HEEL_OFF, tr.toe), (HEEL_STRIKE, tr.heel)):
+        sel = tr.phase == code
+        edges = np.flatnonzero(np.diff(sel.astype(int))) + 1
+        for run in np.split(np.arange(len(sel)), edges):
+            if sel[run[0]]:
+                assert np.abs(point[run] - point[run[0]]).max() < 1e-9  # the pivot does not move
+    # yaw only changes in the swing
+    w, x, y, z = tr.q_segment["foot"].T
+    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    dyaw = np.abs(np.diff(yaw))
+    assert dyaw[(tr.phase[1:] != SWING) & (tr.phase[:-1] != SWING)].max() < 1e-9
+    assert dyaw.max() > 0.01
+    # the foot pitches heel-up before toe-off (pitch > 0 = toes down) and toes-up at heel strike
+    pitch = np.degrees(np.arcsin(np.clip(-2 * (x * z - w * y), -1, 1)))
+    to = [int(np.searchsorted(r.t, s["t_toe_off"])) for s in tr.strides]
+    hs = [int(np.searchsorted(r.t, s["t_heel_strike"])) for s in tr.strides]
+    assert np.all(pitch[to] > 25.0) and np.all(pitch[hs] < -10.0)
