@@ -26,7 +26,7 @@ STAIR_STEPS = 10  # per flight; the instrumented foot lands on every second trea
 SCENARIOS: dict[str, str] = {
     "standstill": "20 s standing still (alignment, bias, noise floor)",
     "straight": "6 s stand, 20 strides straight ahead (~24 m, 1.3 m / 1.2 s), stand",
-    "rectangle": "one clockwise lap of a ~8 x 4.6 m rectangle, four 90° right turns over two strides each",
+    "rectangle": "one clockwise lap of a ~8.8 x 4.9 m rectangle, four 90° right turns over two strides each",
     "figure8": "a figure of eight: a left circle then a right circle, 10 strides of 36° each",
     "stairs_up": "2 level strides, a flight up (10 steps, 0.16 m rise, 0.30 m tread: +1.6 m), landing",
     "stairs_down": "start on the top landing, one flight down (10 steps, -1.6 m), 2 level strides",
