@@ -140,8 +140,8 @@ class Pipeline:
 
     def finish(self) -> None:
         """End of input: a partial frame left over is reported as truncated."""
-        for ev in self._reader.close():
-            self._anomaly(ev)
+        for ev in self._reader.close():  # a last frame may come out with the truncation
+            self.feed_event(ev)
 
     def link_restarted(self) -> None:
         """A reconnect: a new byte stream (a partial frame of the old one must not glue on).
