@@ -1,0 +1,357 @@
+"""The live daemon's CPU and memory at 100 Hz over minutes, beside two minimal readers in the same run.
+
+    python bench/bench_daemon_resources.py [--minutes 10] [--interval 5] [--json OUT.json]
+
+Processes (all on this host, all started and stopped by this script):
+
+* three emulators, ``python -m limbd sim --scenario mixed --link PTY_i`` (real time, 100 Hz,
+  looping walk), one per reader, so every reader gets the same stream;
+* **limbd**: ``python -m limbd run --port PTY_0 --listen tcp/127.0.0.1:<free> --record-dir TMP``
+  — bring-up, estimator, MCAP recording (raw + pose + /tf + imu + status), Zenoh publishing,
+  with one plain-zenoh subscriber process (``--role count``) connected that counts what arrives,
+  so the publisher really sends;
+* **peer "read"** (``--role read``): opens PTY_1 raw and reads and counts frames (a byte
+  search for the MTData header) — the floor for "a Python process reading a pty at 100 Hz";
+* **peer "ahrs"** (``--role ahrs``): reads PTY_2, decodes with limbd's FrameReader/XbusStream
+  and runs ``ahrs`` Madgwick.updateMARG × 3 per sample — a minimal orientation-only daemon.
+
+The emulators need no bring-up from the peers: an Xbus Master whose WakeUp is not answered
+goes to Measurement by itself after 500 ms (sends its Configuration first).
+
+Every ``--interval`` s: utime+stime from ``/proc/PID/stat`` (all threads) and VmRSS from
+``/proc/PID/status``. The first ``--warmup`` s (imports, bring-up, the 6 s alignment) are not
+counted. Reported: CPU % of one core over the window (Δcpu / Δwall) and the median of the
+per-interval figures; RSS start / end / max and its least-squares slope in MB/min.
+Targets: limbd ≤ 3 % of one core, RSS flat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import json
+import os
+import select
+import subprocess
+import sys
+import tempfile
+import termios
+import time
+import tty
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import (
+    REPO,
+    free_port,
+    machine_info,
+    machine_line,
+    median,
+    proc_cpu_s,
+    proc_rss_mb,
+    slope,
+    write_json,
+)
+
+HERE = Path(__file__).resolve()
+TARGET_CPU_PCT = 3.0
+MTDATA_HEADER = b"\xfa\xff\x32"
+
+
+# -- peer roles -------------------------------------------------------------------------------
+
+def _open_raw(path: str) -> int:
+    fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+    tty.setraw(fd, termios.TCSANOW)  # not TCSAFLUSH (the default): keep the Configuration already sent
+    return fd
+
+
+def _read_loop(path: str, seconds: float, on_data: Any) -> None:
+    """Blocking reads (select, 0.5 s) until stdin closes or ``seconds`` pass."""
+    fd = _open_raw(path)
+    end = time.monotonic() + seconds
+    try:
+        while time.monotonic() < end:
+            r, _, _ = select.select([fd, sys.stdin], [], [], 0.5)
+            if sys.stdin in r and not sys.stdin.readline():
+                return
+            if fd in r:
+                data = os.read(fd, 4096)
+                if not data:
+                    return
+                on_data(data)
+    finally:
+        os.close(fd)
+
+
+def role_read(path: str, seconds: float) -> int:
+    """Peer "read": count MTData headers (a frame split across two reads is counted by the carry)."""
+    n = 0
+    carry = b""
+
+    def on_data(data: bytes) -> None:
+        nonlocal n, carry
+        buf = carry + data
+        n += buf.count(MTDATA_HEADER)
+        carry = buf[-2:]
+
+    print("ready", flush=True)
+    _read_loop(path, seconds, on_data)
+    print(json.dumps({"frames": n}), flush=True)
+    return 0
+
+
+def role_ahrs(path: str, seconds: float) -> int:
+    """Peer "ahrs": FrameReader + XbusStream decode, then ahrs Madgwick.updateMARG per sensor."""
+    import numpy as np
+    from ahrs.filters import Madgwick
+
+    from limbd.xbus.frame import Frame, FrameReader
+    from limbd.xbus.stream import Sample, XbusStream
+
+    reader, stream = FrameReader(), XbusStream()
+    f = Madgwick(frequency=100.0, gain=0.041)
+    q: dict[int, Any] = {}
+    n = 0
+
+    def on_data(data: bytes) -> None:
+        nonlocal n
+        for fr in reader.feed(data):
+            if not isinstance(fr, Frame):
+                continue
+            for ev in stream.feed(fr):
+                if isinstance(ev, Sample):
+                    n += 1
+                    for bid, sd in ev.sensors.items():
+                        if sd.acc is None or sd.gyr is None or sd.mag is None:
+                            continue
+                        q[bid] = f.updateMARG(q.get(bid, np.array([1.0, 0.0, 0.0, 0.0])), np.array(sd.gyr),
+                                              np.array(sd.acc), np.array(sd.mag))
+
+    print("ready", flush=True)
+    _read_loop(path, seconds, on_data)
+    print(json.dumps({"samples": n, "sensors": len(q)}), flush=True)
+    return 0 if n else 1
+
+
+def role_count(endpoint: str, seconds: float) -> int:
+    """A plain zenoh subscriber on ``limbd/**`` that only counts (so the daemon publishes for real)."""
+    import zenoh
+
+    conf = zenoh.Config.from_json5(json.dumps({
+        "mode": "peer",
+        "connect": {"endpoints": [endpoint], "timeout_ms": -1, "retry": {"period_init_ms": 200, "period_max_ms": 500}},
+        "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+        "scouting": {"multicast": {"enabled": False}},
+    }))
+    counts: dict[str, int] = {}
+
+    def on_sample(s: Any) -> None:
+        k = str(s.key_expr).rsplit("/", 1)[-1]
+        counts[k] = counts.get(k, 0) + 1
+
+    with zenoh.open(conf) as session:
+        sub = session.declare_subscriber("limbd/**", on_sample)
+        print("ready", flush=True)
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            r, _, _ = select.select([sys.stdin], [], [], 0.5)
+            if r and not sys.stdin.readline():
+                break
+        sub.undeclare()
+    print(json.dumps(counts), flush=True)
+    return 0
+
+
+# -- the bench ---------------------------------------------------------------------------------
+
+def _spawn(
+    args: list[str], *, env: dict[str, str], stdin: bool = False, err: Path | None = None
+) -> subprocess.Popen[str]:
+    """``python ARGS`` with stdout piped (its "ready"/result lines) and stderr to ``err`` or nowhere."""
+    with open(err or os.devnull, "w") as ef:  # the child keeps its own copy of the fd
+        return subprocess.Popen([sys.executable, *args], stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+                                stdout=subprocess.PIPE, stderr=ef, text=True, env=env)
+
+
+def _first_line(p: subprocess.Popen[str], timeout: float) -> str:
+    assert p.stdout is not None
+    r, _, _ = select.select([p.stdout], [], [], timeout)
+    return p.stdout.readline().strip() if r else ""
+
+
+def _stop(p: subprocess.Popen[str], *, term: bool = True) -> str:
+    """Stop ``p`` and return its remaining stdout; never raises, always reaps.
+
+    ``communicate`` closes the child's stdin first (EOF is how the ``--role`` children stop);
+    ``term`` adds a SIGTERM (the daemon and the emulators stop on it); SIGKILL after 15 s.
+    """
+    try:
+        if term and p.poll() is None:
+            p.terminate()
+        out, _ = p.communicate(timeout=15)
+        return out or ""
+    except Exception:
+        p.kill()
+        with contextlib.suppress(Exception):
+            p.communicate(timeout=5)
+        return ""
+
+
+def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0) -> dict[str, Any]:
+    print(machine_line(), flush=True)
+    env = dict(os.environ)
+    env.setdefault("PYTHONPATH", str(REPO))
+    seconds = minutes * 60.0
+    procs: list[subprocess.Popen[str]] = []
+    counter: subprocess.Popen[str] | None = None
+    peers: dict[str, subprocess.Popen[str]] = {}
+    samples: dict[str, list[tuple[float, float, float]]] = {}
+    with tempfile.TemporaryDirectory(prefix="limbd-bench-res-") as t:
+        tmp = Path(t)
+        try:
+            links = [tmp / f"xbus{i}" for i in range(3)]
+            emus = []
+            for link in links:
+                p = _spawn(["-m", "limbd", "sim", "--scenario", "mixed", "--link", str(link)], env=env)
+                procs.append(p)
+                emus.append(p)
+            for p in emus:
+                if not _first_line(p, 30).startswith("/dev/"):
+                    raise SystemExit("bench_daemon_resources: an emulator did not start")
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            horizon = seconds + warmup + 120
+            counter = _spawn([str(HERE), "--role", "count", "--endpoint", endpoint, "--seconds", str(horizon)],
+                             env=env, stdin=True)
+            procs.append(counter)
+            peers = {
+                "read": _spawn([str(HERE), "--role", "read", "--port", str(links[1]), "--seconds", str(horizon)],
+                               env=env, stdin=True),
+                "ahrs": _spawn([str(HERE), "--role", "ahrs", "--port", str(links[2]), "--seconds", str(horizon)],
+                               env=env, stdin=True),
+            }
+            procs.extend(peers.values())
+            for p in (counter, *peers.values()):
+                if _first_line(p, 60) != "ready":
+                    raise SystemExit(f"bench_daemon_resources: {p.args} did not start")
+            daemon = _spawn(["-m", "limbd", "run", "--port", str(links[0]), "--listen", endpoint, "--record-dir",
+                             str(tmp / "rec")], env=env, err=tmp / "daemon.err")
+            procs.append(daemon)
+            watched = {"limbd": daemon, **peers, "emulator": emus[0]}
+            time.sleep(warmup)
+            if daemon.poll() is not None:
+                err = (tmp / "daemon.err").read_text()[-2000:]
+                raise SystemExit(f"bench_daemon_resources: limbd run exited: {err}")
+            t0 = time.monotonic()
+            samples.update({k: [] for k in watched})
+            end = t0 + seconds
+            next_report = t0 + 60.0
+            while True:
+                now = time.monotonic()
+                for k, p in watched.items():
+                    with contextlib.suppress(OSError):
+                        samples[k].append((now - t0, proc_cpu_s(p.pid), proc_rss_mb(p.pid)))
+                if now >= end:
+                    break
+                if now >= next_report:
+                    next_report += 60.0
+                    s = samples["limbd"]
+                    print(f"  {(now - t0) / 60:4.1f} min: limbd {100 * (s[-1][1] - s[0][1]) / (s[-1][0] or 1):.2f} % "
+                          f"cpu, rss {s[-1][2]:.1f} MB", flush=True)
+                time.sleep(min(interval, max(0.0, end - time.monotonic())))
+                if daemon.poll() is not None:
+                    raise SystemExit("bench_daemon_resources: limbd run exited during the run")
+        finally:
+            outs = {}
+            for p in reversed(procs):  # daemon first (it finishes its MCAP), then peers, emulators
+                outs[p.pid] = _stop(p, term="--role" not in p.args)  # ours stop at stdin EOF
+        roles = {"count": counter, **peers}
+        got = {k: _last_json(outs.get(p.pid, "")) for k, p in roles.items() if p is not None}
+        rec = sorted((tmp / "rec").glob("*.mcap"))
+        summary: dict[str, Any] = {}
+        if rec:
+            from limbd.sinks.mcap_reader import read_summary
+
+            summary = read_summary(rec[-1])
+    return _report(samples, seconds, interval, got, summary)
+
+
+def _last_json(out: str) -> dict[str, Any]:
+    for line in reversed(out.splitlines()):
+        with contextlib.suppress(ValueError):
+            v = json.loads(line)
+            if isinstance(v, dict):
+                return v
+    return {}
+
+
+def _report(samples: dict[str, list[tuple[float, float, float]]], seconds: float, interval: float,
+            got: dict[str, dict[str, Any]], summary: dict[str, Any]) -> dict[str, Any]:
+    res: dict[str, Any] = {}
+    for k, s in samples.items():
+        if len(s) < 2:
+            continue
+        span = s[-1][0] - s[0][0]
+        cpu_pct = 100.0 * (s[-1][1] - s[0][1]) / span
+        per = [100.0 * (b[1] - a[1]) / (b[0] - a[0]) for a, b in itertools.pairwise(s) if b[0] > a[0]]
+        rss = [x[2] for x in s]
+        res[k] = {"cpu_pct": round(cpu_pct, 2), "cpu_pct_median_interval": round(median(per), 2),
+                  "cpu_pct_max_interval": round(max(per), 2), "rss_start_mb": round(rss[0], 1),
+                  "rss_end_mb": round(rss[-1], 1), "rss_max_mb": round(max(rss), 1),
+                  "rss_slope_mb_per_min": round(slope([x[0] / 60 for x in s], rss), 3), "n": len(s)}
+    print(f"{seconds / 60:g} min at 100 Hz, sampled every {interval:g} s; after: {machine_line()}")
+    print(f"  {'process':<34s} {'cpu %':>6s} {'median':>7s} {'max':>6s} {'rss start':>9s} {'end':>6s} "
+          f"{'max':>6s} {'MB/min':>7s}")
+    labels = {"limbd": "limbd run (estimator+zenoh+MCAP)", "read": "peer: read pty + count frames",
+              "ahrs": "peer: read + decode + ahrs x 3", "emulator": "(emulator feeding limbd)"}
+    for k, r in res.items():
+        print(f"  {labels[k]:<34s} {r['cpu_pct']:6.2f} {r['cpu_pct_median_interval']:7.2f} "
+              f"{r['cpu_pct_max_interval']:6.1f} {r['rss_start_mb']:9.1f} {r['rss_end_mb']:6.1f} "
+              f"{r['rss_max_mb']:6.1f} {r['rss_slope_mb_per_min']:7.3f}")
+    lim = res.get("limbd", {})
+    for k in ("read", "ahrs"):
+        if k in res and lim and res[k]["cpu_pct"] > 0:
+            print(f"  limbd / peer {k}: cpu {lim['cpu_pct'] / res[k]['cpu_pct']:.1f}x, "
+                  f"rss {lim['rss_end_mb'] / res[k]['rss_end_mb']:.1f}x")
+    print(f"  delivered: limbd recorded {summary.get('frames')} frames, {summary.get('poses')} poses, "
+          f"lost {summary.get('lost_samples')}; subscriber got {got.get('count')}; peers {got.get('read')} "
+          f"{got.get('ahrs')}")
+    met_cpu = bool(lim) and lim["cpu_pct"] <= TARGET_CPU_PCT
+    # "flat": the slope would add less than 1 % of the start RSS per hour
+    flat = bool(lim) and abs(lim["rss_slope_mb_per_min"]) * 60 <= 0.01 * lim["rss_start_mb"] + 1.0
+    print(f"  target cpu <= {TARGET_CPU_PCT:g} % of one core: {'met' if met_cpu else 'MISSED'}; "
+          f"memory flat (|slope| x 60 min <= 1 % of start + 1 MB): {'met' if flat else 'MISSED'}")
+    return {"bench": "daemon_resources", "machine": machine_info(), "minutes": seconds / 60, "interval_s": interval,
+            "processes": res, "delivered": {"summary": {k: summary.get(k) for k in ("frames", "poses", "lost_samples",
+                                                                                  "duration_s")},
+                                            "subscriber": got.get("count"), "read": got.get("read"),
+                                            "ahrs": got.get("ahrs")},
+            "target_cpu_pct": TARGET_CPU_PCT, "met_cpu": met_cpu, "met_flat": flat}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--interval", type=float, default=5.0, help="sampling interval, s")
+    ap.add_argument("--warmup", type=float, default=12.0, help="seconds not counted (start-up, bring-up, alignment)")
+    ap.add_argument("--json", metavar="OUT.json")
+    ap.add_argument("--role", choices=("bench", "read", "ahrs", "count"), default="bench", help=argparse.SUPPRESS)
+    ap.add_argument("--port", help=argparse.SUPPRESS)
+    ap.add_argument("--endpoint", help=argparse.SUPPRESS)
+    ap.add_argument("--seconds", type=float, default=3600.0, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.role == "read":
+        return role_read(args.port, args.seconds)
+    if args.role == "ahrs":
+        return role_ahrs(args.port, args.seconds)
+    if args.role == "count":
+        return role_count(args.endpoint, args.seconds)
+    write_json(args.json, run(args.minutes, args.interval, args.warmup))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
