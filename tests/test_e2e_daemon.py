@@ -56,6 +56,11 @@ class Session:
         self.port = _free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.sub_out = tmp / "sub.jsonl"
+        # the subscriber first: under load it takes seconds to start, and the emulator's
+        # fault clock (drop_after) starts with the emulator
+        self.sub = subprocess.Popen([sys.executable, str(HERE / "e2e_subscriber.py"), self.endpoint,
+                                     str(seconds), str(self.sub_out)], stdout=subprocess.PIPE, text=True)
+        assert _readline(self.sub, 30) == "ready"
         args = ["sim", "--scenario", scenario, "--link", str(self.link), "--speed", str(SPEED)]
         if faults:
             args += ["--faults", faults]
@@ -64,9 +69,6 @@ class Session:
         deadline = time.monotonic() + 10
         while not self.link.exists() and time.monotonic() < deadline:  # the symlink follows the path line
             time.sleep(0.02)
-        self.sub = subprocess.Popen([sys.executable, str(HERE / "e2e_subscriber.py"), self.endpoint,
-                                     str(seconds), str(self.sub_out)], stdout=subprocess.PIPE, text=True)
-        assert _readline(self.sub, 20) == "ready"
         self.daemon = _limbd("run", "--port", str(self.link), "--record-dir", str(self.rec), "--listen",
                              self.endpoint, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
@@ -169,7 +171,7 @@ def test_live_session_end_to_end(session_factory):
 
 
 def test_link_drops_are_survived_and_marked(session_factory):
-    s = session_factory(seconds=14.0, faults="drop_after=3,drop_for=1,drops=2")
+    s = session_factory(seconds=14.0, faults="drop_after=4,drop_for=1,drops=2")
     s.finish()
     assert s.daemon_rc == 0, s.daemon_err[-3000:]
     assert s.sim_stats["drops"] == 2
