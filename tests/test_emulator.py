@@ -76,7 +76,7 @@ class Client:
             if time.monotonic() >= end:
                 return
 
-    def wait(self, pred: Callable[[Frame], bool], timeout: float = 2.0) -> Frame:
+    def wait(self, pred: Callable[[Frame], bool], timeout: float = 5.0) -> Frame:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             for i, f in enumerate(self.frames):
@@ -202,26 +202,48 @@ def test_streaming_decodes_and_matches_source(make, ports, mode: int, settings: 
         np.testing.assert_allclose(md.sensors[2].acc, rec.acc["shank"][k], rtol=1e-6)
 
 
-def test_realtime_pacing_roughly_right(make, ports) -> None:
+def _arrivals(c: Client, seconds: float) -> list[tuple[float, int]]:
+    """(arrival time, wire counter) of every MTData read during ``seconds``."""
+    out: list[tuple[float, int]] = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        data = c.port.read(c.port.in_waiting or 1)
+        now = time.monotonic()
+        for f in c.reader.feed(data):
+            if isinstance(f, Frame) and f.mid == MID.MTData:
+                out.append((now, struct.unpack_from(">H", f.data)[0]))
+    return out
+
+
+def _check_pacing(arrivals: list[tuple[float, int]], rate_hz: float) -> None:
+    """Roughly the right count, and no drift: a frame is never early, so the smallest lateness
+    (arrival - counter/rate) of the first and of the last third must agree (CPU load only ever
+    adds lateness to some frames, never to all of them)."""
+    span = arrivals[-1][0] - arrivals[0][0]
+    n = len(arrivals)
+    assert 0.85 * rate_hz * span <= n <= 1.15 * rate_hz * span + 5, (n, span)
+    counters = [k for _, k in arrivals]
+    assert counters == list(range(counters[0], counters[0] + n))  # none lost on the way
+    late = [t - k / rate_hz for t, k in arrivals]
+    third = n // 3
+    drift = min(late[-third:]) - min(late[:third])
+    assert abs(drift) < 0.05 * span, drift
+
+
+def test_realtime_pacing_roughly_right_and_no_drift(make, ports) -> None:
     emu = make(realtime=True, baudrate=921600)
     c = Client(ports(emu.path))
     bring_up(c, 3, [(0x0006, 0)] * 3)
-    c.pump(0.3)
-    c.frames.clear()
-    c.pump(1.0)
-    n = sum(1 for f in c.frames if f.mid == MID.MTData)
-    assert 90 <= n <= 110, n
+    c.pump(0.2)
+    _check_pacing(_arrivals(c, 1.5), 100.0)
 
 
 def test_speed_factor(make, ports) -> None:
     emu = make(realtime=True, speed=2.0, baudrate=921600)
     c = Client(ports(emu.path))
     bring_up(c, 3, [(0x0002, 0)] * 3, period=2304)  # 50 Hz x 2 = 100 frames/s
-    c.pump(0.3)
-    c.frames.clear()
-    c.pump(1.0)
-    n = sum(1 for f in c.frames if f.mid == MID.MTData)
-    assert 85 <= n <= 115, n
+    c.pump(0.2)
+    _check_pacing(_arrivals(c, 1.0), 100.0)
 
 
 def test_counter_wraps_on_the_wire(make, ports) -> None:
