@@ -118,6 +118,7 @@ class PaperBaseline:
                 qs = self.q["shank"]
                 axis = qrot(qs, self.u_shank)
                 out["knee"] = tuple(ankle[i] + self.l1 * axis[i] for i in range(3))
+                out["ankle"] = ankle
         return out
 
     def _align(self, t: float) -> None:

@@ -4,9 +4,12 @@
 
 Synthetic walker (``limbd.sim.generate``, thigh + shank + foot with magnetometers, noise, bias,
 quantisation, misplacement): per scenario strides detected / true, distance error (sum of 3-D
-stride lengths vs truth), stride-length MAE (horizontal, eq. 23) and knee-position RMSE over
-every tracked sample. Real data (gaitmap example, foot only, 204.8 Hz, no magnetometer): stride
-count and stride-length MAE against the mocap heel strides of ``position_sample.csv``.
+stride lengths vs truth), stride-length MAE (horizontal, eq. 23), knee-position RMSE over
+every tracked sample, the chain's own error (knee − ankle vs truth) and the live foot RMSE.
+Real data (gaitmap example, foot only, 204.8 Hz, no magnetometer): stride count and
+stride-length MAE against the mocap heel strides of ``position_sample.csv``.
+
+    --set KEY=VALUE   override an EstimatorConfig field (repeatable), e.g. --set beta_marg=0.01
 
 The baseline (``baseline_paper.py``) has no first-stride heading of its own; for the knee RMSE its
 trajectory is rotated post hoc so its first stride points along +x, like ours does causally.
@@ -18,6 +21,7 @@ import argparse
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -58,13 +62,14 @@ def run_ours(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig |
         rec.info.get("shank_length_m", 0.43),
         rec.info.get("thigh_length_m", 0.52),
     )
-    strides, idx, foot, knee = [], [], [], []
+    strides, idx, foot, knee, ankle = [], [], [], [], []
     for i, r in enumerate(readings_of(rec, segments, mag)):
         u = est.update(float(rec.t[i]), r)
         if u.pose is not None:
             idx.append(i)
             foot.append(u.pose.foot_position)
             knee.append(u.pose.knee)
+            ankle.append(u.pose.ankle)
         if u.stride is not None:
             strides.append(u.stride.to_message())
     return {
@@ -72,19 +77,21 @@ def run_ours(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig |
         "idx": np.array(idx),
         "foot": np.array(foot, dtype=float),
         "knee": np.array([k if k is not None else (np.nan,) * 3 for k in knee], dtype=float),
+        "ankle": np.array([k if k is not None else (np.nan,) * 3 for k in ankle], dtype=float),
     }
 
 
 def run_paper(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig | None = None, mag: bool = True):
     cfg = config or EstimatorConfig()
     b = PaperBaseline(cfg, segments, rec.rate_hz)
-    idx, foot, knee = [], [], []
+    idx, foot, knee, ankle = [], [], [], []
     for i, r in enumerate(readings_of(rec, segments, mag)):
         o = b.update(float(rec.t[i]), r)
         if o is not None:
             idx.append(i)
             foot.append(o["foot"])
             knee.append(o.get("knee", (np.nan,) * 3))
+            ankle.append(o.get("ankle", (np.nan,) * 3))
     strides = []
     for k, s in enumerate(b.strides):
         st, en = s["start"], s["end"]
@@ -100,6 +107,7 @@ def run_paper(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig 
             }
         )
     foot_a, knee_a = np.array(foot, dtype=float), np.array(knee, dtype=float)
+    ankle_a = np.array(ankle, dtype=float)
     # post-hoc forward direction = first stride (ours does this causally)
     for s in strides:
         d = np.subtract(s["end"], s["start"])
@@ -107,9 +115,9 @@ def run_paper(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig 
             yaw = math.atan2(d[1], d[0])
             c, si = math.cos(yaw), math.sin(yaw)
             rot = np.array([[c, si, 0], [-si, c, 0], [0, 0, 1]])
-            foot_a, knee_a = foot_a @ rot.T, knee_a @ rot.T
+            foot_a, knee_a, ankle_a = foot_a @ rot.T, knee_a @ rot.T, ankle_a @ rot.T
             break
-    return {"strides": strides, "idx": np.array(idx), "foot": foot_a, "knee": knee_a}
+    return {"strides": strides, "idx": np.array(idx), "foot": foot_a, "knee": knee_a, "ankle": ankle_a}
 
 
 def score(rec, res) -> dict[str, float]:
@@ -123,6 +131,11 @@ def score(rec, res) -> dict[str, float]:
     idx = res["idx"]
     ke = res["knee"] - rec.truth.knee[idx]
     knee_rmse = float(np.sqrt(np.nanmean(np.sum(ke**2, axis=1)))) if len(idx) else math.nan
+    # the chain's own error: knee relative to the ankle (free of the foot's trajectory drift)
+    re_ = (res["knee"] - res["ankle"]) - (rec.truth.knee[idx] - rec.truth.ankle[idx])
+    rel_rmse = float(np.sqrt(np.nanmean(np.sum(re_**2, axis=1)))) if len(idx) else math.nan
+    fe = res["foot"] - rec.truth.foot_sensor[idx]
+    foot_rmse = float(np.sqrt(np.nanmean(np.sum(fe**2, axis=1)))) if len(idx) else math.nan
     return {
         "detected": len(pairs),
         "extra": len(est) - len(pairs),
@@ -130,6 +143,8 @@ def score(rec, res) -> dict[str, float]:
         "dist_err_pct": 100.0 * (d_est - d_true) / d_true if d_true else math.nan,
         "mae_m": mae,
         "knee_rmse_m": knee_rmse,
+        "knee_rel_rmse_m": rel_rmse,
+        "foot_rmse_m": foot_rmse,
     }
 
 
@@ -168,23 +183,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-sim", action="store_true")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="EstimatorConfig override")
     args = ap.parse_args(argv)
+    overrides = {}
+    for kv in args.set:
+        k, v = kv.split("=", 1)
+        overrides[k] = type(getattr(EstimatorConfig(), k))(v)
+    cfg = EstimatorConfig(**overrides)
     t0 = time.perf_counter()
     if not args.no_sim:
         from limbd.sim.gait import generate
 
         print(
-            f"{'scenario':14s} {'method':6s} {'strides':>9s} {'dist err %':>10s} "
-            f"{'SL MAE cm':>9s} {'knee RMSE cm':>12s}"
+            f"{'scenario':14s} {'method':6s} {'strides':>9s} {'dist err %':>10s} {'SL MAE cm':>9s} "
+            f"{'knee RMSE cm':>12s} {'knee-ankle cm':>13s} {'foot RMSE cm':>12s}"
         )
         for name in [s for s in args.scenarios.split(",") if s]:
             rec = generate(name, seed=args.seed)
             for method, fn in (("ours", run_ours), ("paper", run_paper)):
-                s = score(rec, fn(rec))
+                s = score(rec, fn(rec, config=cfg))
                 extra = f"+{s['extra']}" if s["extra"] else ""
                 print(
-                    f"{name:14s} {method:6s} {s['detected']:>4d}/{s['true']:<3d}{extra:>2s} {s['dist_err_pct']:+10.2f} "
-                    f"{100 * s['mae_m']:9.2f} {100 * s['knee_rmse_m']:12.2f}",
+                    f"{name:14s} {method:6s} {s['detected']:>4d}/{s['true']:<3d}{extra:>2s} "
+                    f"{s['dist_err_pct']:+10.2f} {100 * s['mae_m']:9.2f} {100 * s['knee_rmse_m']:12.2f} "
+                    f"{100 * s['knee_rel_rmse_m']:13.2f} {100 * s['foot_rmse_m']:12.2f}",
                     flush=True,
                 )
     if args.gaitmap and (args.gaitmap / "imu_sample.csv").exists():
@@ -195,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
             allerr, det, tru = [], 0, 0
             parts = []
             for side in ("left", "right"):
-                g = gaitmap_score(args.gaitmap, side, method)
+                g = gaitmap_score(args.gaitmap, side, method, replace(cfg, acc_range=GAITMAP_ACC_RANGE))
                 allerr += g["abs_errs"]
                 det += g["detected"]
                 tru += g["true"]

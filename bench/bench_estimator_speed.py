@@ -2,7 +2,9 @@
 
     python bench/bench_estimator_speed.py [--seconds 60] [--runs 5]
 
-Input: the synthetic ``mixed`` walk (thigh, shank, foot with magnetometers, 100 Hz), converted to
+Times are this thread's CPU time (``time.thread_time``): "on one core" even when the shared
+machine is overloaded and wall-clock time is not. Input: the synthetic ``mixed`` walk
+(thigh, shank, foot with magnetometers, 100 Hz), converted to
 ``ImuReading`` tuples beforehand so only the estimator is timed. Reported: median over ``--runs``
 of the mean µs per update, for (a) ``update()`` alone, (b) ``update()`` + ``to_message()`` (what
 the daemon does per sample), (c) ``ahrs.filters.Madgwick.updateMARG`` on the same three sensors
@@ -49,7 +51,7 @@ def time_ours(rec, rows, to_message: bool) -> float:
         est.update(t[k], rows[k])
         k += 1
     upd = est.update
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     if to_message:
         for i in range(k, len(rows)):
             u = upd(t[i], rows[i])
@@ -57,7 +59,7 @@ def time_ours(rec, rows, to_message: bool) -> float:
     else:
         for i in range(k, len(rows)):
             upd(t[i], rows[i])
-    return (time.perf_counter() - t0) / (len(rows) - k) * 1e6
+    return (time.thread_time() - t0) / (len(rows) - k) * 1e6
 
 
 def time_ahrs(rec, n: int) -> float:
@@ -68,11 +70,11 @@ def time_ahrs(rec, n: int) -> float:
     gyr = {s: rec.gyr[s][:n] for s in SEGS}
     mag = {s: rec.mag[s][:n] for s in SEGS}
     q = {s: np.array([1.0, 0.0, 0.0, 0.0]) for s in SEGS}
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     for i in range(n):
         for s in SEGS:
             q[s] = f.updateMARG(q[s], gyr[s][i], acc[s][i], mag[s][i])
-    return (time.perf_counter() - t0) / n * 1e6
+    return (time.thread_time() - t0) / n * 1e6
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,6 +22,7 @@ class EstimatorConfig:
     beta_stance: float = 0.1  # foot gain while the foot is flat (stance-gated gain; 0 in swing)
     beta_chain: float = 0.05  # shank/thigh gain while the foot is flat, with the chain-compensated gravity
     use_magnetometer: bool = True
+    mag_every: int = 2  # MARG step on every n-th sample (IMU step between): heading is slow, MARG costs 2x
     acc_reject: float = 0.15  # skip the gravity correction when |‖a‖/g - 1| exceeds this (swing)
     mag_norm_tol: float = 0.15  # field disturbed if ‖m‖ deviates from the aligned norm by this fraction
     mag_dip_tol_deg: float = 8.0  # ... or the dip angle by this many degrees
@@ -98,7 +99,7 @@ class EstimatorConfig:
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
                 raise ValueError(f"{key} must be a number within {lo:g}..{hi:g}, not {v!r}")
-        for key in ("window_m", "window_n"):
+        for key in ("window_m", "window_n", "mag_every"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 1000:
                 raise ValueError(f"{key} must be an integer within 1..1000, not {v!r}")

@@ -51,6 +51,7 @@ class _Segment:
         "eps",
         "mag_dip_sin",
         "mag_dip_tol",
+        "mag_k",
         "mag_norm",
         "mag_used",
         "name",
@@ -76,6 +77,7 @@ class _Segment:
         self.mag_dip_sin = 0.0
         self.mag_dip_tol = 0.0
         self.mag_used = False
+        self.mag_k = 0
         self.q_pre: Quat = IDENTITY
         self.q_post: Quat = IDENTITY
         self.eps = 0.0  # yaw of this sensor's nav frame relative to the foot's nav frame
@@ -187,6 +189,7 @@ class LimbEstimator:
         self._bias_w2 = c.bias_gyro_max * c.bias_gyro_max
         self._beta_marg, self._beta_imu = c.beta_marg, c.beta_imu
         self._acc_reject, self._mag_tol = c.acc_reject, c.mag_norm_tol
+        self._mag_every = c.mag_every
         self.calibration: dict[str, float] = {}
         self._ankle_sensor: tuple[float, float, float] | None = None
         self._o_as: tuple[float, float, float] | None = None  # ankle in the shank sensor frame
@@ -411,7 +414,9 @@ class LimbEstimator:
             marg_b = imu_b = beta_gate
         m = r.mag
         used = False
-        if m is not None and marg_b > 0.0 and seg.mag_norm > 0.0 and self._mag_nav:
+        seg.mag_k += 1
+        if m is not None and marg_b > 0.0 and seg.mag_norm > 0.0 and self._mag_nav and seg.mag_k >= self._mag_every:
+            seg.mag_k = 0
             mx, my, mz = m
             mn = math.sqrt(mx * mx + my * my + mz * mz)
             if mn > 0.0 and abs(mn / seg.mag_norm - 1.0) < self._mag_tol:
@@ -449,8 +454,22 @@ class LimbEstimator:
         iz *= f
         if used:
             seg.q = madgwick_marg(seg.q, ix, iy, iz, ax, ay, az, m[0], m[1], m[2], marg_b, dt)  # type: ignore[index]
-        else:
+        elif imu_b > 0.0:
             seg.q = madgwick_imu(seg.q, ix, iy, iz, ax, ay, az, imu_b, dt)
+        else:  # no correction (swing): the gyro step of madgwick_imu alone, inlined
+            qw, qx, qy, qz = seg.q
+            h = 0.5 * dt
+            ix *= h
+            iy *= h
+            iz *= h
+            qw, qx, qy, qz = (
+                qw - qx * ix - qy * iy - qz * iz,
+                qx + qw * ix + qy * iz - qz * iy,
+                qy + qw * iy - qx * iz + qz * ix,
+                qz + qw * iz + qx * iy - qy * ix,
+            )
+            n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            seg.q = (qw * n, qx * n, qy * n, qz * n)
         seg.mag_used = used
         return gx, gy, gz
 
@@ -615,6 +634,15 @@ class LimbEstimator:
             qs, ws, as_ = jb.arrays("shank")
             o_af, o_as, res_a = solve_joint(qf, wf, af, qs, ws, as_, self.dt)
             info["ankle_residual"] = res_a
+            # along the ankle's flexion axis the centre is unobservable: keep the configured
+            # (lateral) component there, in both frames (the shank one shifted consistently)
+            ja = hinge_axis(qf, wf, qs, ws)
+            prior = np.asarray(_rot(foot.q_post, tuple(float(v) for v in self.config.ankle_offset_m)))
+            shift = float((prior - o_af) @ ja)
+            o_af = o_af + shift * ja
+            jf = (float(ja[0]), float(ja[1]), float(ja[2]))
+            jas = np.asarray(_rot(qconj(_qmean(qs)), _rot(_qmean(qf), jf)))  # same axis, shank frame
+            o_as = o_as + shift * jas
             u = o_as  # placeholder for typing
             if thigh is not None:
                 qt, wt, at = jb.arrays("thigh")
@@ -807,22 +835,39 @@ class LimbEstimator:
         return (c * p[0] + s * p[1], -s * p[0] + c * p[1], p[2])
 
     def _pose(self, t: float, missing: int, stamp_ns: int | None) -> LimbPose:
+        """Assemble the pose: segment frames, chain, angles (scalar code, ~30 % of an update)."""
         segments: dict[str, Quat] = {}
-        for name, seg in self._segs.items():
-            q = _qmul3(seg.q_pre, seg.q, seg.q_post)
+        for seg in self._seg_list:
+            # q_pre is a pure z rotation (c, 0, 0, s): its product costs 8 multiplications
+            c, s_ = seg.q_pre[0], seg.q_pre[3]
+            bw, bx, by, bz = seg.q
+            tw, tx, ty, tz = c * bw - s_ * bz, c * bx - s_ * by, c * by + s_ * bx, c * bz + s_ * bw
+            cw, cx, cy, cz = seg.q_post
+            w = tw * cw - tx * cx - ty * cy - tz * cz
+            x = tw * cx + tx * cw + ty * cz - tz * cy
+            y = tw * cy - tx * cz + ty * cw + tz * cx
+            z = tw * cz + tx * cy - ty * cx + tz * cw
+            q = (w, x, y, z) if w >= 0.0 else (-w, -x, -y, -z)
             seg.w = q
-            segments[name] = q
-        ankle = knee = hip = None
-        fp = fv = None
+            segments[seg.name] = q
+        ankle = knee = hip = fp = fv = None
         foot = self._foot
         if foot is not None:
-            cw, sw = self._cw, self._sw
+            cw_, sw_ = self._cw, self._sw
             kf = self._kf
             px, py, vx, vy = kf.px, kf.py, kf.vx, kf.vy
-            fp = (cw * px + sw * py, cw * py - sw * px, kf.pz)
-            fv = (cw * vx + sw * vy, cw * vy - sw * vx, kf.vz)
-            o = _rot(foot.w, self._off)
-            ankle = (fp[0] + o[0], fp[1] + o[1], fp[2] + o[2])
+            fp = (cw_ * px + sw_ * py, cw_ * py - sw_ * px, kf.pz)
+            fv = (cw_ * vx + sw_ * vy, cw_ * vy - sw_ * vx, kf.vz)
+            w, x, y, z = foot.w
+            xf0, xf1, xf2 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
+            yf0, yf1, yf2 = 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)
+            zf0, zf1, zf2 = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+            ox, oy, oz = self._off
+            ankle = (
+                fp[0] + xf0 * ox + yf0 * oy + zf0 * oz,
+                fp[1] + xf1 * ox + yf1 * oy + zf1 * oz,
+                fp[2] + xf2 * ox + yf2 * oy + zf2 * oz,
+            )
         hf = kn = ad = None
         sh, th = self._shank, self._thigh
         if sh is not None:
@@ -831,13 +876,6 @@ class LimbEstimator:
             if ankle is not None:
                 l1 = self.l1
                 knee = (ankle[0] + l1 * zs0, ankle[1] + l1 * zs1, ankle[2] + l1 * zs2)
-            if foot is not None:
-                w2, x2, y2, z2 = foot.w
-                xf0, xf1, xf2 = (
-                    1.0 - 2.0 * (y2 * y2 + z2 * z2),
-                    2.0 * (x2 * y2 + w2 * z2),
-                    2.0 * (x2 * z2 - w2 * y2),
-                )
                 xs0, xs1, xs2 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
                 ad = _RAD2DEG * math.atan2(
                     zs0 * xf0 + zs1 * xf1 + zs2 * xf2, xs0 * xf0 + xs1 * xf1 + xs2 * xf2
@@ -875,6 +913,14 @@ class LimbEstimator:
             self._provisional,
             self.segment_names,
         )
+
+
+def _qmean(q: np.ndarray) -> Quat:
+    """A representative orientation of a buffered block (sign-aligned mean, normalised)."""
+    ref = q[len(q) // 2]
+    qq = np.where((q @ ref)[:, None] < 0, -q, q).mean(axis=0)
+    qq /= np.linalg.norm(qq)
+    return (float(qq[0]), float(qq[1]), float(qq[2]), float(qq[3]))
 
 
 def _gamma(
