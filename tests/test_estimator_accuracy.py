@@ -82,3 +82,31 @@ def test_synthetic_chain_lengths_and_knee_after_calibration(bench) -> None:
             errs.append(np.subtract(p.knee, p.ankle) - (rec.truth.knee[i] - rec.truth.ankle[i]))
     assert est.calibration and abs(est.calibration["shank_length_m"] - 0.43) < 0.02
     assert float(np.sqrt(np.mean(np.sum(np.square(errs), axis=1)))) < 0.02
+
+
+def test_magnetic_disturbance_is_detected_and_harmless(bench) -> None:
+    clean = sim.generate("straight", seed=0)
+    rec = sim.generate("straight", seed=0, mag_disturbance=True)
+    from limbd.estimator import EstimatorConfig, LimbEstimator
+
+    disturbed = np.linalg.norm(rec.mag["foot"] - clean.mag["foot"], axis=1) > 0.1
+    assert disturbed.any()
+    est = LimbEstimator(EstimatorConfig(), ("thigh", "shank", "foot"), rec.rate_hz)
+    used_in, used_out = [], []
+    for i, r in enumerate(bench.readings_of(rec, ("thigh", "shank", "foot"))):
+        p = est.update(float(rec.t[i]), r).pose
+        if p is not None:
+            (used_in if disturbed[i] else used_out).append(p.mag_used["foot"])
+    assert any(used_out)  # the magnetometer is used where the field is clean
+    assert not any(used_in)  # and never where it is disturbed by more than 0.1 of the earth field
+    s_clean = bench.score(clean, bench.run_ours(clean))
+    s_dist = bench.score(rec, bench.run_ours(rec))
+    assert s_dist["foot_rmse_m"] < 1.5 * s_clean["foot_rmse_m"] + 0.01
+
+
+def test_without_magnetometers_the_chain_still_works(bench) -> None:
+    rec = sim.generate("straight", seed=0)
+    s = bench.score(rec, bench.run_ours(rec, mag=False))
+    assert s["detected"] == s["true"]
+    assert s["knee_rel_rmse_m"] < 0.04  # segment yaw found from the first stride
+    assert s["foot_rmse_m"] < 0.08

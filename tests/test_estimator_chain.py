@@ -192,3 +192,32 @@ def test_deterministic() -> None:
     a = [p.to_message() for p in run_walk(t, acc, gyr, mag)[0]]
     b = [p.to_message() for p in run_walk(t, acc, gyr, mag)[0]]
     assert a == b
+
+
+def test_realign_at_a_later_standstill() -> None:
+    """realign() re-levels and re-estimates the gyro bias at the next standstill."""
+    t, acc, gyr, _mag, _pos, _ = walk(n_strides=3, stand=2.0)
+    gyr_b = gyr + np.array([0.0, 0.0, 0.02])  # a bias that appears after the alignment
+    i_mid = len(t) // 2
+    gyr_b[:i_mid] = gyr[:i_mid]
+    est = LimbEstimator(EstimatorConfig(bias_still_s=600.0), ["foot"], 100.0)  # no automatic re-estimate
+    realigned = False
+    for i in range(len(t)):
+        if i == len(t) - 150 and not realigned:  # in the final standstill
+            est.realign()
+            realigned = True
+        est.update(float(t[i]), {"foot": ImuReading(tuple(acc[i]), tuple(gyr_b[i]), None)})
+    assert est._foot.bz == pytest.approx(0.02, abs=0.003)
+    assert est.state == "tracking"
+    est2 = LimbEstimator(EstimatorConfig(bias_still_s=600.0), ["foot"], 100.0)
+    for i in range(len(t)):
+        est2.update(float(t[i]), {"foot": ImuReading(tuple(acc[i]), tuple(gyr_b[i]), None)})
+    assert abs(est2._foot.bz) < 0.005  # without realign() the new bias stays unnoticed
+
+
+def test_estimator_table_loads_through_limbd_config() -> None:
+    from limbd.config import config_from_dict
+
+    cfg = config_from_dict({"estimator": {"lambda_acc": 0.001, "window_m": 7, "ankle_offset_m": [-0.05, 0.0, 0.01]}})
+    assert cfg.estimator.lambda_acc == 0.001 and cfg.estimator.window_m == 7
+    assert tuple(cfg.estimator.ankle_offset_m) == (-0.05, 0.0, 0.01)

@@ -26,6 +26,8 @@ class EstimatorConfig:
     acc_reject: float = 0.15  # skip the gravity correction when |‖a‖/g - 1| exceeds this (swing)
     mag_norm_tol: float = 0.15  # field disturbed if ‖m‖ deviates from the aligned norm by this fraction
     mag_dip_tol_deg: float = 8.0  # ... or the dip angle by this many degrees
+    mag_heading_tol_deg: float = 5.0  # ... or it disagrees with the gyro-propagated heading by this much
+    mag_recover_s: float = 10.0  # a steady field rejected only for its heading this long is trusted again
     bias_still_s: float = 1.0  # re-estimate a sensor's gyro bias after this long perfectly still
     bias_gyro_max: float = 0.05  # rad/s: "perfectly still" for the bias estimate (after bias removal)
     # --- initial alignment (eqs. 1-3) ---
@@ -70,6 +72,8 @@ class EstimatorConfig:
             "acc_reject": (0.0, 10.0),
             "mag_norm_tol": (0.0, 1.0),
             "mag_dip_tol_deg": (0.0, 90.0),
+            "mag_heading_tol_deg": (0.0, 180.0),
+            "mag_recover_s": (0.0, 3600.0),
             "bias_still_s": (0.0, 600.0),
             "bias_gyro_max": (0.0, 10.0),
             "align_time_s": (0.0, 60.0),

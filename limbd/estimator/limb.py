@@ -53,6 +53,7 @@ class _Segment:
         "mag_dip_tol",
         "mag_k",
         "mag_norm",
+        "mag_rej",
         "mag_used",
         "name",
         "q",
@@ -78,6 +79,7 @@ class _Segment:
         self.mag_dip_tol = 0.0
         self.mag_used = False
         self.mag_k = 0
+        self.mag_rej = 0
         self.q_pre: Quat = IDENTITY
         self.q_post: Quat = IDENTITY
         self.eps = 0.0  # yaw of this sensor's nav frame relative to the foot's nav frame
@@ -190,6 +192,8 @@ class LimbEstimator:
         self._beta_marg, self._beta_imu = c.beta_marg, c.beta_imu
         self._acc_reject, self._mag_tol = c.acc_reject, c.mag_norm_tol
         self._mag_every = c.mag_every
+        self._mag_head_tan = math.tan(math.radians(c.mag_heading_tol_deg))
+        self._mag_recover_n = max(1, round(c.mag_recover_s * self.rate_hz / c.mag_every))
         self.calibration: dict[str, float] = {}
         self._ankle_sensor: tuple[float, float, float] | None = None
         self._o_as: tuple[float, float, float] | None = None  # ankle in the shank sensor frame
@@ -399,11 +403,10 @@ class LimbEstimator:
             st[1] += rg[1]
             st[2] += rg[2]
             seg.still_n += 1
-            if seg.still_n >= self._bias_n:
-                n = seg.still_n
+            n = seg.still_n
+            if n >= self._bias_n and n % self._bias_n == 0:
+                # mean over the whole standstill so far (longer = better estimate)
                 seg.bx, seg.by, seg.bz = st[0] / n, st[1] / n, st[2] / n
-                seg.still_n = 0
-                st[0] = st[1] = st[2] = 0.0
         elif seg.still_n:
             seg.still_n = 0
             st = seg.still_s
@@ -426,7 +429,19 @@ class LimbEstimator:
                     + 2.0 * (y * z + w * x) * my
                     + (1.0 - 2.0 * (x * x + y * y)) * mz
                 ) / mn
-                used = abs(sd - seg.mag_dip_sin) < seg.mag_dip_tol
+                if abs(sd - seg.mag_dip_sin) < seg.mag_dip_tol:
+                    # heading innovation: the field in the nav frame must point (nearly) to +x;
+                    # a disturbance that keeps norm and dip still turns the horizontal field
+                    hx = (1.0 - 2.0 * (y * y + z * z)) * mx + 2.0 * (x * y - w * z) * my + 2.0 * (x * z + w * y) * mz
+                    hy = 2.0 * (x * y + w * z) * mx + (1.0 - 2.0 * (x * x + z * z)) * my + 2.0 * (y * z - w * x) * mz
+                    used = hx > 0.0 and abs(hy) < self._mag_head_tan * hx
+                    if used:
+                        seg.mag_rej = 0
+                    else:
+                        # norm and dip fine but heading off for long: our heading drifted, not
+                        # the field (rejection timeout, like Fusion's): trust the field again
+                        seg.mag_rej += 1
+                        used = seg.mag_rej > self._mag_recover_n
         # Rotation over the sample interval: the mean of the previous and the current rate
         # (trapezoidal, like eq. 15) plus the coning term, scaled so that the filter's
         # first-order step q + ½ q⊗ω dt (then normalised) rotates by exactly that angle (eq. 6 is
