@@ -152,16 +152,16 @@ def test_output_mode_and_settings_per_bid(dev: XbusMasterDevice) -> None:
     assert cmd(dev, MID.SetOutputMode, b"\x00\x02", bid=2) == encode_frame(2, MID.SetOutputModeAck)
     f = one(cmd(dev, MID.ReqOutputMode, bid=2))
     assert (f.bid, f.mid, f.data) == (2, MID.ReqOutputModeAck, b"\x00\x02")
-    assert one(cmd(dev, MID.ReqOutputMode, bid=1)).data == b"\x00\x06"  # default calib + orient
+    assert one(cmd(dev, MID.ReqOutputMode, bid=1)).data == b"\x00\x04"  # default: quaternion
     assert cmd(dev, MID.SetOutputSettings, bytes.fromhex("00000104"), bid=3) == encode_frame(
         3, MID.SetOutputSettingsAck
     )
     f = one(cmd(dev, MID.ReqOutputSettings, bid=3))
     assert (f.bid, f.data) == (3, bytes.fromhex("00000104"))
     f = one(cmd(dev, MID.ReqDataLength, bid=3))
-    assert struct.unpack(">H", f.data)[0] == block_length(0x0006, 0x0104) == 48
+    assert struct.unpack(">H", f.data)[0] == block_length(0x0004, 0x0104) == 12  # Euler, 12.20
     f = one(cmd(dev, MID.ReqDataLength))
-    assert struct.unpack(">H", f.data)[0] == 2 + 52 + 36 + 48
+    assert struct.unpack(">H", f.data)[0] == 2 + 16 + 36 + 12
 
 
 @pytest.mark.parametrize(
@@ -236,6 +236,8 @@ def test_payload_over_254_is_error_1a() -> None:
 
 def test_over_baud_budget_is_error_29(dev: XbusMasterDevice) -> None:
     # 3 x calib+quat (52) at 100 Hz = 163 B/frame = 163 kbit/s > 115200
+    for bid in (1, 2, 3):
+        cmd(dev, MID.SetOutputMode, b"\x00\x06", bid)
     assert error_code(cmd(dev, MID.GoToMeasurement)) == ErrorCode.OVER_BUDGET
     for bid in (1, 2, 3):
         cmd(dev, MID.SetOutputMode, b"\x00\x02", bid)  # 3 x 36: 115 B/frame fits
@@ -266,7 +268,12 @@ def test_sample_values_follow_source() -> None:
     rec = fake_recording()
     d = XbusMasterDevice(SyntheticSource(rec), 3)
     d.power_up(0)
-    d.poll(1.0)  # default: calibrated + quaternion, float
+    d.receive(encode_frame(0xFF, MID.GoToConfig) + encode_frame(0xFF, MID.InitBus), 0.1)
+    for bid in (1, 2, 3):
+        d.receive(encode_frame(bid, MID.SetOutputMode, b"\x00\x06"), 0.2)  # calibrated + quaternion
+    d.receive(encode_frame(0xFF, MID.SetBaudrate, b"\x80") + encode_frame(0xFF, MID.Reset), 0.3)
+    d.poll(1.0)  # no WakeUpAck: measuring by itself, with the stored settings
+    assert d.measuring
     for k in range(3):
         f = one(d.next_sample())
         assert len(f.data) == 2 + 3 * 52
@@ -322,3 +329,16 @@ def test_any_host_bytes_give_only_valid_frames(chunks: list[bytes]) -> None:
     for f in items:
         if f.mid == MID.Error:
             assert f.data[0] in set(ErrorCode), f
+
+
+def test_automatic_measurement_respects_the_limits() -> None:
+    """Stored settings that cannot stream: Configuration, Error 0x29, and the device waits in Config."""
+    d = XbusMasterDevice(SyntheticSource(fake_recording()), 3)
+    d.power_up(0)
+    d.receive(encode_frame(0xFF, MID.GoToConfig) + encode_frame(0xFF, MID.InitBus), 0.1)
+    for bid in (1, 2, 3):
+        d.receive(encode_frame(bid, MID.SetOutputMode, b"\x00\x06"), 0.2)
+    d.receive(encode_frame(0xFF, MID.Reset), 0.3)
+    out = frames(d.poll(1.0))
+    assert [f.mid for f in out] == [MID.Configuration, MID.Error] and out[1].data == b"\x29"
+    assert d.state is DeviceState.CONFIG and d.next_sample() == b""

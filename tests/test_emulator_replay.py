@@ -49,7 +49,7 @@ def test_load_mtb(mtb) -> None:
     src = load_replay(path)
     assert isinstance(src, ReplaySource)
     assert src.period == 2304 and len(src.frames) == len(frames)
-    assert [d.output_mode for d in src.configuration.devices] == [0x0006, 0x0002, 0x0006]
+    assert [d.output_mode for d in src.configuration.devices] == [0x0004, 0x0002, 0x0004]
 
 
 def test_replay_answers_with_the_recorded_configuration_and_data(make, ports, mtb) -> None:  # noqa: F811
@@ -132,7 +132,7 @@ def test_replay_uses_the_layout_the_stream_was_recorded_with(tmp_path: Path) -> 
     p.write_bytes(early + encode_frame(0xFF, MID.SetPeriodAck) + encode_frame(0xFF, MID.Error, b"\x04")
                   + blob + encode_frame(0xFF, MID.MTData, later) + encode_frame(0xFF, MID.Error, b"\x1d\x02"))
     src = load_replay(p)
-    assert [d.output_mode for d in src.configuration.devices] == [0x0006, 0x0002, 0x0006]
+    assert [d.output_mode for d in src.configuration.devices] == [0x0004, 0x0002, 0x0004]
     assert [f.data for f in src.frames if f.mid == MID.MTData] == [f.data for f in frames]
     assert [f.data for f in src.frames if f.mid == MID.Error] == [b"\x1d\x02"]  # not the bring-up's
 

@@ -9,7 +9,9 @@ Behaviour (reference: ``shared/reference/xbus-protocol.md``):
 
 * ``power_up(now)`` sends WakeUp (0x3E). WakeUpAck (or GoToConfig, acked) within 500 ms →
   Config; otherwise ``poll`` moves it to Measurement by itself, sending the Configuration first
-  (§1.3). That automatic path scans the bus like InitBus does. Reset (acked) restarts WakeUp.
+  (§1.3). That automatic path scans the bus like InitBus does, and applies the 0x1A / 0x29
+  limits below (Configuration, then the Error, then Config state). Power-up output of every
+  MTx: quaternion, float (MT0100P's default). Reset (acked) restarts WakeUp.
   Host frames other than WakeUpAck / GoToConfig / Reset are ignored while waking up.
 * Config state answers ReqDID, InitBus, ReqConfiguration, Req/SetPeriod, per-BID
   Req/SetOutputMode and Req/SetOutputSettings, ReqDataLength, ReqFWRev, ReqProductCode,
@@ -124,7 +126,9 @@ _SETTINGS_ALLOWED = (
     | SET_NO_AIN1 | SET_NO_AIN2
 )
 
-DEFAULT_OUTPUT_MODE = MODE_CALIB | MODE_ORIENT
+#: An MTx out of the box outputs its orientation quaternion (MT0100P-p30; CMT's default), floats;
+#: its own sample counter is off, as the Xbus Master requires (§4.4).
+DEFAULT_OUTPUT_MODE = MODE_ORIENT
 DEFAULT_OUTPUT_SETTINGS = SET_ORIENT_QUAT
 
 
@@ -293,6 +297,10 @@ class XbusMasterDevice:
             self._wake_deadline = None
             self.bus_initialised = True  # the XM scans its bus on the automatic path
             out = self._frame(BID_MASTER, MID.Configuration, configuration_payload(self.configuration()))
+            refusal = self._measurement_refusal()
+            if refusal is not None:  # stored settings it cannot stream: it says so and waits in Config
+                self.state = DeviceState.CONFIG
+                return out + self._error(refusal)
             return out + self._enter_measurement()
         return b""
 
@@ -518,11 +526,18 @@ class XbusMasterDevice:
             return self._error(ErrorCode.INVALID_MESSAGE)
         if not self.bus_initialised:
             return self._error(ErrorCode.BUS_NOT_INITIALISED)
-        if self.payload_length > MAX_PAYLOAD:
-            return self._error(ErrorCode.TOO_MUCH_DATA)
-        if not fits_baudrate(self.payload_length, self.period, self.baudrate):
-            return self._error(ErrorCode.OVER_BUDGET)
+        refusal = self._measurement_refusal()
+        if refusal is not None:
+            return self._error(refusal)
         return self._ack(bid, mid) + self._enter_measurement()
+
+    def _measurement_refusal(self) -> ErrorCode | None:
+        """Why the device cannot measure with its current settings (0x1A, 0x29), or None."""
+        if self.payload_length > MAX_PAYLOAD:
+            return ErrorCode.TOO_MUCH_DATA
+        if not fits_baudrate(self.payload_length, self.period, self.baudrate):
+            return ErrorCode.OVER_BUDGET
+        return None
 
     def _enter_measurement(self) -> bytes:
         self.state = DeviceState.MEASUREMENT
