@@ -171,8 +171,9 @@ class LimbEstimator:
         self._off = tuple(float(v) for v in c.ankle_offset_m)
         # gait phases and strides
         self._phase: str | None = _FOOT_FLAT if self._foot else None
-        self._w_sign = 0
-        self._t_zero = 0.0  # last sign change of the sagittal rate
+        self._pk_v = 0.0  # running peak of the sagittal rate (phase detection)
+        self._pk_t = 0.0
+        self._neg = False  # the swing's negative peak has been seen
         self._t_onset = 0.0  # onset of the current/last stance
         self._t_ho = 0.0
         self._t_sw: float | None = None
@@ -545,13 +546,12 @@ class LimbEstimator:
                 p_before = None
                 if len(self._swing_buf) < self._swing_cap:
                     self._swing_buf.append((t, kf.px, kf.py, kf.pz))
-            # gait phase from the foot's sagittal rate (anatomical y)
+            # gait phase from the peaks of the foot's sagittal rate (anatomical y, + = toes down),
+            # §III-C: heel-off ends at the push-off peak, heel strike starts at the foot-slap
+            # peak that follows the swing's (negative) peak. A peak is confirmed once the rate
+            # has fallen to half of it: the label lags by that (~30-60 ms), durations do not.
             lx, ly, lz = self._lat
             wl = lx * gx + ly * gy + lz * gz
-            sgn = 1 if wl > 0.0 else -1
-            if sgn != self._w_sign:
-                self._w_sign = sgn
-                self._t_zero = t
             thr = c.phase_gyro_threshold
             if event == 1 or event == 3:
                 if event == 1:
@@ -562,21 +562,34 @@ class LimbEstimator:
                 self._t_ho = t - self._reintegrate((anx, any_, anz, dt))
                 self._t_sw = None
                 self._t_hs = None
+                self._pk_v = 0.0
+                self._neg = False
                 self._p_stance = self._p_still or (kf.px, kf.py, kf.pz)
                 self._moved = True
                 self._swing_buf.clear()
                 self._record_heel_off()
             elif not stance:
                 ph = self._phase
-                if ph in (_HEEL_OFF, _HEEL_STRIKE):
-                    if wl < -thr:
+                if wl > self._pk_v:
+                    self._pk_v = wl
+                    self._pk_t = t
+                if ph == _HEEL_OFF:
+                    if (self._pk_v > thr and wl < 0.5 * self._pk_v) or wl < -thr:
                         self._phase = _SWING
-                        if ph == _HEEL_OFF:
-                            self._t_sw = self._t_zero
-                        self._t_hs = None
-                elif ph == _SWING and wl > thr:
-                    self._phase = _HEEL_STRIKE
-                    self._t_hs = self._t_zero
+                        self._t_sw = self._pk_t if self._pk_v > 0.0 else t
+                        self._pk_v = 0.0
+                        self._neg = wl < -thr
+                elif ph == _SWING:
+                    if wl < -thr:
+                        self._neg = True
+                        self._pk_v = 0.0
+                    elif self._neg and self._pk_v > thr and wl < 0.5 * self._pk_v:
+                        self._phase = _HEEL_STRIKE
+                        self._t_hs = self._pk_t
+                elif ph == _HEEL_STRIKE and wl < -thr:  # another swing-like rotation (stairs)
+                    self._phase = _SWING
+                    self._t_hs = None
+                    self._pk_v = 0.0
             rates = {"foot": (gx, gy, gz)} if self._jbuf is not None else None
         else:
             rates = None
