@@ -218,6 +218,8 @@ def load_config(
             raise ConfigError(f"config {where}: cannot read: {exc.strerror}") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"config {where}: not valid TOML: {exc}") from None
+        except UnicodeDecodeError as exc:  # TOML is UTF-8 text; a binary file fails before parsing
+            raise ConfigError(f"config {where}: not valid TOML: not UTF-8 text (byte {exc.start})") from None
     for table, values in (overrides or {}).items():
         data.setdefault(table, {}).update(values)
     return config_from_dict(data, where)
@@ -253,6 +255,10 @@ def _check_consistency(cfg: Config, where: str) -> None:
         raise ConfigError(f"config {where}: [segments] no segment is worn")
     if cfg.calibration and cfg.device.output != "raw":
         raise ConfigError(f"config {where}: [calibration] is only used with [device] output = 'raw'")
+    worn = cfg.segments.worn()
+    for seg in cfg.calibration:
+        if seg not in worn:
+            raise ConfigError(f"config {where}: [calibration.{seg}] is given, but [segments] {seg} is not worn")
 
 
 def _build(cls: type, table: dict[str, Any], where: str) -> Any:
