@@ -20,6 +20,7 @@ import json
 import logging
 import os
 import signal
+import stat
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -122,12 +123,31 @@ class Daemon:
         if not is_url(self.port_url) and not os.path.exists(self.port_url):
             # before any file is created: a wrong path at start is the user's to fix (exit 2)
             raise UsageError(f"port {self.port_url}: no such device (check [device] port / --port)")
+        if not is_url(self.port_url) and not stat.S_ISCHR(os.stat(self.port_url).st_mode):
+            kind = "a directory" if os.path.isdir(self.port_url) else "not a character device"
+            raise UsageError(f"port {self.port_url}: {kind}, not a serial device (check [device] port / --port)")
+        _check_budget(cfg)  # before anything is created: a plan that cannot fit is the user's to fix
         sinks: list[Sink] = []
+        # Zenoh first: a listen endpoint that is malformed or taken must not leave a recording behind.
+        if cfg.zenoh.enabled:
+            from limbd.sinks.zenoh_publisher import ZenohPublisher
+
+            try:
+                self.publisher = ZenohPublisher(
+                    cfg.zenoh, cfg.zenoh.prefix(cfg.body.side), self._device_info(), on_command=self._on_command
+                )
+            except RuntimeFailure as exc:
+                # A peer session fails to open only for what the config says: an endpoint that
+                # does not parse or cannot be bound (already in use, not an address of this host).
+                reason = str(exc).split(": ", 2)[-1]
+                raise UsageError(f"config {cfg.source}: [zenoh] listen {', '.join(cfg.zenoh.listen) or '[]'}: "
+                                 f"{reason}") from None
         if cfg.recording.enabled:
             from dataclasses import replace
 
             from limbd.sinks.mcap_recorder import McapRecorder, recover
 
+            _check_record_dir(self.record_dir)
             _recover(recover, self.record_dir)  # files a killed daemon left (it logs each)
             self.recorder = McapRecorder.from_config(
                 replace(cfg.recording, dir=self.record_dir),
@@ -137,12 +157,7 @@ class Daemon:
                 raise UsageError(f"recording dir {self.record_dir}: cannot record: {self.recorder.error}")
             log.info("recording to %s", self.recorder.path)
             sinks.append(RecorderSink(self.recorder, live=True))
-        if cfg.zenoh.enabled:
-            from limbd.sinks.zenoh_publisher import ZenohPublisher
-
-            self.publisher = ZenohPublisher(
-                cfg.zenoh, cfg.zenoh.prefix(cfg.body.side), self._device_info(), on_command=self._on_command
-            )
+        if self.publisher is not None:
             log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(cfg.zenoh.listen) or "-")
             sinks.append(PublisherSink(self.publisher))
         sinks.extend(self.extra_sinks)
@@ -441,6 +456,29 @@ def _user_must_fix(exc: UsageError) -> bool:
     from limbd.link.errors import PortOpenError
 
     return not (isinstance(exc, PortOpenError) and exc.reason.startswith("cannot open"))
+
+
+def _check_budget(cfg: Config) -> None:
+    """Refuse a plan that cannot fit the link even for the worn sensors alone (the bus has at
+    least that many), so the refusal is one line before any file, session or port is opened."""
+    from limbd.link.budget import link_budget
+    from limbd.link.plan import OutputPlan
+    from limbd.xbus.config import period_for_rate, rate_for_period
+
+    dev = cfg.device
+    plan = OutputPlan.from_device_config(dev)
+    rate = rate_for_period(int(period_for_rate(dev.sample_rate_hz)))
+    link_budget(plan, rate, dev.baudrate, n_devices=len(cfg.segments.worn())).raise_if_unfit(plan)
+
+
+def _check_record_dir(directory: str) -> None:
+    """The recording dir must exist (or be creatable) and be writable: exit 2 with one line."""
+    try:
+        os.makedirs(directory, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"recording dir {directory}: cannot create it: {exc.strerror}") from None
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise UsageError(f"recording dir {directory}: not writable")
 
 
 def _recover(recover: Callable[[str], Any], directory: str) -> list[Any]:
