@@ -215,8 +215,14 @@ def test_fault_soak_short(tmp_path: Path) -> None:
 
 @pytest.mark.soak
 def test_fault_soak_30_min_emulated(tmp_path: Path) -> None:
-    """20 link drops and every other fault over >= 30 min of emulated time (20x: ~100 s wall)."""
-    r = _soak(tmp_path, speed=20.0, drops=20, drop_after=3.5, drop_for=1.0, faults=FAULTS)
+    """20 link drops and every other fault over >= 30 min of emulated time (10x: ~190 s wall).
+
+    Why 10x and not 20x: at 20x (2000 samples/s of 3 MTx) the daemon on this shared 2-core
+    machine falls behind the wire; its port reader keeps reading, and the session inbox (8192
+    items) then overflows — counted in ``SessionStats.inbox_dropped``, not in ``limbd.Status``.
+    That is an overloaded host, not a Bluetooth fault; at 10x the daemon keeps up.
+    """
+    r = _soak(tmp_path, speed=10.0, drops=20, drop_after=8.0, drop_for=1.0, faults=FAULTS)
     figures = _check(r, drops=20)
     print("fault soak (30 min):", figures)
     assert figures["emulated_s"] >= 1800, figures
