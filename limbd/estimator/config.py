@@ -35,6 +35,7 @@ class EstimatorConfig:
     align_gyro_max: float = 0.2  # rad/s: max ‖ω‖ during the alignment standstill
     align_acc_dev: float = 0.4  # m/s²: max change of the acceleration during it
     forward: str = "first_stride"  # world x: direction of the first stride, or the foot sensor's x axis
+    forward_strides: int = 3  # ... averaged over this many first strides while they go straight
     gravity: float = 0.0  # m/s²; 0 = the foot's mean ‖a‖ at alignment
     # --- stance / ZUPT detection (eqs. 16-18) ---
     lambda_acc: float = 3e-4  # threshold on the moving variance of ‖a‖/g (eq. 17)
@@ -103,7 +104,7 @@ class EstimatorConfig:
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
                 raise ValueError(f"{key} must be a number within {lo:g}..{hi:g}, not {v!r}")
-        for key in ("window_m", "window_n", "mag_every"):
+        for key in ("window_m", "window_n", "mag_every", "forward_strides"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 1000:
                 raise ValueError(f"{key} must be an integer within 1..1000, not {v!r}")

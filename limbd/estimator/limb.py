@@ -184,6 +184,8 @@ class LimbEstimator:
         self._swing_buf: list[tuple[float, float, float, float]] = []
         self._swing_cap = max(8, round(10.0 * self.rate_hz))
         self._first_stride_done = False
+        self._fwd = (1.0, 0.0)
+        self._fwd_n = 0
         self._moved = False
         self._p_still: tuple[float, float, float] | None = None
         self._lookback: deque[tuple] = deque(maxlen=2 * max(self._stance._acc.n, self._stance._gyr.n) + 4)
@@ -783,6 +785,8 @@ class LimbEstimator:
             start = self._p_stance
             if not self._first_stride_done:
                 self._first_stride(start, end)
+            elif self._provisional:
+                self._refine_forward(start, end)
             t_sw = self._t_sw if self._t_sw is not None else onset
             t_hs = self._t_hs if self._t_hs is not None else onset
             t_sw = min(max(t_sw, self._t_ho), onset)
@@ -823,7 +827,25 @@ class LimbEstimator:
                     seg.eps = psi_d - math.atan2(-du[1], -du[0])
         psi = psi_d if self.config.forward == "first_stride" else self._psi
         self._set_heading(psi)
-        self._provisional = False
+        self._fwd = (dx, dy)
+        self._fwd_n = 1
+        self._provisional = self.config.forward == "first_stride" and self.config.forward_strides > 1
+
+    def _refine_forward(self, start: tuple[float, float, float], end: tuple[float, float, float]) -> None:
+        """Average the walking direction over the first ``forward_strides`` strides (a short first
+        step's few-mm lateral error would otherwise tilt the whole world frame), as long as they
+        go the same way; then the frame is final."""
+        dx, dy = end[0] - start[0], end[1] - start[1]
+        fx, fy = self._fwd
+        ang = abs(math.remainder(math.atan2(dy, dx) - math.atan2(fy, fx), 2 * math.pi))
+        if math.hypot(dx, dy) < 0.3 or ang > math.radians(15.0):
+            self._provisional = False  # turning or shuffling: keep what we have
+            return
+        self._fwd = (fx + dx, fy + dy)
+        self._fwd_n += 1
+        self._set_heading(math.atan2(fy + dy, fx + dx))
+        if self._fwd_n >= self.config.forward_strides:
+            self._provisional = False
 
     def _clearance(
         self,
