@@ -642,11 +642,16 @@ class LimbEstimator:
             acc = (ax + ga[0], ay + ga[1], az + ga[2])  # sensor acc = Γ(−o_as): remove it
             if self._ak_s is not None:
                 gk = _gamma(gx, gy, gz, dx, dy, dz, self._ak_s)  # knee acceleration, shank frame
-                knee_acc = _rot(qmul(seg.q_pre, seg.q), gk)  # to world
+                knee_acc = _rot(seg.q, gk)  # to the shank's nav frame
         else:
             if knee_acc is None or self._o_kt is None:
                 return r, knee_acc
-            kt = _rot(qconj(qmul(seg.q_pre, seg.q)), knee_acc)  # world -> thigh sensor
+            d_eps = self._shank.eps - seg.eps  # type: ignore[union-attr]
+            if d_eps:  # shank nav -> thigh nav (they differ by a yaw without magnetometers)
+                c, s_ = math.cos(d_eps), math.sin(d_eps)
+                knee_acc = (c * knee_acc[0] - s_ * knee_acc[1], s_ * knee_acc[0] + c * knee_acc[1], knee_acc[2])
+            w, x, y, z = seg.q
+            kt = _rot((w, -x, -y, -z), knee_acc)  # -> thigh sensor frame
             gk = _gamma(gx, gy, gz, dx, dy, dz, self._o_kt)
             acc = (ax - kt[0] + gk[0], ay - kt[1] + gk[1], az - kt[2] + gk[2])
         return ImuReading(acc, r.gyr, r.mag), knee_acc

@@ -27,11 +27,12 @@ class ImuReading(NamedTuple):
 
 
 def _vec(v: Vec3 | None) -> list[float] | None:
-    return None if v is None else [float(v[0]), float(v[1]), float(v[2])]
+    # values are Python floats (or numpy float64, a float subclass): json-ready as they are
+    return None if v is None else list(v)
 
 
 def _num(x: float | None) -> float | None:
-    return None if x is None or math.isnan(x) else float(x)
+    return None if x is None or x != x else x  # NaN -> null
 
 
 class LimbPose:
@@ -138,7 +139,7 @@ class LimbPose:
             "t": float(self.t),
             "seq": int(self.seq),
             "stamp_ns": int(self.stamp_ns),
-            "segments": {s: {"q": [float(c) for c in q]} for s, q in self.segments.items()},
+            "segments": {s: {"q": list(q)} for s, q in self.segments.items()},
             "foot": None if fp is None else {"position": _vec(fp), "velocity": _vec(self.foot_velocity)},
             "joints": {"ankle": _vec(ankle), "knee": _vec(knee), "hip": _vec(hip)},
             "angles_deg": {
