@@ -69,11 +69,34 @@ def _open_raw(path: str) -> int:
     return fd
 
 
-def _read_loop(path: str, seconds: float, on_data: Any) -> None:
-    """Blocking reads (select, 0.5 s) until stdin closes or ``seconds`` pass."""
+def init_commands() -> list[bytes]:
+    """What a peer sends so that it reads the very stream limbd configures (3 MTx calibrated float).
+
+    An unanswered Xbus Master measures in its power-up mode (orientation only); limbd's bring-up
+    switches it to calibrated acc/gyr/mag, so the peers must too, or they would read a smaller
+    stream. Built here, in the parent, so the "read" peer imports nothing of limbd.
+    """
+    from limbd.xbus import messages as m
+    from limbd.xbus.config import MODE_CALIB, SET_FORMAT_FLOAT
+
+    cmds = [m.go_to_config(), m.init_bus()]  # without InitBus a host-configured XM refuses to measure
+    for bid in (1, 2, 3):
+        cmds += [m.set_output_mode(MODE_CALIB, bid), m.set_output_settings(SET_FORMAT_FLOAT, bid)]
+    return [*cmds, m.req_configuration(), m.go_to_measurement()]
+
+
+def _read_loop(path: str, seconds: float, on_data: Any, init: list[bytes]) -> None:
+    """Send ``init`` (each answered within 0.15 s), then blocking reads until stdin closes or ``seconds``."""
     fd = _open_raw(path)
-    end = time.monotonic() + seconds
     try:
+        for cmd in init:
+            os.write(fd, cmd)
+            until = time.monotonic() + 0.15
+            while (left := until - time.monotonic()) > 0:
+                r, _, _ = select.select([fd], [], [], left)
+                if fd in r:
+                    on_data(os.read(fd, 4096))
+        end = time.monotonic() + seconds
         while time.monotonic() < end:
             r, _, _ = select.select([fd, sys.stdin], [], [], 0.5)
             if sys.stdin in r and not sys.stdin.readline():
@@ -87,7 +110,7 @@ def _read_loop(path: str, seconds: float, on_data: Any) -> None:
         os.close(fd)
 
 
-def role_read(path: str, seconds: float) -> int:
+def role_read(path: str, seconds: float, init: list[bytes]) -> int:
     """Peer "read": count MTData headers (a frame split across two reads is counted by the carry)."""
     n = 0
     carry = b""
@@ -99,12 +122,12 @@ def role_read(path: str, seconds: float) -> int:
         carry = buf[-2:]
 
     print("ready", flush=True)
-    _read_loop(path, seconds, on_data)
+    _read_loop(path, seconds, on_data, init)
     print(json.dumps({"frames": n}), flush=True)
-    return 0
+    return 0 if n else 1
 
 
-def role_ahrs(path: str, seconds: float) -> int:
+def role_ahrs(path: str, seconds: float, init: list[bytes]) -> int:
     """Peer "ahrs": FrameReader + XbusStream decode, then ahrs Madgwick.updateMARG per sensor."""
     import numpy as np
     from ahrs.filters import Madgwick
@@ -132,9 +155,9 @@ def role_ahrs(path: str, seconds: float) -> int:
                                               np.array(sd.acc), np.array(sd.mag))
 
     print("ready", flush=True)
-    _read_loop(path, seconds, on_data)
+    _read_loop(path, seconds, on_data, init)
     print(json.dumps({"samples": n, "sensors": len(q)}), flush=True)
-    return 0 if n else 1
+    return 0 if n and q else 1
 
 
 def role_count(endpoint: str, seconds: float) -> int:
@@ -227,12 +250,10 @@ def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0) -> d
             counter = _spawn([str(HERE), "--role", "count", "--endpoint", endpoint, "--seconds", str(horizon)],
                              env=env, stdin=True)
             procs.append(counter)
-            peers = {
-                "read": _spawn([str(HERE), "--role", "read", "--port", str(links[1]), "--seconds", str(horizon)],
-                               env=env, stdin=True),
-                "ahrs": _spawn([str(HERE), "--role", "ahrs", "--port", str(links[2]), "--seconds", str(horizon)],
-                               env=env, stdin=True),
-            }
+            init = ",".join(c.hex() for c in init_commands())
+            for role, link in (("read", links[1]), ("ahrs", links[2])):
+                peers[role] = _spawn([str(HERE), "--role", role, "--port", str(link), "--seconds", str(horizon),
+                                      "--init", init], env=env, stdin=True)
             procs.extend(peers.values())
             for p in (counter, *peers.values()):
                 if _first_line(p, 60) != "ready":
@@ -342,11 +363,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--port", help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--seconds", type=float, default=3600.0, help=argparse.SUPPRESS)
+    ap.add_argument("--init", default="", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    init = [bytes.fromhex(h) for h in args.init.split(",") if h]
     if args.role == "read":
-        return role_read(args.port, args.seconds)
+        return role_read(args.port, args.seconds, init)
     if args.role == "ahrs":
-        return role_ahrs(args.port, args.seconds)
+        return role_ahrs(args.port, args.seconds, init)
     if args.role == "count":
         return role_count(args.endpoint, args.seconds)
     write_json(args.json, run(args.minutes, args.interval, args.warmup))
