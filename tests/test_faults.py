@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import struct
 import time
 from dataclasses import dataclass
 
@@ -231,6 +232,10 @@ def test_link_drop_and_reappearance_at_the_same_symlink(make, tmp_path) -> None:
                 c.pump(0.02)
         t_lost = time.monotonic()
         assert not emu.link_up.is_set() and not os.path.lexists(link)  # gone while down
+        # what was in flight at the hang-up is counted: the client's last sample is the last
+        # one the emulator saw delivered
+        last = [f for f in c.frames if f.mid == MID.MTData][-1]
+        assert struct.unpack_from(">H", last.data)[0] == emu.stats.last_delivered_at_drop
     finally:
         port.close()
     port2 = _open_when_back(str(link))

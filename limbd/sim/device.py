@@ -227,6 +227,8 @@ class XbusMasterDevice:
         self._samples_in_measurement = 0
         self.ended = False
         self.powered = False
+        #: counter of the sample ``next_sample`` just returned if it is a valid MTData, else None
+        self.valid_sample_counter: int | None = None
 
     # ------------------------------------------------------------------ properties
     @property
@@ -321,6 +323,7 @@ class XbusMasterDevice:
 
         Call only while ``measuring``; the counter advances even for skipped samples.
         """
+        self.valid_sample_counter = None
         if not self.measuring or self.ended:
             return b""
         f = self.faults
@@ -333,7 +336,7 @@ class XbusMasterDevice:
             f.overflow_done = True
             self.stats.overflows += 1
             self.state = DeviceState.CONFIG
-            return self._error(ErrorCode.OVER_BUDGET)
+            return self._frame(BID_MASTER, MID.Error, bytes([ErrorCode.OVER_BUDGET]))
         counter = self._counter
         payload = self._payload(counter)
         if payload is None:
@@ -357,6 +360,8 @@ class XbusMasterDevice:
         if fate == SampleFault.BAD_CHECKSUM:
             self.stats.bad_checksums += 1
             frame = f.corrupt_checksum(frame)
+        else:
+            self.valid_sample_counter = counter
         self.stats.samples_sent += 1
         self._count(frame)
         return f.garbage() + frame

@@ -30,11 +30,15 @@ is down the device keeps measuring in real time; those samples are lost (``sampl
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import errno
+import fcntl
 import logging
 import os
 import select
+import struct
+import termios
 import threading
 import time
 import tty
@@ -59,6 +63,8 @@ FAST_FILL = 4096
 #: Upper bound of samples produced in one loop turn (keeps commands answered during catch-up).
 MAX_SAMPLES_PER_TURN = 500
 IDLE_WAKE_S = 0.05
+#: Written bytes older than this are certainly out of the pty's buffers (~22 KB).
+IN_FLIGHT_HORIZON = 1 << 18
 
 
 class XbusMasterEmulator:
@@ -109,7 +115,12 @@ class XbusMasterEmulator:
         self._lock = threading.Lock()
         self._requests: list[Callable[[float], bytes]] = []
         self._out = bytearray()
-        self._burst: list[bytes] = []
+        self._burst: list[tuple[bytes, int | None]] = []  # (frame bytes, counter if a valid MTData)
+        # delivery bookkeeping, in bytes since start: what was queued, what os.write took, and
+        # the end offset + counter of each valid MTData still possibly unread by the client
+        self._queued = 0
+        self._written = 0
+        self._in_flight: collections.deque[tuple[int, int]] = collections.deque()
         self._deadline: float | None = None
         self._drops_left = self.faults.drops if self.faults.drop_after else 0
         self._drop_at: float | None = None
@@ -133,7 +144,7 @@ class XbusMasterEmulator:
         except BaseException:
             self.stop()
             raise
-        self._out += self.device.power_up(time.monotonic())
+        self._append(self.device.power_up(time.monotonic()))
         self._thread = threading.Thread(target=self._run, name="xbus-emulator", daemon=True)
         self._thread.start()
         return self
@@ -225,7 +236,8 @@ class XbusMasterEmulator:
         self.stats.drops += 1
         self._drops_left -= 1
         self._drop_at = None
-        self.stats.bytes_discarded += len(self._out) + sum(len(b) for b in self._burst)
+        self._count_in_flight()
+        self.stats.bytes_discarded += len(self._out) + sum(len(b) for b, _ in self._burst)
         self._out.clear()
         self._burst.clear()
         self._close_pty()
@@ -293,7 +305,7 @@ class XbusMasterEmulator:
                 self.stats.bytes_discarded += len(data)
                 return
             self._flush_burst()
-            self._out += data
+            self._append(data)
 
     def _produce(self, now: float, up: bool) -> None:
         dev = self.device
@@ -318,33 +330,60 @@ class XbusMasterEmulator:
                     dev.discard_sample()
                     self.stats.backpressure_dropped += 1
                 else:
-                    self._sample(dev.next_sample())
+                    self._sample(dev.next_sample(), dev.valid_sample_counter)
         else:
             while len(self._out) < FAST_FILL and produced < MAX_SAMPLES_PER_TURN and dev.measuring:
                 produced += 1
-                self._sample(dev.next_sample())
+                self._sample(dev.next_sample(), dev.valid_sample_counter)
                 if dev.ended:
                     break
             self._deadline = now
         if not dev.measuring:
             self._flush_burst()
 
-    def _sample(self, frame: bytes) -> None:
+    def _sample(self, frame: bytes, counter: int | None) -> None:
         if not frame:
             return
         burst = self.faults.burst
         if burst:
-            self._burst.append(frame)
+            self._burst.append((frame, counter))
             if len(self._burst) >= burst:
                 self._flush_burst()
         else:
-            self._out += frame
+            self._append(frame, counter)
 
     def _flush_burst(self) -> None:
         if self._burst:
             self.stats.bursts += 1
-            self._out += b"".join(self._burst)
+            for frame, counter in self._burst:
+                self._append(frame, counter)
             self._burst.clear()
+
+    def _append(self, data: bytes, counter: int | None = None) -> None:
+        self._out += data
+        self._queued += len(data)
+        if counter is not None:
+            self._in_flight.append((self._queued, counter))
+
+    def _count_in_flight(self) -> None:
+        """At a hang-up: valid samples queued or written but not yet read by the client are lost.
+
+        What the client has not read is our unsent output plus the slave's input queue
+        (FIONREAD). The kernel shows at most its ~4 KiB line-discipline buffer there, so the
+        count is exact while the reader keeps up and a lower bound when it lags further.
+        """
+        try:
+            unread = struct.unpack("i", fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"))[0]
+        except OSError:
+            unread = 0
+        received = self._written - unread
+        lost = sum(1 for end, _ in self._in_flight if end > received)
+        lost += sum(1 for _, c in self._burst if c is not None)
+        delivered = [c for end, c in self._in_flight if end <= received]
+        if delivered:
+            self.stats.last_delivered_at_drop = delivered[-1]
+        self.stats.samples_lost_in_flight += lost
+        self._in_flight.clear()
 
     def _write(self) -> None:
         while self._out:
@@ -357,6 +396,11 @@ class XbusMasterEmulator:
                     return
                 raise
             del self._out[:n]
+            self._written += n
+            # forget samples far behind the write position: surely read (or dropped) by now
+            horizon = self._written - IN_FLIGHT_HORIZON
+            while self._in_flight and self._in_flight[0][0] <= horizon:
+                self._in_flight.popleft()
 
     def _wait(self, now: float, up: bool) -> None:
         dev = self.device

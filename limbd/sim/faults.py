@@ -151,8 +151,11 @@ class Stats:
     """Plain counters of what the emulator sent and injected (compare with limbd's counters).
 
     ``samples_lost`` is the sum of every way a sample can fail to reach a reader intact:
-    skipped, bad checksum, bus error, lost while the link was down, or dropped because the
-    reader did not read (real-time back-pressure). A reader's gap count should equal it.
+    skipped, bad checksum, bus error, lost while the link was down or in flight at a hang-up,
+    or dropped because the reader did not read (real-time back-pressure). A reader's gap count
+    should equal it — except for what a client throws away itself: pyserial flushes the input
+    when it opens a port, so samples written to a new pty before the client reopens it are lost
+    on the client's side, uncounted here.
     """
 
     frames_sent: int = 0  # every frame written: replies, WakeUp, Configuration, MTData, Error
@@ -171,11 +174,13 @@ class Stats:
     drops: int = 0
     reconnects: int = 0
     samples_lost_link: int = 0  # samples due while the link was down
+    samples_lost_in_flight: int = 0  # sent before a hang-up but not yet read by the client
     bytes_discarded: int = 0  # unsent output thrown away at a drop
     bursts: int = 0
     backpressure_dropped: int = 0  # real-time MTData frames dropped: nobody was reading
     first_counter: int | None = None
     last_counter: int | None = None
+    last_delivered_at_drop: int | None = None  # counter of the last sample the client had read
 
     @property
     def samples_lost(self) -> int:
@@ -185,6 +190,7 @@ class Stats:
             + self.bad_checksums
             + self.bus_errors
             + self.samples_lost_link
+            + self.samples_lost_in_flight
             + self.backpressure_dropped
         )
 
