@@ -298,8 +298,8 @@ def _parse_command(query: Any) -> tuple[str, dict[str, Any]]:
             body = m.decode(payload.to_bytes())
             if isinstance(body, dict):
                 args = body
-        except ValueError:
-            args = {"command": payload.to_string().strip()}
+        except ValueError:  # not JSON; maybe not even UTF-8 (to_string() would raise: no reply at all)
+            args = {"command": payload.to_bytes().decode("utf-8", "replace").strip()}
     name = args.pop("command", None)
     if name is None:
         try:
