@@ -36,6 +36,7 @@ HERE = Path(__file__).resolve().parent
 
 #: one MTData frame of 3 MTx, calibrated float (acc, gyr, mag): 5 + 2 + 3 x 36 = 115 bytes
 MTDATA_FRAME_3MTX = 115
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
 def free_port() -> int:
@@ -154,9 +155,10 @@ class Daemon:
                  listen: str | None = None, config: str | Path | None = None,
                  extra: tuple[str, ...] = (), name: str = "daemon",
                  preexec_fn: Callable[[], None] | None = None) -> None:
-        self.listen = listen or f"tcp/127.0.0.1:{free_port()}"
+        # listen="default": no --listen at all (the built-in default, tcp/127.0.0.1:7447)
+        self.listen = DEFAULT_LISTEN if listen == "default" else listen or f"tcp/127.0.0.1:{free_port()}"
         self.log_path = tmp / f"{name}.log"
-        args = ["run", "--port", str(port), "--listen", self.listen]
+        args = ["run", "--port", str(port)] + ([] if listen == "default" else ["--listen", self.listen])
         if record_dir is not None:
             args += ["--record-dir", str(record_dir)]
         if config is not None:
@@ -257,16 +259,16 @@ class Subscriber:
             self.received.rows.append((time.time(), str(sample.key_expr), payload))
 
     def get(self, selector: str, payload: bytes | None = None, timeout: float = 3.0) -> list[Any]:
-        """A zenoh ``get``: list of ("ok"|"err", decoded body)."""
+        """A zenoh ``get``: list of ("ok"|"err", key or None, decoded body)."""
         out: list[Any] = []
         kw: dict[str, Any] = {"timeout": timeout}
         if payload is not None:
             kw["payload"] = payload
         for reply in self.session.get(selector, **kw):
             if reply.ok is not None:
-                out.append(("ok", _json_or_text(reply.ok.payload.to_bytes())))
+                out.append(("ok", str(reply.ok.key_expr), _json_or_text(reply.ok.payload.to_bytes())))
             else:
-                out.append(("err", _json_or_text(reply.err.payload.to_bytes())))
+                out.append(("err", None, _json_or_text(reply.err.payload.to_bytes())))
         return out
 
     def put(self, key: str, payload: bytes) -> None:
