@@ -259,3 +259,21 @@ def test_several_drops(make) -> None:  # noqa: F811
     assert emu.wait_for(lambda: emu.stats.reconnects >= 3, 5.0)
     time.sleep(0.3)
     assert emu.stats.drops == 3 and emu.link_up.is_set()  # no fourth drop
+
+
+def test_hang_up_on_demand(make, tmp_path) -> None:  # noqa: F811
+    link = tmp_path / "rfcomm0"
+    emu = make(link=link, realtime=True)
+    with serial.Serial(str(link), 460800, timeout=0.05) as port:
+        c = Client(port)
+        assert c.request(MID.GoToConfig).mid == MID.GoToConfigAck
+        emu.hang_up(0.2)
+        with pytest.raises((serial.SerialException, OSError)):
+            for _ in range(100):
+                c.pump(0.02)
+    port2 = _open_when_back(str(link))
+    try:
+        assert emu.stats.drops == 1 and emu.stats.reconnects == 1
+        assert Client(port2).request(MID.ReqDID).mid == MID.DeviceID
+    finally:
+        port2.close()

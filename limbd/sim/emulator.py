@@ -178,6 +178,21 @@ class XbusMasterEmulator:
         """Switch the device off and on (WakeUp procedure again), from any thread."""
         self._request(lambda now: self.device.power_up(now))
 
+    def hang_up(self, down_s: float = 1.0) -> None:
+        """Drop the link now (as a ``drop_after`` fault would), back after ``down_s`` seconds.
+
+        For tests that want the drop at a moment of their choosing; counted like a fault drop.
+        """
+        if down_s < 0:
+            raise ValueError("down_s must be >= 0")
+
+        def _now(now: float) -> bytes:
+            if self._master >= 0:
+                self._drop(now, down_s)
+            return b""
+
+        self._request(_now)
+
     def wait_for(self, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
         """Poll ``predicate`` until true or ``timeout``; a helper for tests and ``limbd sim``."""
         end = time.monotonic() + timeout
@@ -231,18 +246,20 @@ class XbusMasterEmulator:
                     os.close(fd)
         self._master = self._slave = -1
 
-    def _drop(self, now: float) -> None:
+    def _drop(self, now: float, down_s: float | None = None) -> None:
         """Hang up (close the master): the client sees EIO, like an rfcomm/USB loss."""
         self.stats.drops += 1
-        self._drops_left -= 1
+        if down_s is None:  # a scheduled fault drop (not hang_up())
+            self._drops_left -= 1
+            down_s = self.faults.drop_for
         self._drop_at = None
         self._count_in_flight()
         self.stats.bytes_discarded += len(self._out) + sum(len(b) for b, _ in self._burst)
         self._out.clear()
         self._burst.clear()
         self._close_pty()
-        self._up_at = now + self.faults.drop_for
-        log.info("emulator: link dropped, back in %.1f s", self.faults.drop_for)
+        self._up_at = now + down_s
+        log.info("emulator: link dropped, back in %.1f s", down_s)
 
     def _reconnect(self, now: float) -> None:
         self._up_at = None
