@@ -68,8 +68,6 @@ class SyntheticSource:
         self.rate_hz = float(recording.rate_hz)
         self.segments: tuple[str, ...] = tuple(recording.segments)
         self.n_samples = len(recording.t)
-        # Plain lists of tuples: the lookups happen per sample in the emulator thread and numpy
-        # scalar access per element would cost more than the whole encoding.
         # By default the orientation output is ``q_sensor`` (sensor→world, our world frame), as the
         # .mtb writer does, so it compares directly with the truth; ``earth_frame=True`` reports it
         # as a real MTx would, in the Xsens earth frame (X magnetic north, Z up):
@@ -77,6 +75,8 @@ class SyntheticSource:
         q_ew = getattr(recording, "q_earth_from_world", None)
         self.earth_frame = earth_frame
         self.q_earth_from_world = tuple(float(v) for v in q_ew) if q_ew is not None else (1.0, 0.0, 0.0, 0.0)
+        # Plain lists of tuples: the lookups happen per sample in the emulator thread and numpy
+        # scalar access per element would cost more than the whole encoding.
         self._data = {}
         for seg in self.segments:
             quats = _rows(recording.q_sensor[seg])
