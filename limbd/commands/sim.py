@@ -35,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated key[=value]: drop_after=S, drop_for=S, drops=N, garbage=P, "
                              "bad_checksum=P, skip=P, wrap_at=N, bus_error=P, burst=N, overflow[=S], seed=N "
                              "(P per sample; see limbd.sim.faults)")
-    parser.add_argument("--sensors", type=int, default=3, metavar="N", help="MTx on the bus (default 3)")
+    parser.add_argument("--sensors", type=int, default=3, metavar="N",
+                        help="MTx on the bus (default 3; a replay has its recorded ones)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                         help="walker rate and power-up sample rate (default 100)")
     parser.add_argument("--baudrate", type=int, default=None,
@@ -78,8 +79,7 @@ def run(args: argparse.Namespace) -> int:
             source, args.sensors, link=args.link, realtime=not args.fast, faults=faults,
             speed=args.speed, rate_hz=None if args.replay else args.rate, baudrate=baudrate,
         )
-        emulator.start()
-    except (OSError, ValueError) as exc:
+    except ValueError as exc:
         raise UsageError(f"cannot start the emulator: {exc}") from None
 
     stop = threading.Event()
@@ -87,8 +87,13 @@ def run(args: argparse.Namespace) -> int:
     def _on_signal(signum: int, _frame: Any) -> None:
         stop.set()
 
+    # handlers first: a SIGTERM right after start must still stop cleanly (and remove --link)
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        try:
+            emulator.start()
+        except OSError as exc:
+            raise UsageError(f"cannot start the emulator: {exc}") from None
         print(emulator.path, flush=True)
         if args.link:
             print(f"link: {args.link} -> {emulator.path}", file=sys.stderr, flush=True)
