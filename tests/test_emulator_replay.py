@@ -95,9 +95,9 @@ def test_replay_from_mcap(tmp_path: Path, mtb) -> None:
     with McapRecorder(tmp_path / "rec", foxglove=False) as rec:
         for i, item in enumerate(FrameReader().feed(path.read_bytes())):
             rec.write_raw(item.to_bytes(), 1_000_000 * (i + 1), i)
-        mcap = rec.path
+        assert rec.path is not None
     files = sorted((tmp_path / "rec").glob("*.mcap"))
-    assert files, mcap
+    assert files
     src = load_replay(files[0])
     assert [f.data for f in src.frames] == [f.data for f in frames]
 

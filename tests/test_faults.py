@@ -221,6 +221,7 @@ def test_link_drop_and_reappearance_at_the_same_symlink(make, tmp_path) -> None:
     faults = FaultSpec.parse("drop_after=1.2,drop_for=0.4")  # bring-up well before the drop
     emu = make(link=link, faults=faults, realtime=True, baudrate=921600)
     first = os.readlink(link)
+    assert first == emu.path
     port = serial.Serial(str(link), 460800, timeout=0.05)
     try:
         c = Client(port)
@@ -241,7 +242,8 @@ def test_link_drop_and_reappearance_at_the_same_symlink(make, tmp_path) -> None:
     port2 = _open_when_back(str(link))
     try:
         assert time.monotonic() - t_lost >= 0.2
-        assert os.readlink(link) == emu.path and emu.path is not None
+        assert os.readlink(link) == emu.path and emu.path is not None  # a new pty, same path
+        assert os.path.exists(emu.path)
         assert emu.stats.drops == 1 and emu.stats.reconnects == 1
         c2 = Client(port2)
         # the XM kept measuring through the hangup; samples due meanwhile were lost
@@ -251,7 +253,6 @@ def test_link_drop_and_reappearance_at_the_same_symlink(make, tmp_path) -> None:
         assert len(c2.mtdata(20)) >= 20
     finally:
         port2.close()
-    assert first != "/dev/null"
 
 
 def test_several_drops(make) -> None:  # noqa: F811
