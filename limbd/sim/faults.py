@@ -31,7 +31,10 @@ key                 value        effect
 ``seed``            int          seed of the fault random generator (default 0)
 ==================  ===========  ============================================================
 
-Probabilities are per sample, in [0, 1].
+Probabilities are per sample, in [0, 1]. Each drop comes ``drop_after`` seconds into the life
+of the current link. While the link is down the symlink is absent and the XM keeps measuring:
+samples due meanwhile are lost (``samples_lost_link``), and so is what the client had not read
+yet at the hang-up (``samples_lost_in_flight``). ``XbusMasterEmulator.hang_up(s)`` drops on demand.
 """
 
 from __future__ import annotations
