@@ -224,7 +224,8 @@ def _stop(p: subprocess.Popen[str], *, term: bool = True) -> str:
         return ""
 
 
-def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0) -> dict[str, Any]:
+def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0, daemon_args: str = "",
+        subscriber: bool = True) -> dict[str, Any]:
     print(machine_line(), flush=True)
     env = dict(os.environ)
     env.setdefault("PYTHONPATH", str(REPO))
@@ -247,19 +248,20 @@ def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0) -> d
                     raise SystemExit("bench_daemon_resources: an emulator did not start")
             endpoint = f"tcp/127.0.0.1:{free_port()}"
             horizon = seconds + warmup + 120
-            counter = _spawn([str(HERE), "--role", "count", "--endpoint", endpoint, "--seconds", str(horizon)],
-                             env=env, stdin=True)
-            procs.append(counter)
+            if subscriber:
+                counter = _spawn([str(HERE), "--role", "count", "--endpoint", endpoint, "--seconds", str(horizon)],
+                                 env=env, stdin=True)
+                procs.append(counter)
             init = ",".join(c.hex() for c in init_commands())
             for role, link in (("read", links[1]), ("ahrs", links[2])):
                 peers[role] = _spawn([str(HERE), "--role", role, "--port", str(link), "--seconds", str(horizon),
                                       "--init", init], env=env, stdin=True)
             procs.extend(peers.values())
-            for p in (counter, *peers.values()):
+            for p in [*([counter] if counter else []), *peers.values()]:
                 if _first_line(p, 60) != "ready":
                     raise SystemExit(f"bench_daemon_resources: {p.args} did not start")
             daemon = _spawn(["-m", "limbd", "run", "--port", str(links[0]), "--listen", endpoint, "--record-dir",
-                             str(tmp / "rec")], env=env, err=tmp / "daemon.err")
+                             str(tmp / "rec"), *daemon_args.split()], env=env, err=tmp / "daemon.err")
             procs.append(daemon)
             watched = {"limbd": daemon, **peers, "emulator": emus[0]}
             time.sleep(warmup)
@@ -358,6 +360,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--interval", type=float, default=5.0, help="sampling interval, s")
     ap.add_argument("--warmup", type=float, default=12.0, help="seconds not counted (start-up, bring-up, alignment)")
+    ap.add_argument("--daemon-args", default="", metavar="ARGS",
+                    help="extra `limbd run` arguments, e.g. --daemon-args=--no-record (A/B: what recording costs)")
+    ap.add_argument("--no-subscriber", action="store_true", help="no zenoh subscriber connected to the daemon")
     ap.add_argument("--json", metavar="OUT.json")
     ap.add_argument("--role", choices=("bench", "read", "ahrs", "count"), default="bench", help=argparse.SUPPRESS)
     ap.add_argument("--port", help=argparse.SUPPRESS)
@@ -372,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
         return role_ahrs(args.port, args.seconds, init)
     if args.role == "count":
         return role_count(args.endpoint, args.seconds)
-    write_json(args.json, run(args.minutes, args.interval, args.warmup))
+    write_json(args.json, run(args.minutes, args.interval, args.warmup, args.daemon_args, not args.no_subscriber))
     return 0
 
 
