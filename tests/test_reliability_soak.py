@@ -113,7 +113,7 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
     assert losses == drops + 1, states
     # When did the daemon say "connected" again? Each status gives since_s: the connected instant
     # is its stamp minus since_s (the daemon's own wall clock, as is the watcher's).
-    connected_at = sorted({round(s["stamp_ns"] / 1e9 - s["link"]["since_s"], 2)
+    connected_at = sorted({round(s["stamp_ns"] / 1e9 - s["link"]["since_s"], 3)
                            for s in statuses if s["link"]["state"] == "connected"})
     ups = r["ups"]
     assert len(ups) == drops
@@ -140,7 +140,9 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
     intact_sent = sim["samples_sent"] - sim["bad_checksums"]
     in_flight = intact_sent - acc.mtdata  # intact frames sent, never received: a hang-up flushed them
     # the same quantity from the holes: every hole is a counted emulator loss or one of those
-    in_flight_holes = acc.holes + trailing - sim["samples_lost"]
+    counted = (sim["samples_skipped"] + sim["bad_checksums"] + sim["bus_errors"] + sim["samples_lost_link"]
+               + sim["backpressure_dropped"])  # every loss the emulator decided on, not the hang-up ones
+    in_flight_holes = acc.holes + trailing - counted
     assert in_flight == in_flight_holes, (in_flight, in_flight_holes)
     # Bound: a hang-up (drops + the final stop) loses the emulator's unsent output (counted in
     # bytes_discarded) and at most one pty buffer of the kernel. Frames are >= 7 bytes (bus
@@ -148,6 +150,17 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
     pty_buf = pty_capacity()
     bound = math.ceil((sim["bytes_discarded"] + (drops + 1) * pty_buf) / MTDATA_FRAME_3MTX) + drops + 1
     assert 0 <= in_flight <= bound, (in_flight, bound)
+    # Tighter, where the emulator counts its own side (samples_lost_in_flight: unsent + unread per
+    # FIONREAD at each hang-up): the rest is what pyserial's open() flushes (it always resets the
+    # input buffer) — the samples written to the new pty between the link's return and the
+    # daemon's reopen, i.e. at most the measured reconnect latency's worth (+50 ms) per drop —
+    # plus what the final stop cut off (the trailing samples).
+    sim_in_flight = sim.get("samples_lost_in_flight")
+    rate = 100.0 * r["speed"]
+    reopen_bound = sum(math.ceil((lat + 0.05) * rate) for lat in latencies)
+    if sim_in_flight is not None:
+        assert sim_in_flight <= in_flight <= sim_in_flight + reopen_bound + trailing, \
+            (in_flight, sim_in_flight, reopen_bound, trailing)
 
     # --- the status counts every lost sample ----------------------------------------------------
     rec_status = summary["recording"]
@@ -155,7 +168,7 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
     # lost_samples = the holes the daemon saw = the recording's holes, exactly
     assert last["lost_samples"] == acc.holes, (last["lost_samples"], acc.holes)
     # ... = the emulator's counted losses + the flushed frames inside the stream (not the trailing)
-    assert last["lost_samples"] == sim["samples_lost"] + in_flight - trailing
+    assert last["lost_samples"] == counted + in_flight - trailing
     assert last["samples"] == acc.mtdata and last["frames"] == sum(s["frames"] for s in summaries)
     # Bus errors: each one the emulator put on the wire is a device_error, but for those a hang-up
     # flushed (bounded by the in-flight count).
@@ -188,6 +201,9 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
         "recorded_mtdata": acc.mtdata,
         "in_flight_lost": in_flight,
         "in_flight_bound": bound,
+        "sim_in_flight": sim.get("samples_lost_in_flight"),
+        "reopen_bound": reopen_bound,
+        "trailing": trailing,
         "lost_samples": last["lost_samples"],
         "sim_samples_lost": sim["samples_lost"],
         "checksum_errors": last["checksum_errors"],
