@@ -2,7 +2,9 @@
 
     python bench/bench_pipeline.py [--runs 5] [--seconds 65] [--profile] [--json OUT.json]
 
-What is timed (µs per 100 Hz frame, one core, median of ``--runs``): ``limbd.pipeline.Pipeline``
+What is timed (µs of this thread's CPU time per 100 Hz frame — ``time.thread_time``, so the
+figure is "on one core" even when the shared machine is overloaded and wall time is not — median
+of ``--runs``, limbd and the peer interleaved): ``limbd.pipeline.Pipeline``
 fed one MTData frame's bytes at a time, as the daemon's reader delivers them — FrameReader
 decode + XbusStream (counter unwrap, gap check, MTData decode) + ImuReading + the 3-sensor
 ``LimbEstimator.update`` + ``LimbPose.to_message`` + JSON encoding of the pose, and, in the
@@ -70,10 +72,10 @@ def time_limbd(frames: list[bytes], publish_imu: bool) -> tuple[float, int]:
     p, sink, k = _warm_pipeline(frames, publish_imu)
     feed = p.feed
     todo = frames[k:]
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     for fr in todo:
         feed(fr)
-    dt = time.perf_counter() - t0
+    dt = time.thread_time() - t0
     assert sink.poses >= len(todo), (sink.poses, len(todo))
     return dt / len(todo) * 1e6, len(todo)
 
@@ -91,11 +93,11 @@ def time_ahrs(rec: Any, start: int, n: int) -> float:
     q = {s: np.array([1.0, 0.0, 0.0, 0.0]) for s in SEGMENTS}
     m = stop - start
     upd = f.updateMARG
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     for i in range(m):
         for s in SEGMENTS:
             q[s] = upd(q[s], gyr[s][i], acc[s][i], mag[s][i])
-    return (time.perf_counter() - t0) / m * 1e6
+    return (time.thread_time() - t0) / m * 1e6
 
 
 def profile(frames: list[bytes], top: int = 25) -> str:
