@@ -192,7 +192,10 @@ class Daemon:
                 log.warning("port %s: bring-up failed (%s); retrying in %.1f s", self.port_url, exc, backoff)
                 session = None
             if session is None:
-                self._sleep(backoff)
+                # A vanished path (rfcomm in connect mode, USB unplugged) is watched during the
+                # back-off: retry the moment it is back rather than sleep through its return.
+                missing = not self._port_exists()
+                self._sleep(backoff, wake=self._port_exists if missing else None)
                 backoff = min(backoff * 2, BACKOFF_MAX_S)
                 continue
             attempts = 0
@@ -422,8 +425,9 @@ class Daemon:
         }
 
     # -- helpers ---------------------------------------------------------------------------
-    def _sleep(self, seconds: float) -> None:
-        """Wait, but keep the status going and wake at once on stop."""
+    def _sleep(self, seconds: float, wake: Callable[[], bool] | None = None) -> None:
+        """Wait, but keep the status going and wake at once on stop (or when ``wake()`` is true,
+        checked every 0.1 s)."""
         end = time.monotonic() + seconds
         while not self._stop.is_set():
             left = end - time.monotonic()
@@ -431,6 +435,13 @@ class Daemon:
                 return
             self._stop.wait(min(left, 0.1))
             self._tick()
+            if wake is not None and wake():
+                return
+
+    def _port_exists(self) -> bool:
+        from limbd.link.port import is_url
+
+        return is_url(self.port_url) or os.path.exists(self.port_url)
 
     def _close(self) -> None:
         self.notifier.stopping()
