@@ -1,7 +1,9 @@
 """The reference paper's method as published, for side-by-side numbers: bare velocity reset.
 
 Qiu et al. (IEEE TIM 2016) §III: initial alignment from the first standstill (eqs. 1-3),
-Madgwick gradient descent with a fixed gain on every sample (eqs. 6-10, right-endpoint gyro),
+Madgwick gradient descent with a fixed gain on every sample (eqs. 6-10, right-endpoint gyro;
+ζ = 0.041 MARG / 0.033 IMU, Madgwick's values: the paper gives none — ``--paper-beta`` in the
+accuracy bench shows the sensitivity),
 stance from the acceleration-magnitude moving variance and the angular-rate energy (eqs. 16-18,
 one threshold each, no hysteresis), trapezoidal strapdown (eqs. 14-15) with v := 0 during stance
 and no position correction; knee = ankle + L1 · shank axis (the chain of §III-D, written cleanly).
@@ -32,8 +34,12 @@ class PaperBaseline:
         rate_hz: float,
         shank_length_m: float = 0.43,
         thigh_length_m: float = 0.52,
+        beta_marg: float = 0.041,
+        beta_imu: float = 0.033,
     ) -> None:
         self.c = config
+        # the paper gives no value for ζ: Madgwick's (and ahrs') defaults, on every sample
+        self.beta_marg, self.beta_imu = beta_marg, beta_imu
         self.segs = tuple(segments)
         self.dt = 1.0 / rate_hz
         self.l1 = shank_length_m
@@ -84,9 +90,9 @@ class PaperBaseline:
             b = self.bias[s]
             g = (r.gyr[0] - b[0], r.gyr[1] - b[1], r.gyr[2] - b[2])
             if self.mag and r.mag is not None:
-                self.q[s] = madgwick_marg(self.q[s], *g, *r.acc, *r.mag, c.beta_marg, self.dt)
+                self.q[s] = madgwick_marg(self.q[s], *g, *r.acc, *r.mag, self.beta_marg, self.dt)
             else:
-                self.q[s] = madgwick_imu(self.q[s], *g, *r.acc, c.beta_imu, self.dt)
+                self.q[s] = madgwick_imu(self.q[s], *g, *r.acc, self.beta_imu, self.dt)
         if "foot" in self.segs:
             r = readings["foot"]
             b = self.bias["foot"]

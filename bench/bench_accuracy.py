@@ -5,7 +5,8 @@
 Synthetic walker (``limbd.sim.generate``, thigh + shank + foot with magnetometers, noise, bias,
 quantisation, misplacement): per scenario strides detected / true, distance error (sum of 3-D
 stride lengths vs truth), stride-length MAE (horizontal, eq. 23), knee-position RMSE over
-every tracked sample, the chain's own error (knee − ankle vs truth) and the live foot RMSE.
+every tracked sample, the chain's own error (knee − ankle vs truth; over all samples and from
+the joint-centre calibration on) and the live foot RMSE.
 Real data (gaitmap example, foot only, 204.8 Hz, no magnetometer): stride count and
 stride-length MAE against the mocap heel strides of ``position_sample.csv``.
 
@@ -63,6 +64,7 @@ def run_ours(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig |
         rec.info.get("thigh_length_m", 0.52),
     )
     strides, idx, foot, knee, ankle = [], [], [], [], []
+    calib_at = None
     for i, r in enumerate(readings_of(rec, segments, mag)):
         u = est.update(float(rec.t[i]), r)
         if u.pose is not None:
@@ -70,6 +72,8 @@ def run_ours(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig |
             foot.append(u.pose.foot_position)
             knee.append(u.pose.knee)
             ankle.append(u.pose.ankle)
+            if est.calibration and calib_at is None:
+                calib_at = len(idx) - 1
         if u.stride is not None:
             strides.append(u.stride.to_message())
     return {
@@ -78,12 +82,16 @@ def run_ours(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig |
         "foot": np.array(foot, dtype=float),
         "knee": np.array([k if k is not None else (np.nan,) * 3 for k in knee], dtype=float),
         "ankle": np.array([k if k is not None else (np.nan,) * 3 for k in ankle], dtype=float),
+        "calib_at": calib_at,
     }
+
+
+PAPER_BETA = [0.041, 0.033]  # MARG, IMU (--paper-beta)
 
 
 def run_paper(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig | None = None, mag: bool = True):
     cfg = config or EstimatorConfig()
-    b = PaperBaseline(cfg, segments, rec.rate_hz)
+    b = PaperBaseline(cfg, segments, rec.rate_hz, beta_marg=PAPER_BETA[0], beta_imu=PAPER_BETA[1])
     idx, foot, knee, ankle = [], [], [], []
     for i, r in enumerate(readings_of(rec, segments, mag)):
         o = b.update(float(rec.t[i]), r)
@@ -134,6 +142,8 @@ def score(rec, res) -> dict[str, float]:
     # the chain's own error: knee relative to the ankle (free of the foot's trajectory drift)
     re_ = (res["knee"] - res["ankle"]) - (rec.truth.knee[idx] - rec.truth.ankle[idx])
     rel_rmse = float(np.sqrt(np.nanmean(np.sum(re_**2, axis=1)))) if len(idx) else math.nan
+    k0 = res.get("calib_at")
+    rel_after = float(np.sqrt(np.nanmean(np.sum(re_[k0:] ** 2, axis=1)))) if k0 is not None else math.nan
     fe = res["foot"] - rec.truth.foot_sensor[idx]
     foot_rmse = float(np.sqrt(np.nanmean(np.sum(fe**2, axis=1)))) if len(idx) else math.nan
     return {
@@ -144,6 +154,7 @@ def score(rec, res) -> dict[str, float]:
         "mae_m": mae,
         "knee_rmse_m": knee_rmse,
         "knee_rel_rmse_m": rel_rmse,
+        "knee_rel_after_calib_m": rel_after,
         "foot_rmse_m": foot_rmse,
     }
 
@@ -160,7 +171,7 @@ def gaitmap_score(root: Path, side: str, method: str, config: EstimatorConfig | 
             if u.stride is not None:
                 strides.append((u.stride.t_end, u.stride.length_m))
     else:
-        b = PaperBaseline(cfg, ["foot"], d.rate_hz)
+        b = PaperBaseline(cfg, ["foot"], d.rate_hz, beta_marg=PAPER_BETA[0], beta_imu=PAPER_BETA[1])
         for i, r in enumerate(rs):
             b.update(i / d.rate_hz, r)
         strides = [
@@ -184,7 +195,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-sim", action="store_true")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="EstimatorConfig override")
+    ap.add_argument("--paper-beta", type=float, default=None, help="ζ of the paper baseline (default 0.041/0.033)")
     args = ap.parse_args(argv)
+    if args.paper_beta is not None:
+        PAPER_BETA[:] = [args.paper_beta, args.paper_beta]
     overrides = {}
     for kv in args.set:
         k, v = kv.split("=", 1)
@@ -196,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
 
         print(
             f"{'scenario':14s} {'method':6s} {'strides':>9s} {'dist err %':>10s} {'SL MAE cm':>9s} "
-            f"{'knee RMSE cm':>12s} {'knee-ankle cm':>13s} {'foot RMSE cm':>12s}"
+            f"{'knee RMSE cm':>12s} {'knee-ankle cm':>13s} {'(calibrated)':>12s} {'foot RMSE cm':>12s}"
         )
         for name in [s for s in args.scenarios.split(",") if s]:
             rec = generate(name, seed=args.seed)
@@ -206,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(
                     f"{name:14s} {method:6s} {s['detected']:>4d}/{s['true']:<3d}{extra:>2s} "
                     f"{s['dist_err_pct']:+10.2f} {100 * s['mae_m']:9.2f} {100 * s['knee_rmse_m']:12.2f} "
-                    f"{100 * s['knee_rel_rmse_m']:13.2f} {100 * s['foot_rmse_m']:12.2f}",
+                    f"{100 * s['knee_rel_rmse_m']:13.2f} {100 * s['knee_rel_after_calib_m']:12.2f} "
+                    f"{100 * s['foot_rmse_m']:12.2f}",
                     flush=True,
                 )
     if args.gaitmap and (args.gaitmap / "imu_sample.csv").exists():

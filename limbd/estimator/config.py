@@ -17,8 +17,10 @@ FORWARD_MODES = ("first_stride", "sensor_x")
 @dataclass(frozen=True)
 class EstimatorConfig:
     # --- orientation (Madgwick gradient descent, eqs. 6-10) ---
-    beta_marg: float = 0.041  # Madgwick gain ζ (eq. 10), MARG, shank/thigh
-    beta_imu: float = 0.033  # Madgwick gain ζ, IMU-only (no/disturbed magnetometer), shank/thigh
+    # Madgwick gain ζ (eq. 10) of shank and thigh, MARG / IMU-only. Below ahrs' 0.041 / 0.033: a
+    # swinging thigh's accelerometer is far from gravity, and the gyro bias is re-estimated
+    beta_marg: float = 0.01
+    beta_imu: float = 0.01
     beta_stance: float = 0.1  # foot gain while the foot is flat (stance-gated gain; 0 in swing)
     beta_chain: float = 0.05  # shank/thigh gain while the foot is flat, with the chain-compensated gravity
     use_magnetometer: bool = True
