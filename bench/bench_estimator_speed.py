@@ -45,9 +45,10 @@ def _data(seconds: float):
 def time_ours(rec, rows, to_message: bool) -> float:
     est = LimbEstimator(EstimatorConfig(), SEGS, rec.rate_hz)
     t = rec.t.tolist()
-    # warm up through the alignment standstill so that tracking is what gets timed
+    # warm up through the alignment standstill and the one-off joint-centre calibration (timed
+    # separately below) so that steady-state tracking is what gets timed
     k = 0
-    while est.state == "aligning":
+    while (est.state == "aligning" or not est.calibration) and k < len(rows) // 2:
         est.update(t[k], rows[k])
         k += 1
     upd = est.update
@@ -60,6 +61,19 @@ def time_ours(rec, rows, to_message: bool) -> float:
         for i in range(k, len(rows)):
             upd(t[i], rows[i])
     return (time.thread_time() - t0) / (len(rows) - k) * 1e6
+
+
+def time_calibration(rec, rows) -> float:
+    """The one-off joint-centre solve (numpy least squares over the buffered walk), ms."""
+    est = LimbEstimator(EstimatorConfig(), SEGS, rec.rate_hz)
+    t = rec.t.tolist()
+    k = 0
+    while est._jbuf is not None and est._jbuf.n < est._jbuf.need - 1 and k < len(rows) - 1:
+        est.update(t[k], rows[k])
+        k += 1
+    t0 = time.thread_time()
+    est.update(t[k], rows[k])
+    return (time.thread_time() - t0) * 1e3
 
 
 def time_ahrs(rec, n: int) -> float:
@@ -96,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  ahrs Madgwick.updateMARG x 3 (orientation only) {mc:7.1f} us/update")
     print(f"  ratio ahrs x3 / ours                            {mc / ma:7.1f} x")
     print(f"  runs (us): ours {[round(x, 1) for x in a]}  ahrs {[round(x, 1) for x in c]}")
+    print(f"  one-off joint-centre calibration (after 4 s of walking): {time_calibration(rec, rows):.1f} ms")
     return 0
 
 
