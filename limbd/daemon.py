@@ -153,9 +153,14 @@ class Daemon:
                 replace(cfg.recording, dir=self.record_dir),
                 {"config": {"json": json.dumps(cfg.to_dict())}, "limbd": {"version": __version__}},
             )
-            if not self.recorder.ok:
+            if self.recorder.state == "stopped_disk_full":
+                # A full disk stops the recording, never the live view: not at run time, and not at
+                # a (re)start either (the recorder logged its one line; the status shows it).
+                pass
+            elif not self.recorder.ok:
                 raise UsageError(f"recording dir {self.record_dir}: cannot record: {self.recorder.error}")
-            log.info("recording to %s", self.recorder.path)
+            else:
+                log.info("recording to %s", self.recorder.path)
             sinks.append(RecorderSink(self.recorder, live=True))
         if self.publisher is not None:
             log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(cfg.zenoh.listen) or "-")
