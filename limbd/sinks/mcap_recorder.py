@@ -551,6 +551,14 @@ def recover_file(part: str | os.PathLike[str], output: str | os.PathLike[str] | 
     if out.exists():
         out = out.with_name(out.stem + ".recovered.mcap")
     tmp = out.with_name(out.name + ".recovering")
+    try:
+        return _recover_into(src, out, tmp)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # e.g. ENOSPC: leave no half-written .recovering behind
+        raise
+
+
+def _recover_into(src: Path, out: Path, tmp: Path) -> Recovered:
     count, records, clean = 0, 0, True
     with open(src, "rb") as f_in, open(tmp, "wb") as f_out:
         w = Writer(f_out, compression=CompressionType.ZSTD)
