@@ -82,6 +82,21 @@ def test_full_disk_stops_recording_and_publishing_goes_on(tmp_path: Path) -> Non
         info = run_limbd("info", str(parts[0]))
         acc = raw_account(parts[0])
 
+        # --- a restart on the still-full disk (systemd after a crash, a reboot): the live view
+        # must come back even though nothing can be recorded, and the old .part must survive
+        daemon2 = Daemon(tmp_path, sim.link, record_dir=rec, name="daemon2",
+                         preexec_fn=_limit_file_size if how == "rlimit" else None)
+        made.append(daemon2)
+        sub2 = Subscriber(daemon2.listen, ("limbd/**/pose", "limbd/**/status"))
+        made.append(sub2)
+        restarted = sub2.wait_for(lambda r: len(r.of("/pose")) > RATE_HZ and _full(r), 40)
+        alive2 = daemon2.alive()
+        sub2.close()
+        rc2, _ = daemon2.stop() if alive2 else (daemon2.proc.wait(timeout=10), 0.0)
+        log2 = daemon2.log()
+        leftovers = sorted(p.name for p in rec.iterdir() if p.name.endswith(".recovering"))
+        part_after = parts[0].exists() and parts[0].stat().st_size == size
+
     print(f"full disk via {how}: {df.splitlines()[-1]}")
     assert poses_before > 0, "poses were published before the disk filled"
     # live publishing went on at the sample rate, with increasing sequence numbers
@@ -108,3 +123,9 @@ def test_full_disk_stops_recording_and_publishing_goes_on(tmp_path: Path) -> Non
     assert "unfinished" in info.stdout, info.stdout
     assert acc.mtdata > RATE_HZ and acc.holes == 0 and acc.first == 0
     print(f"full disk: the .part ({size} B) holds {acc.mtdata} MTData frames from counter 0, no hole")
+    # the restart on the full disk
+    assert alive2 and restarted, f"no live view after a restart on a full disk (rc {rc2}): {log2[-1500:]}"
+    assert rc2 == 0
+    assert part_after, "the unrecoverable .part (no room to rewrite it) is kept as it was"
+    assert leftovers == [], f"a failed recovery left {leftovers}"
+    assert "Traceback" not in log2, log2[-3000:]
