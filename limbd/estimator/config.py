@@ -40,8 +40,8 @@ class EstimatorConfig:
     forward_strides: int = 3  # ... averaged over this many first strides while they go straight
     gravity: float = 0.0  # m/s²; 0 = the foot's mean ‖a‖ at alignment
     # --- stance / ZUPT detection (eqs. 16-18) ---
-    lambda_acc: float = 3e-4  # threshold on the moving variance of ‖a‖/g (eq. 17)
-    lambda_gyro: float = 1600.0  # threshold on the angular-rate energy (eq. 18), in units of σ_ω²
+    lambda_acc: float = 1e-3  # threshold on the moving variance of ‖a‖/g (eq. 17), stance detection
+    lambda_gyro: float = 3000.0  # threshold on the angular-rate energy (eq. 18), in units of σ_ω²
     window_m: int = 5  # eq. 17 window, samples at 100 Hz
     window_n: int = 5  # eq. 18 window, samples at 100 Hz
     sigma_omega: float = 0.01  # σ_ω, gyro noise (rad/s) normalising eq. 18
@@ -56,6 +56,9 @@ class EstimatorConfig:
     sigma_acc_rel: float = 0.5  # extra process noise, fraction of the gravity-free acceleration
     sigma_zupt: float = 0.01  # m/s, zero-velocity pseudo-measurement noise
     zupt_gyro_max: float = 1.0  # rad/s: inside a stance, no ZUPT on samples rotating faster
+    # stricter for what relies on a truly still foot (ZUPT, gravity correction) than for finding
+    # the stance (λ_acc): real stair descents need the looser one to see every stance
+    zupt_var_max: float = 5e-4  # ... or with the eq. 17 variance above this (0 = off)
     zupt_lever_m: float = 0.0  # m: ZUPT noise grows by (lever·‖ω‖)² (a rolling foot moves its sensor)
     acc_range: float = 50.0  # m/s², accelerometer full scale (MTx ±50): over-range samples inflate P_vv
     max_gap_s: float = 1.0  # longer gaps: no acceleration integrated across, velocity zeroed
@@ -99,6 +102,7 @@ class EstimatorConfig:
             "joint_calib_s": (0.0, 600.0),
             "acc_range": (1.0, 10000.0),
             "zupt_gyro_max": (0.0, 100.0),
+            "zupt_var_max": (0.0, 1e6),
             "zupt_lever_m": (0.0, 2.0),
             "sigma_acc_rel": (0.0, 10.0),
         }

@@ -210,6 +210,7 @@ class LimbEstimator:
         self._acc_sat = 0.995 * c.acc_range
         self._q_rel = c.sigma_acc_rel * c.sigma_acc_rel
         self._zupt_w2 = c.zupt_gyro_max * c.zupt_gyro_max
+        self._zupt_var = c.zupt_var_max if c.zupt_var_max > 0 else math.inf
         self._lever2 = c.zupt_lever_m * c.zupt_lever_m
         self._inv_g = 1.0 / self.g
 
@@ -508,7 +509,8 @@ class LimbEstimator:
                 t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz
             )
             stance = self._stance.stance
-            self._orient(foot, fr, dt, c.beta_stance if stance else 0.0)
+            still = stance and self._stance.var_acc < self._zupt_var
+            self._orient(foot, fr, dt, c.beta_stance if still else 0.0)
             # strapdown: nav-frame specific force minus gravity (eq. 14), trapezoidal (eq. 15)
             w, x, y, z = foot.q
             anx = (1.0 - 2.0 * (y * y + z * z)) * ax + 2.0 * (x * y - w * z) * ay + 2.0 * (x * z + w * y) * az
@@ -538,7 +540,7 @@ class LimbEstimator:
             if stance:
                 p_before = (kf.px, kf.py, kf.pz)
                 w2 = gx * gx + gy * gy + gz * gz
-                if w2 < self._zupt_w2:
+                if w2 < self._zupt_w2 and self._stance.var_acc < self._zupt_var:
                     # a foot still rolling about heel or toe moves its sensor at ≈ ‖ω‖·lever
                     kf.zupt(self._lever2 * w2)
                 an = math.sqrt(ax * ax + ay * ay + az * az)
