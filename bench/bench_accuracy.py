@@ -188,6 +188,22 @@ def gaitmap_score(root: Path, side: str, method: str, config: EstimatorConfig | 
     }
 
 
+def gaitmap_stairs(root: Path, name: str, side: str, config: EstimatorConfig) -> list:
+    """Strides of one foot on ``imu_sample_healthy_<name>.csv`` (one staircase, 204.8 Hz)."""
+    from gaitmap_data import _load_multiheader
+
+    _, c = _load_multiheader(Path(root) / f"imu_sample_healthy_{name}.csv")
+    acc = np.stack([c[(f"{side}_sensor", "acc_" + a)] for a in "xyz"], 1)
+    gyr = np.deg2rad(np.stack([c[(f"{side}_sensor", "gyr_" + a)] for a in "xyz"], 1))
+    est = LimbEstimator(config, ["foot"], 204.8)
+    out = []
+    for i, (a, g) in enumerate(zip(acc.tolist(), gyr.tolist(), strict=True)):
+        u = est.update(i / 204.8, {"foot": ImuReading(tuple(a), tuple(g), None)})
+        if u.stride is not None:
+            out.append(u.stride)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--gaitmap", type=Path, default=DEFAULT_GAITMAP, help="gaitmap_example folder")
@@ -241,6 +257,14 @@ def main(argv: list[str] | None = None) -> int:
                     f"bias {100 * g['bias_m']:+.2f} cm"
                 )
             print(f"  {method:6s} strides {det}/{tru}  MAE {100 * np.mean(allerr):.2f} cm   (" + "; ".join(parts) + ")")
+        print("  real stairs (no truth; one staircase, both feet should agree):")
+        for name in ("stair_up", "stair_down"):
+            parts = []
+            for side in ("left", "right"):
+                st = gaitmap_stairs(args.gaitmap, name, side, replace(cfg, acc_range=GAITMAP_ACC_RANGE))
+                dz = sum(s.height_change_m for s in st)
+                parts.append(f"{side} {len(st)} strides, height {dz:+.2f} m")
+            print(f"    {name:10s} " + "; ".join(parts))
     else:
         print(f"\ngaitmap_example not found at {args.gaitmap} (pass --gaitmap PATH)")
     print(f"\n({time.perf_counter() - t0:.1f} s)")

@@ -110,3 +110,21 @@ def test_without_magnetometers_the_chain_still_works(bench) -> None:
     assert s["detected"] == s["true"]
     assert s["knee_rel_rmse_m"] < 0.04  # segment yaw found from the first stride
     assert s["foot_rmse_m"] < 0.08
+
+
+@pytest.mark.skipif(not (GAITMAP / "imu_sample.csv").exists(), reason="gaitmap example data not available")
+def test_gaitmap_real_stair_descent_finds_every_stance() -> None:
+    """No truth here, but both feet walk the same staircase: same stride count, ~same height,
+    and no merged strides (a missed stance would show as a double step down)."""
+    from bench_accuracy import GAITMAP_ACC_RANGE, gaitmap_stairs
+
+    from limbd.estimator import EstimatorConfig
+
+    cfg = EstimatorConfig(acc_range=GAITMAP_ACC_RANGE)
+    left = gaitmap_stairs(GAITMAP, "stair_down", "left", cfg)
+    right = gaitmap_stairs(GAITMAP, "stair_down", "right", cfg)
+    assert abs(len(left) - len(right)) <= 1 and len(left) >= 17
+    for st in left + right:
+        assert st.height_change_m < 0.1 and st.height_change_m > -0.45
+    dz_l, dz_r = (sum(s.height_change_m for s in x) for x in (left, right))
+    assert dz_l < -3.0 and dz_r < -3.0 and abs(dz_l - dz_r) < 0.7
