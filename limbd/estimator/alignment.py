@@ -81,9 +81,7 @@ class StillRun:
         return acc, gyr, mag
 
 
-def initial_orientation(
-    acc: tuple[float, ...], mag: tuple[float, ...] | None, use_mag: bool
-) -> tuple[Quat, bool]:
+def initial_orientation(acc: tuple[float, ...], mag: tuple[float, ...] | None, use_mag: bool) -> tuple[Quat, bool]:
     """Sensor->nav quaternion from a still reading (eqs. 1-2); returns (q, magnetometer used).
 
     Nav frame: z up; x = magnetic north if the field was used, else the sensor's own x heading.

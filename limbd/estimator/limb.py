@@ -15,6 +15,8 @@ foot sensor's x axis (``forward = "sensor_x"``). The origin is the foot sensor a
 Segments. Each segment's anatomical frame is defined to coincide with the world frame at the
 alignment standstill (standing upright, facing forward): this removes the sensor misplacement
 (paper eq. 2, R_trans) and makes the segment long axis the gravity direction while standing.
+After ``joint_calib_s`` of walking the ankle and knee centres are located from the motion
+(``joints.py``) and the shank/thigh long axes and the ankle offset are replaced by them.
 Without magnetometers the yaw between the sensors' nav frames is unknown at alignment; it is
 found at the first stride from the direction in which the shank/thigh long axes swing (they move
 from "knee ahead" to "ankle ahead" during every swing, i.e. against the walking direction).
@@ -95,11 +97,6 @@ class _Segment:
 def _col_x(q: Quat) -> tuple[float, float, float]:
     w, x, y, z = q
     return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y))
-
-
-def _col_z(q: Quat) -> tuple[float, float, float]:
-    w, x, y, z = q
-    return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
 
 
 class LimbEstimator:
@@ -383,9 +380,7 @@ class LimbEstimator:
             r.reset()
 
     # ------------------------------------------------------------------ tracking
-    def _orient(
-        self, seg: _Segment, r: ImuReading, dt: float, beta_gate: float
-    ) -> tuple[float, float, float]:
+    def _orient(self, seg: _Segment, r: ImuReading, dt: float, beta_gate: float) -> tuple[float, float, float]:
         """One orientation step of one segment (bias removal, gain schedule, mag gating).
 
         ``beta_gate`` < 0: shank/thigh schedule (β_marg/β_imu, 0 when |‖a‖/g − 1| > acc_reject);
@@ -428,11 +423,7 @@ class LimbEstimator:
             mn = math.sqrt(mx * mx + my * my + mz * mz)
             if mn > 0.0 and abs(mn / seg.mag_norm - 1.0) < self._mag_tol:
                 w, x, y, z = seg.q
-                sd = (
-                    2.0 * (x * z - w * y) * mx
-                    + 2.0 * (y * z + w * x) * my
-                    + (1.0 - 2.0 * (x * x + y * y)) * mz
-                ) / mn
+                sd = (2.0 * (x * z - w * y) * mx + 2.0 * (y * z + w * x) * my + (1.0 - 2.0 * (x * x + y * y)) * mz) / mn
                 if abs(sd - seg.mag_dip_sin) < seg.mag_dip_tol:
                     # heading innovation: the field in the nav frame must point (nearly) to +x;
                     # a disturbance that keeps norm and dip still turns the horizontal field
@@ -505,24 +496,15 @@ class LimbEstimator:
             gy = fr.gyr[1] - foot.by
             gz = fr.gyr[2] - foot.bz
             ax, ay, az = fr.acc
-            event = self._stance.update(
-                t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz
-            )
+            event = self._stance.update(t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz)
             stance = self._stance.stance
             still = stance and self._stance.var_acc < self._zupt_var
             self._orient(foot, fr, dt, c.beta_stance if still else 0.0)
             # strapdown: nav-frame specific force minus gravity (eq. 14), trapezoidal (eq. 15)
             w, x, y, z = foot.q
             anx = (1.0 - 2.0 * (y * y + z * z)) * ax + 2.0 * (x * y - w * z) * ay + 2.0 * (x * z + w * y) * az
-            any_ = (
-                2.0 * (x * y + w * z) * ax + (1.0 - 2.0 * (x * x + z * z)) * ay + 2.0 * (y * z - w * x) * az
-            )
-            anz = (
-                2.0 * (x * z - w * y) * ax
-                + 2.0 * (y * z + w * x) * ay
-                + (1.0 - 2.0 * (x * x + y * y)) * az
-                - self.g
-            )
+            any_ = 2.0 * (x * y + w * z) * ax + (1.0 - 2.0 * (x * x + z * z)) * ay + 2.0 * (y * z - w * x) * az
+            anz = 2.0 * (x * z - w * y) * ax + 2.0 * (y * z + w * x) * ay + (1.0 - 2.0 * (x * x + y * y)) * az - self.g
             kf = self._kf
             if dt > c.max_gap_s:
                 kf.bridge(dt)
@@ -934,9 +916,7 @@ class LimbEstimator:
                 l1 = self.l1
                 knee = (ankle[0] + l1 * zs0, ankle[1] + l1 * zs1, ankle[2] + l1 * zs2)
                 xs0, xs1, xs2 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
-                ad = _RAD2DEG * math.atan2(
-                    zs0 * xf0 + zs1 * xf1 + zs2 * xf2, xs0 * xf0 + xs1 * xf1 + xs2 * xf2
-                )
+                ad = _RAD2DEG * math.atan2(zs0 * xf0 + zs1 * xf1 + zs2 * xf2, xs0 * xf0 + xs1 * xf1 + xs2 * xf2)
         if th is not None:
             w, x, y, z = th.w
             zt0, zt1, zt2 = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
@@ -948,9 +928,7 @@ class LimbEstimator:
             if hn > 1e-9:
                 hf = -_RAD2DEG * math.atan2((zt0 * xt0 + zt1 * xt1) / hn, zt2)
             if sh is not None:
-                kn = _RAD2DEG * math.atan2(
-                    xt0 * zs0 + xt1 * zs1 + xt2 * zs2, zt0 * zs0 + zt1 * zs1 + zt2 * zs2
-                )
+                kn = _RAD2DEG * math.atan2(xt0 * zs0 + xt1 * zs1 + xt2 * zs2, zt0 * zs0 + zt1 * zs1 + zt2 * zs2)
         seq = self._seq
         self._seq = seq + 1
         return LimbPose(
@@ -990,31 +968,6 @@ def _gamma(
         dy * oz - dz * oy + gy * cz - gz * cy,
         dz * ox - dx * oz + gz * cx - gx * cz,
         dx * oy - dy * ox + gx * cy - gy * cx,
-    )
-
-
-def _qmul3(a: Quat, b: Quat, c: Quat) -> Quat:
-    """a ⊗ b ⊗ c, canonical sign (w ≥ 0)."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    tw = aw * bw - ax * bx - ay * by - az * bz
-    tx = aw * bx + ax * bw + ay * bz - az * by
-    ty = aw * by - ax * bz + ay * bw + az * bx
-    tz = aw * bz + ax * by - ay * bx + az * bw
-    cw, cx, cy, cz = c
-    w = tw * cw - tx * cx - ty * cy - tz * cz
-    if w < 0.0:
-        return (
-            -w,
-            -(tw * cx + tx * cw + ty * cz - tz * cy),
-            -(tw * cy - tx * cz + ty * cw + tz * cx),
-            -(tw * cz + tx * cy - ty * cx + tz * cw),
-        )
-    return (
-        w,
-        tw * cx + tx * cw + ty * cz - tz * cy,
-        tw * cy - tx * cz + ty * cw + tz * cx,
-        tw * cz + tx * cy - ty * cx + tz * cw,
     )
 
 
