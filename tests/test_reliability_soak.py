@@ -158,8 +158,12 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
     sim_in_flight = sim.get("samples_lost_in_flight")
     rate = 100.0 * r["speed"]
     reopen_bound = sum(math.ceil((lat + 0.05) * rate) for lat in latencies)
+    # The emulator's count is taken with FIONREAD just before it closes the pty; the daemon's
+    # reader may still read a chunk in between (observed: 44 counted, 43 really lost), so the
+    # lower bound allows one read (the pty's whole buffer at most) per hang-up.
     if sim_in_flight is not None:
-        assert sim_in_flight <= in_flight <= sim_in_flight + reopen_bound + trailing, \
+        race = (drops + 1) * math.ceil(pty_buf / MTDATA_FRAME_3MTX)
+        assert sim_in_flight - race <= in_flight <= sim_in_flight + reopen_bound + trailing, \
             (in_flight, sim_in_flight, reopen_bound, trailing)
 
     # --- the status counts every lost sample ----------------------------------------------------
