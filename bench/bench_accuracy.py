@@ -218,7 +218,13 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {}
     for kv in args.set:
         k, v = kv.split("=", 1)
-        overrides[k] = type(getattr(EstimatorConfig(), k))(v)
+        cur = getattr(EstimatorConfig(), k)
+        if isinstance(cur, bool):
+            overrides[k] = v.strip().lower() in ("1", "true", "yes", "on")
+        elif isinstance(cur, tuple):
+            overrides[k] = tuple(float(x) for x in v.split(","))
+        else:
+            overrides[k] = type(cur)(v)
     cfg = EstimatorConfig(**overrides)
     t0 = time.perf_counter()
     if not args.no_sim:
