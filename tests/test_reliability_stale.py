@@ -21,7 +21,7 @@ from _e2e import Daemon, Subscriber, processes
 from limbd.sim.device import DeviceState
 from limbd.sim.emulator import XbusMasterEmulator
 from limbd.sim.sources import scenario_source
-from limbd.sinks.mcap_reader import read_summary
+from limbd.sinks.mcap_reader import iter_messages, read_summary
 
 
 def test_silent_link_is_marked_stale_and_recovered(tmp_path: Path) -> None:
@@ -64,3 +64,37 @@ def test_silent_link_is_marked_stale_and_recovered(tmp_path: Path) -> None:
     assert "silent for" in log
     gaps = read_summary(next(rec.glob("*.mcap")))["gaps"]
     assert len(gaps) == 1, gaps
+
+
+def test_overflow_error_mid_session_is_survived(tmp_path: Path) -> None:
+    """Error 0x29 mid-stream ("more data than the bus can handle"): the real XM then drops back to
+    Config and goes quiet. The daemon must count the device error, notice the silence and bring
+    the device up again — without dying, within the same recording."""
+    from _e2e import Sim
+
+    rec = tmp_path / "rec"
+    with processes() as made:
+        sim = Sim(tmp_path, speed=2.0, faults="overflow=3")
+        made.append(sim)
+        sim.hold_in_config()
+        daemon = Daemon(tmp_path, sim.link, record_dir=rec)
+        made.append(daemon)
+        sub = Subscriber(daemon.listen, ("limbd/**/status",))
+        made.append(sub)
+
+        def back(r) -> bool:
+            st = [p for _t, p in r.statuses()]
+            return bool(st) and st[-1]["device_errors"] == 1 and st[-1]["reconnects"] == 1 \
+                and st[-1]["link"]["state"] == "connected" and st[-1]["measured_rate_hz"] > 100
+
+        ok = sub.wait_for(back, 30)
+        alive = daemon.alive()
+        stats = sim.stop()
+        rc, _ = daemon.stop()
+        log = daemon.log()
+    assert ok and alive, ([p["link"] for _t, p in sub.received.statuses()][-4:], log[-2000:])
+    assert rc == 0 and stats["overflows"] == 1
+    mcap = next(rec.glob("*.mcap"))
+    errors = [m.data for m in iter_messages(mcap, ["/xbus/raw"]) if m.data[2] == 0x42]
+    assert [e[4] for e in errors] == [0x29], "the one Error 0x29 is in the recording, raw"
+    assert len(read_summary(mcap)["gaps"]) == 1
