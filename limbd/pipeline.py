@@ -289,7 +289,8 @@ class Pipeline:
             if data.raw is None:
                 return None
             acc, gyr, mag, _temp = raw_to_si(data.raw, calib)
-            return ImuReading(tuple(acc), tuple(gyr), tuple(mag))
+            # plain floats: numpy scalars would slow every scalar step of the estimator
+            return ImuReading(tuple(acc.tolist()), tuple(gyr.tolist()), tuple(mag.tolist()))
         if data.acc is None or data.gyr is None:
             return None
         return ImuReading(data.acc, data.gyr, data.mag)
