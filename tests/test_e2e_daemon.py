@@ -129,9 +129,12 @@ def test_live_session_end_to_end(session_factory):
     assert len(poses) > 500
     span = (poses[-1]["recv_ns"] - poses[0]["recv_ns"]) / 1e9
     rate = (len(poses) - 1) / span
-    assert 0.85 * 100 * SPEED < rate < 1.15 * 100 * SPEED, rate
+    assert 0.7 * 100 * SPEED < rate < 1.3 * 100 * SPEED, rate  # wide: a loaded 2-core CI box stalls readers
+    # one pose per sample, none dropped on the way (DROP congestion control must not bite here)
     seqs = [p["payload"]["seq"] for p in poses]
-    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "poses lost or reordered between daemon and subscriber"
+    dts = {round(b["payload"]["t"] - a["payload"]["t"], 6) for a, b in itertools.pairwise(poses)}
+    assert dts == {0.01}, dts  # sample time from the device counter: exactly 1/100 s apart
     assert len(strides) >= 5, "the straight walk has a stride every ~1.2 s of walking"
     assert all(r["encoding"].startswith("application/json") for r in s.received)
     assert "limbd.LimbPose" in poses[0]["encoding"]
