@@ -160,12 +160,18 @@ def multicast_capture() -> Iterator[tuple[socket.socket, list[str]]]:
         s.close()
 
 
-def _drain(s: socket.socket, seconds: float) -> list[tuple[bytes, Any]]:
+def _drain(s: socket.socket, seconds: float, pid: int | None = None,
+           udp_ports: set[int] | None = None) -> list[tuple[bytes, Any]]:
+    """Datagrams arriving within ``seconds``; meanwhile (every ~0.1 s) the UDP ports ``pid`` holds
+    are added to ``udp_ports`` — a process can only send multicast from a UDP socket of its own."""
     import select
 
     got = []
     end = time.monotonic() + seconds
     while time.monotonic() < end:
+        if pid is not None and udp_ports is not None:
+            with contextlib.suppress(OSError):
+                udp_ports.update(x["port"] for x in sockets_of(pid) if x["proto"].startswith("udp"))
         r, _, _ = select.select([s], [], [], 0.1)
         if r:
             with contextlib.suppress(BlockingIOError):
@@ -174,6 +180,9 @@ def _drain(s: socket.socket, seconds: float) -> list[tuple[bytes, Any]]:
 
 
 def test_daemon_sends_no_multicast(tmp_path: Path) -> None:
+    """Other processes on this shared machine may scout by multicast too: a datagram is the
+    daemon's only if it comes from one of the daemon's own UDP ports (read from /proc while it
+    runs). The daemon must have none, and nothing may arrive from one."""
     with multicast_capture() as (cap, joined):
         assert joined, "could not join 224.0.0.224 on any interface"
         # positive control: a zenoh peer with multicast scouting on is seen by this capture
@@ -182,28 +191,33 @@ def test_daemon_sends_no_multicast(tmp_path: Path) -> None:
             "scouting": {"multicast": {"enabled": True}},
         }))
         control = zenoh.open(conf)
+        control_ports: set[int] = set()
         try:
-            seen = _drain(cap, 3.0)
+            seen = _drain(cap, 3.0, os.getpid(), control_ports)
         finally:
             control.close()
         assert seen, "the capture does not see Zenoh multicast scouting: this test could not fail"
-        control_src = {addr for _data, addr in seen}
+        assert {addr[1] for _d, addr in seen} & control_ports, "attribution by source port works"
         _drain(cap, 1.0)  # the control's last packets
         # now the default daemon, through bring-up and streaming
         emu = XbusMasterEmulator(scenario_source("standstill"), 3, link=tmp_path / "xbus").start()
         d = Daemon(tmp_path, tmp_path / "xbus", record_dir=tmp_path / "rec")
+        daemon_udp: set[int] = set()
         try:
-            got = _drain(cap, QUIET_S)
+            got = _drain(cap, QUIET_S, d.proc.pid, daemon_udp)
             assert d.wait_log("device up", 30), d.log()[-2000:]
-            got += _drain(cap, 2.0)
+            got += _drain(cap, 2.0, d.proc.pid, daemon_udp)
             alive = d.alive()
         finally:
             d.kill()
             emu.stop()
     assert alive, d.log()[-2000:]
-    print(f"multicast capture joined on {joined}; control peer seen from {control_src}; "
-          f"daemon: {len(got)} datagrams in {QUIET_S + 2:.0f} s")
-    assert got == [], f"the daemon (or something) sent Zenoh multicast: {got[:3]}"
+    from_daemon = [(data, addr) for data, addr in got if addr[1] in daemon_udp]
+    print(f"multicast capture joined on {joined}; control peer seen ({len(seen)} datagrams from "
+          f"{sorted({a for _d, a in seen})}); during the daemon's {QUIET_S + 2:.0f} s: {len(got)} datagrams "
+          f"in all, {len(from_daemon)} from the daemon; daemon UDP ports: {sorted(daemon_udp)}")
+    assert daemon_udp == set(), "the daemon opened a UDP socket (scouting)"
+    assert from_daemon == []
 
 
 # ---------------------------------------------------------------------------- commands
