@@ -38,7 +38,9 @@ class EstimatorConfig:
     align_acc_dev: float = 0.4  # m/s²: max change of the acceleration during it
     forward: str = "first_stride"  # world x: direction of the first stride, or the foot sensor's x axis
     forward_strides: int = 3  # ... averaged over this many first strides while they go straight
-    gravity: float = 0.0  # m/s²; 0 = the foot's mean ‖a‖ at alignment
+    # m/s², local gravity: calibrates each accelerometer's bias along gravity at every standstill
+    # (‖a‖ − g); 0 = take g from the foot's mean ‖a‖ at alignment and calibrate nothing
+    gravity: float = 9.81
     # --- stance / ZUPT detection (eqs. 16-18) ---
     lambda_acc: float = 1e-3  # threshold on the moving variance of ‖a‖/g (eq. 17), stance detection
     lambda_gyro: float = 3000.0  # threshold on the angular-rate energy (eq. 18), in units of σ_ω²

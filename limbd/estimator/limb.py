@@ -47,6 +47,8 @@ class _Segment:
     """Orientation state of one sensor/segment."""
 
     __slots__ = (
+        "ab",
+        "acc_c",
         "bx",
         "by",
         "bz",
@@ -63,6 +65,7 @@ class _Segment:
         "q_post",
         "q_pre",
         "rate_prev",
+        "still_a",
         "still_n",
         "still_s",
         "u_func",
@@ -76,6 +79,9 @@ class _Segment:
         self.q: Quat = IDENTITY  # sensor -> nav
         self.q0: Quat = IDENTITY  # sensor -> nav at alignment
         self.bx = self.by = self.bz = 0.0
+        # accelerometer bias along gravity (sensor frame): ‖a‖ at rest minus the known local g
+        self.ab = (0.0, 0.0, 0.0)
+        self.acc_c = (0.0, 0.0, 0.0)  # bias-corrected specific force, this sample
         self.mag_norm = 0.0  # 0: no usable reference field
         self.mag_dip_sin = 0.0
         self.mag_dip_tol = 0.0
@@ -90,6 +96,7 @@ class _Segment:
         self.u_func: tuple[float, float, float] | None = None  # long axis from the joint centres
         self.still_n = 0
         self.still_s = [0.0, 0.0, 0.0]
+        self.still_a = [0.0, 0.0, 0.0]
         self.w: Quat = IDENTITY  # segment -> world, this sample
         self.rate_prev: tuple[float, float, float] | None = None  # bias-corrected rate, last sample
 
@@ -295,6 +302,7 @@ class LimbEstimator:
             seg.bx, seg.by, seg.bz = gyr
             an = math.sqrt(sum(v * v for v in acc))
             seg.u_s = (acc[0] / an, acc[1] / an, acc[2] / an)
+            seg.ab = self._acc_bias(acc)
             seg.mag_norm = 0.0
             if mag is not None and c.use_magnetometer:
                 mn = math.sqrt(sum(v * v for v in mag))
@@ -322,6 +330,23 @@ class LimbEstimator:
         self._phase = _FOOT_FLAT if self._foot else None
         self._state = "tracking"
         self._provisional = self._foot is not None and c.forward == "first_stride"
+
+    def _acc_bias(self, acc: tuple[float, ...]) -> tuple[float, float, float]:
+        """Accelerometer bias along gravity from a still mean reading: ‖a‖ − g along a/‖a‖.
+
+        Why: with g taken from the same reading (``gravity = 0``) this bias vanishes from the
+        vertical channel at rest, but not when the foot pitches in swing: there it turns into the
+        horizontal (b·sin θ forward at push-off, backward at heel strike, zero net velocity so the
+        ZUPT cannot see it) and shortens or lengthens every stride by ~2 mm per 0.03 m/s² (the
+        −0.1…−0.3 % distance bias of the synthetic walks). Only a known g separates it; the
+        horizontal bias components stay unobservable (absorbed in the levelling).
+        """
+        g = self.config.gravity
+        an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
+        if g <= 0.0 or an <= 0.0:
+            return (0.0, 0.0, 0.0)
+        k = (an - g) / an
+        return (k * acc[0], k * acc[1], k * acc[2])
 
     def _initial_heading(self) -> float:
         seg = self._foot or self._segs[self.segment_names[0]]
@@ -368,6 +393,7 @@ class LimbEstimator:
             q = qmul(qz(yaw - yaw_of(q)), q)
             seg.q = q
             seg.bx, seg.by, seg.bz = gyr
+            seg.ab = self._acc_bias(acc)
             if seg.u_func is not None:
                 continue  # functionally calibrated axes survive a re-levelling
             an = math.sqrt(sum(v * v for v in acc))
@@ -390,7 +416,10 @@ class LimbEstimator:
         gx = rg[0] - seg.bx
         gy = rg[1] - seg.by
         gz = rg[2] - seg.bz
-        ax, ay, az = r.acc
+        ra = r.acc
+        ab = seg.ab
+        ax, ay, az = ra[0] - ab[0], ra[1] - ab[1], ra[2] - ab[2]
+        seg.acc_c = (ax, ay, az)
         dev = math.sqrt(ax * ax + ay * ay + az * az) * self._inv_g - 1.0
         if dev < 0.0:
             dev = -dev
@@ -401,15 +430,22 @@ class LimbEstimator:
             st[0] += rg[0]
             st[1] += rg[1]
             st[2] += rg[2]
+            sa = seg.still_a
+            sa[0] += ra[0]
+            sa[1] += ra[1]
+            sa[2] += ra[2]
             seg.still_n += 1
             n = seg.still_n
             if n >= self._bias_n and n % self._bias_n == 0:
                 # mean over the whole standstill so far (longer = better estimate)
                 seg.bx, seg.by, seg.bz = st[0] / n, st[1] / n, st[2] / n
+                seg.ab = self._acc_bias((sa[0] / n, sa[1] / n, sa[2] / n))
         elif seg.still_n:
             seg.still_n = 0
             st = seg.still_s
             st[0] = st[1] = st[2] = 0.0
+            sa = seg.still_a
+            sa[0] = sa[1] = sa[2] = 0.0
         if beta_gate < 0.0:
             marg_b, imu_b = (self._beta_marg, self._beta_imu) if dev < self._acc_reject else (0.0, 0.0)
         else:
@@ -495,7 +531,9 @@ class LimbEstimator:
             gx = fr.gyr[0] - foot.bx
             gy = fr.gyr[1] - foot.by
             gz = fr.gyr[2] - foot.bz
-            ax, ay, az = fr.acc
+            ab = foot.ab
+            fa = fr.acc
+            ax, ay, az = fa[0] - ab[0], fa[1] - ab[1], fa[2] - ab[2]
             event = self._stance.update(t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz)
             stance = self._stance.stance
             still = stance and self._stance.var_acc < self._zupt_var
@@ -515,7 +553,7 @@ class LimbEstimator:
                 if self._q_rel > 0.0:
                     # scale-factor, misalignment and timing errors grow with the dynamics
                     kf.p22 += self._q_rel * (anx * anx + any_ * any_ + anz * anz) * dt * dt
-                if abs(ax) >= self._acc_sat or abs(ay) >= self._acc_sat or abs(az) >= self._acc_sat:
+                if abs(fa[0]) >= self._acc_sat or abs(fa[1]) >= self._acc_sat or abs(fa[2]) >= self._acc_sat:
                     # over-range: the true specific force is unknown -> the velocity error is a
                     # step here; tell the filter so the next ZUPT moves the position accordingly
                     kf.p22 += (c.acc_range * dt) ** 2
@@ -604,7 +642,7 @@ class LimbEstimator:
                 rows = {}
                 for name, seg in self._segs.items():
                     q = qmul(seg.q_pre, seg.q)
-                    rows[name] = (*q, *rates[name], *readings[name].acc)
+                    rows[name] = (*q, *rates[name], *seg.acc_c)
                 if jb.push(rows):
                     self._calibrate_joints()
         return Update(self._pose(t, missing, stamp_ns), stride)
