@@ -49,16 +49,32 @@ def build_config(
             raise ConfigError(f"[zenoh] config_file {config_file}: {_first_line(exc)}") from None
     else:
         cfg = zenoh.Config()
-    try:
-        cfg.insert_json5("mode", json.dumps(mode))
-        cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
-        cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
-        if retry:
-            cfg.insert_json5("connect/retry", json.dumps(retry))
-    except Exception as exc:
-        raise ConfigError(f"[zenoh] {_first_line(exc)}") from None
+    items: list[tuple[str, str, Any]] = [
+        ("mode", "mode", mode),
+        ("scouting/multicast/enabled", "multicast_scouting", bool(multicast_scouting)),
+        ("listen/endpoints", "listen", list(listen)),
+        ("connect/endpoints", "connect", list(connect)),
+    ]
+    if retry:
+        items.append(("connect/retry", "connect retry", retry))
+    for key, name, value in items:
+        try:
+            cfg.insert_json5(key, json.dumps(value))
+        except Exception as exc:  # e.g. an endpoint that is not <protocol>/<address>: name the key
+            shown = ", ".join(map(str, value)) if isinstance(value, list) else value
+            raise ConfigError(f"[zenoh] {name} {shown}: {_json5_reason(exc)}") from None
     return cfg
+
+
+def _json5_reason(exc: BaseException) -> str:
+    """zenoh's ``Json5Err(Message { msg: "Endpoints must be ...: bogus", ... })`` -> the message."""
+    line = _first_line(exc)
+    start = line.find('msg: "')
+    if start < 0:
+        return line
+    msg = line[start + 6 :]
+    end = msg.find('"')
+    return (msg[:end] if end >= 0 else msg).strip()
 
 
 _open_sessions: set[zenoh.Session] = set()
