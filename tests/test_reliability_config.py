@@ -143,7 +143,7 @@ def test_recording_dir_that_cannot_be_created(tmp_path: Path, tty: str, where: s
 )
 def test_malformed_or_unbindable_listen_endpoint(tmp_path: Path, tty: str, endpoint: str, needle: str) -> None:
     r, rec = _run(tmp_path, tty, listen=endpoint)
-    _one_line(r, "[zenoh]", needle)
+    _one_line(r, "[zenoh] listen", needle)
     assert not rec.exists(), "a daemon that cannot listen leaves no recording"
 
 
