@@ -237,10 +237,12 @@ def test_fault_soak_short(tmp_path: Path) -> None:
 def test_fault_soak_30_min_emulated(tmp_path: Path) -> None:
     """20 link drops and every other fault over >= 30 min of emulated time (10x: ~190 s wall).
 
-    Why 10x and not 20x: at 20x (2000 samples/s of 3 MTx) the daemon on this shared 2-core
-    machine falls behind the wire; its port reader keeps reading, and the session inbox (8192
-    items) then overflows — counted in ``SessionStats.inbox_dropped``, not in ``limbd.Status``.
-    That is an overloaded host, not a Bluetooth fault; at 10x the daemon keeps up.
+    Why 10x and not 20x: at 20x (2000 samples/s of 3 MTx) this test passed with the machine's
+    load average at 2 (95 s wall, 1877 s emulated), but failed at load average 8 (7 other
+    engineers' tests): the daemon fell behind the wire, its port reader kept reading and 10719
+    intact frames vanished host-side — the session inbox (a deque of 8192) drops the oldest,
+    counted in ``SessionStats.inbox_dropped`` only, not in ``limbd.Status``. That is an
+    overloaded host, not a Bluetooth fault; at 10x the daemon keeps up under that load too.
     """
     r = _soak(tmp_path, speed=10.0, drops=20, drop_after=8.0, drop_for=1.0, faults=FAULTS)
     figures = _check(r, drops=20)
