@@ -29,6 +29,12 @@ class EstimatorConfig:
     mag_norm_tol: float = 0.15  # field disturbed if ‖m‖ deviates from the aligned norm by this fraction
     mag_dip_tol_deg: float = 8.0  # ... or the dip angle by this many degrees
     mag_heading_tol_deg: float = 5.0  # ... or it disagrees with the gyro-propagated heading by this much
+    # fit the foot magnetometer's hard-iron offset from the stances' fields (circle fit over the
+    # headings walked); applied once the headings spread enough: smallest eigenvalue of their
+    # horizontal-field scatter above this fraction of the field² (~100° of turning), and the
+    # offset known to 0.3 % of the field
+    mag_calib: bool = True
+    mag_calib_spread: float = 0.01
     mag_recover_s: float = 10.0  # a steady field rejected only for its heading this long is trusted again
     bias_still_s: float = 1.0  # re-estimate a sensor's gyro bias after this long perfectly still
     bias_gyro_max: float = 0.05  # rad/s: "perfectly still" for the bias estimate (after bias removal)
@@ -82,6 +88,7 @@ class EstimatorConfig:
             "mag_dip_tol_deg": (0.0, 90.0),
             "mag_heading_tol_deg": (0.0, 180.0),
             "mag_recover_s": (0.0, 3600.0),
+            "mag_calib_spread": (0.0, 1.0),
             "bias_still_s": (0.0, 600.0),
             "bias_gyro_max": (0.0, 10.0),
             "align_time_s": (0.0, 60.0),
@@ -120,6 +127,8 @@ class EstimatorConfig:
             raise ValueError(f"forward must be one of {', '.join(FORWARD_MODES)}, not {self.forward!r}")
         if len(self.ankle_offset_m) != 3:
             raise ValueError(f"ankle_offset_m needs 3 numbers (x, y, z), got {len(self.ankle_offset_m)}")
+        if not isinstance(self.mag_calib, bool):
+            raise ValueError(f"mag_calib must be true or false, not {self.mag_calib!r}")
         if not isinstance(self.use_magnetometer, bool):
             raise ValueError(f"use_magnetometer must be true or false, not {self.use_magnetometer!r}")
 

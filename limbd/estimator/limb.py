@@ -40,6 +40,8 @@ from limbd.estimator.trajectory import ZuptKalman
 from limbd.estimator.types import SEGMENTS, ImuReading, LimbPose, Stride, Update
 
 _RAD2DEG = 180.0 / math.pi
+_HI_NOISE = 0.003
+_HI_STD = 0.003
 _HEEL_STRIKE, _FOOT_FLAT, _HEEL_OFF, _SWING = "heel_strike", "foot_flat", "heel_off", "swing"
 
 
@@ -53,12 +55,14 @@ class _Segment:
         "by",
         "bz",
         "eps",
+        "m0",
         "mag_dip_sin",
         "mag_dip_tol",
         "mag_k",
         "mag_norm",
         "mag_rej",
         "mag_used",
+        "mb",
         "name",
         "q",
         "q0",
@@ -86,6 +90,8 @@ class _Segment:
         self.mag_dip_sin = 0.0
         self.mag_dip_tol = 0.0
         self.mag_used = False
+        self.mb = (0.0, 0.0, 0.0)  # magnetometer hard-iron offset (sensor frame), subtracted
+        self.m0: tuple[float, ...] | None = None  # raw mean field at alignment (sensor frame)
         self.mag_k = 0
         self.mag_rej = 0
         self.q_pre: Quat = IDENTITY
@@ -217,6 +223,11 @@ class LimbEstimator:
         self._zupt_var = c.zupt_var_max if c.zupt_var_max > 0 else math.inf
         self._lever2 = c.zupt_lever_m * c.zupt_lever_m
         self._inv_g = 1.0 / self.g
+        # foot magnetometer hard-iron fit (see _hard_iron_point): normal equations, stance sums
+        self._hi: list[float] | None = None
+        self._hi_sum = [0.0, 0.0, 0.0, 0.0]
+        self._hi_q: Quat = IDENTITY
+        self._hi_min = max(3, round(0.1 * self.rate_hz / c.mag_every))
 
     # ------------------------------------------------------------------ public API
     @property
@@ -304,6 +315,8 @@ class LimbEstimator:
             seg.u_s = (acc[0] / an, acc[1] / an, acc[2] / an)
             seg.ab = self._acc_bias(acc)
             seg.mag_norm = 0.0
+            seg.mb = (0.0, 0.0, 0.0)
+            seg.m0 = mag
             if mag is not None and c.use_magnetometer:
                 mn = math.sqrt(sum(v * v for v in mag))
                 if mn > 0.0:
@@ -315,6 +328,9 @@ class LimbEstimator:
                     seg.mag_dip_tol = max(1e-3, math.cos(dip) * math.radians(c.mag_dip_tol_deg))
             seg.eps = 0.0
         self._mag_nav = all_mag
+        foot = self._foot
+        self._hi = [0.0] * 9 if all_mag and c.mag_calib and foot is not None and foot.mag_norm > 0.0 else None
+        self._hi_sum = [0.0, 0.0, 0.0, 0.0]
         if not all_mag:
             # nav frames differ per sensor: nobody may use the magnetometer in the update
             # (the yaw offsets are estimated from the first stride instead)
@@ -455,7 +471,8 @@ class LimbEstimator:
         seg.mag_k += 1
         if m is not None and marg_b > 0.0 and seg.mag_norm > 0.0 and self._mag_nav and seg.mag_k >= self._mag_every:
             seg.mag_k = 0
-            mx, my, mz = m
+            mb = seg.mb
+            mx, my, mz = m[0] - mb[0], m[1] - mb[1], m[2] - mb[2]
             mn = math.sqrt(mx * mx + my * my + mz * mz)
             if mn > 0.0 and abs(mn / seg.mag_norm - 1.0) < self._mag_tol:
                 w, x, y, z = seg.q
@@ -499,7 +516,7 @@ class LimbEstimator:
         iy *= f
         iz *= f
         if used:
-            seg.q = madgwick_marg(seg.q, ix, iy, iz, ax, ay, az, m[0], m[1], m[2], marg_b, dt)  # type: ignore[index]
+            seg.q = madgwick_marg(seg.q, ix, iy, iz, ax, ay, az, mx, my, mz, marg_b, dt)
         elif imu_b > 0.0:
             seg.q = madgwick_imu(seg.q, ix, iy, iz, ax, ay, az, imu_b, dt)
         else:  # no correction (swing): the gyro step of madgwick_imu alone, inlined
@@ -538,6 +555,15 @@ class LimbEstimator:
             stance = self._stance.stance
             still = stance and self._stance.var_acc < self._zupt_var
             self._orient(foot, fr, dt, c.beta_stance if still else 0.0)
+            if foot.mag_used and still and self._hi is not None:
+                # the foot is flat and the field passed the gates: sum it for this stance's point
+                fm = fr.mag
+                hs = self._hi_sum
+                hs[0] += fm[0]  # type: ignore[index]
+                hs[1] += fm[1]  # type: ignore[index]
+                hs[2] += fm[2]  # type: ignore[index]
+                hs[3] += 1.0
+                self._hi_q = foot.q
             # strapdown: nav-frame specific force minus gravity (eq. 14), trapezoidal (eq. 15)
             w, x, y, z = foot.q
             anx = (1.0 - 2.0 * (y * y + z * z)) * ax + 2.0 * (x * y - w * z) * ay + 2.0 * (x * z + w * y) * az
@@ -589,6 +615,9 @@ class LimbEstimator:
                 self._pk_v = 0.0
                 self._neg = False
                 self._p_stance = self._p_still or (kf.px, kf.py, kf.pz)
+                if self._hi is not None and self._hi_sum[3] >= self._hi_min:
+                    self._hard_iron_point()
+                self._hi_sum = [0.0, 0.0, 0.0, 0.0]
                 self._moved = True
                 self._swing_buf.clear()
                 self._record_heel_off()
@@ -793,6 +822,113 @@ class LimbEstimator:
             self._p_still = None
         lb.clear()
         return moved
+
+    def _hard_iron_point(self) -> None:
+        """One stance's mean foot field → one point of a circle fit of the hard-iron offset.
+
+        Why: a magnetometer offset fixed in the sensor frame (hard iron) turns the measured
+        heading by an amount that depends on the heading itself (~1-2° for 0.005 a.u. of a
+        0.5 a.u. horizontal field), so after every turn the foot's heading — and the whole
+        trajectory — is rotated by a different error (tens of cm on turning walks). In every
+        foot-flat the foot has the same tilt, so the stance's mean field, levelled by that tilt
+        (heading removed), lies on a circle of the horizontal earth field around the offset's
+        horizontal part: a 3-parameter linear least-squares fit (|v|² = 2 c·v + k), a few scalar
+        operations per stance. It is applied only once the stances' headings spread enough
+        (``mag_calib_spread``); the offset's vertical part is unobservable this way and not
+        needed for the heading. Applying it redefines the nav frame (x = the corrected field at
+        alignment), so the foot's state is rotated by that change and the world frame is kept.
+        """
+        hs = self._hi_sum
+        foot = self._foot
+        hi = self._hi
+        if foot is None or hi is None:
+            return
+        n = hs[3]
+        mx, my, mz = hs[0] / n, hs[1] / n, hs[2] / n
+        w, x, y, z = self._hi_q
+        hx = (1.0 - 2.0 * (y * y + z * z)) * mx + 2.0 * (x * y - w * z) * my + 2.0 * (x * z + w * y) * mz
+        hy = 2.0 * (x * y + w * z) * mx + (1.0 - 2.0 * (x * x + z * z)) * my + 2.0 * (y * z - w * x) * mz
+        psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        cp, sp = math.cos(psi), math.sin(psi)
+        vx, vy = cp * hx + sp * hy, -sp * hx + cp * hy  # levelled, heading removed
+        r2 = vx * vx + vy * vy
+        # rows (2vx, 2vy, 1) · (cx, cy, k) = |v|²: S (upper triangle) and Sᵀy
+        hi[0] += 4.0 * vx * vx
+        hi[1] += 4.0 * vx * vy
+        hi[2] += 2.0 * vx
+        hi[3] += 4.0 * vy * vy
+        hi[4] += 2.0 * vy
+        hi[5] += 1.0
+        hi[6] += 2.0 * vx * r2
+        hi[7] += 2.0 * vy * r2
+        hi[8] += r2
+        npt = hi[5]
+        if npt < 4:
+            return
+        mvx, mvy = hi[2] / (2.0 * npt), hi[4] / (2.0 * npt)
+        cxx = hi[0] / (4.0 * npt) - mvx * mvx
+        cyy = hi[3] / (4.0 * npt) - mvy * mvy
+        cxy = hi[1] / (4.0 * npt) - mvx * mvy
+        rr = (hi[0] + hi[3]) / (4.0 * npt)
+        lam_min = 0.5 * (cxx + cyy) - math.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
+        if lam_min < self.config.mag_calib_spread * rr:
+            return  # headings too alike: the offset would be a guess (and is harmless then)
+        # row noise: a stance's levelled field scatters by ~0.3 % of the field (its tilt, ~0.15°,
+        # times the vertical field); prior: offset within ~2 % of the field
+        fn2 = foot.mag_norm * foot.mag_norm
+        var_row = 4.0 * rr * _HI_NOISE * _HI_NOISE * fn2
+        reg = var_row / (0.0004 * fn2)
+        a00, a01, a02, a11, a12, a22 = hi[0] + reg, hi[1], hi[2], hi[3] + reg, hi[4], hi[5]
+        b0, b1, b2 = hi[6], hi[7], hi[8]
+        m00 = a11 * a22 - a12 * a12
+        m01 = a02 * a12 - a01 * a22
+        m02 = a01 * a12 - a02 * a11
+        det = a00 * m00 + a01 * m01 + a02 * m02
+        if abs(det) < 1e-18:
+            return
+        m11 = a00 * a22 - a02 * a02
+        m12 = a01 * a02 - a00 * a12
+        cx = (m00 * b0 + m01 * b1 + m02 * b2) / det
+        cy = (m01 * b0 + m11 * b1 + m12 * b2) / det
+        if var_row * max(m00, m11) / det > _HI_STD * _HI_STD * fn2:
+            return  # not yet certain enough (posterior std of the offset)
+        if cx * cx + cy * cy > 0.01 * rr:
+            return  # an offset of 10 % of the field: not a hard iron, something is wrong
+        # levelled frame -> sensor frame (vertical part 0): R(q)ᵀ Rz(psi) (cx, cy, 0)
+        ux, uy = cp * cx - sp * cy, sp * cx + cp * cy
+        b = _rot((w, -x, -y, -z), (ux, uy, 0.0))
+        foot.mb = b
+        m0 = foot.m0
+        if m0 is None:
+            return
+        c0 = (m0[0] - b[0], m0[1] - b[1], m0[2] - b[2])
+        h0 = _rot(foot.q0, c0)
+        d = math.atan2(h0[1], h0[0])  # the corrected alignment field's direction in nav
+        mn = math.sqrt(c0[0] * c0[0] + c0[1] * c0[1] + c0[2] * c0[2])
+        foot.mag_norm = mn
+        foot.mag_dip_sin = h0[2] / mn
+        if d == 0.0:
+            return
+        # nav' = Rz(-d) nav: rotate the foot's state, keep world = Rz(-psi) nav fixed
+        cd, sd = math.cos(d), math.sin(d)
+        kf = self._kf
+        kf.px, kf.py = cd * kf.px + sd * kf.py, -sd * kf.px + cd * kf.py
+        kf.vx, kf.vy = cd * kf.vx + sd * kf.vy, -sd * kf.vx + cd * kf.vy
+        a = self._a_prev
+        self._a_prev = (cd * a[0] + sd * a[1], -sd * a[0] + cd * a[1], a[2])
+        p = self._p_stance
+        self._p_stance = (cd * p[0] + sd * p[1], -sd * p[0] + cd * p[1], p[2])
+        f = self._fwd
+        self._fwd = (cd * f[0] + sd * f[1], -sd * f[0] + cd * f[1])
+        rz = qz(-d)
+        foot.q = qmul(rz, foot.q)
+        foot.q0 = qmul(rz, foot.q0)
+        self._psi -= d
+        self._cw, self._sw = math.cos(self._psi), math.sin(self._psi)
+        foot.q_pre = qmul(qz(-self._psi), qz(foot.eps))
+        for seg in self._seg_list:
+            if seg is not foot:
+                seg.eps -= d  # their nav frames did not move: q_pre stays
 
     def _record_heel_off(self) -> None:
         if self._first_stride_done:
