@@ -273,7 +273,8 @@ def test_backpressure_drops_samples_in_realtime(make) -> None:
 
 @pytest.mark.parametrize("earth_frame", [False, True])
 def test_real_scenario_streams_the_walkers_signals(make, ports, earth_frame: bool) -> None:
-    from limbd.sim.sources import quat_multiply, scenario_source
+    from limbd.estimator.quat import qmul
+    from limbd.sim.sources import scenario_source
 
     src = scenario_source("straight", rate_hz=100.0, earth_frame=earth_frame)
     rec = src.recording
@@ -289,7 +290,7 @@ def test_real_scenario_streams_the_walkers_signals(make, ports, earth_frame: boo
             np.testing.assert_allclose(md.sensors[bid].gyr, rec.gyr[seg][k], rtol=1e-6, atol=1e-6)
             q = rec.q_sensor[seg][k]
             if earth_frame:  # X magnetic north, as a real MTx
-                q = quat_multiply(rec.q_earth_from_world, q)
+                q = qmul(rec.q_earth_from_world, q)
             np.testing.assert_allclose(md.sensors[bid].quat, q, atol=1e-6)
 
 

@@ -15,6 +15,7 @@ import jsonschema
 import pytest
 
 from limbd.config import ZenohConfig
+from limbd.estimator.quat import qmul, qrot
 from limbd.sinks import foxglove as fx
 from limbd.sinks import messages as m
 from limbd.sinks.mcap_recorder import JSON_TOPICS
@@ -247,9 +248,9 @@ def test_tf_chain_reproduces_joint_positions() -> None:
     pos, q = (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
     expected = {"thigh": pose["joints"]["hip"], "shank": pose["joints"]["knee"], "foot": pose["joints"]["ankle"]}
     for _parent, child, t, r, _ in links:
-        d = fx._rotate(q, t)
+        d = qrot(q, t)
         pos = (pos[0] + d[0], pos[1] + d[1], pos[2] + d[2])
-        q = fx._qmul(q, r)
+        q = qmul(q, r)
         assert pos == pytest.approx(expected[child], abs=1e-9)
         assert q == pytest.approx(tuple(pose["segments"][child]["q"]), abs=1e-9)
 

@@ -41,6 +41,7 @@ import serial
 from limbd.link.errors import DeviceErrorReply, DeviceTimeout, LinkLost, mid_name
 from limbd.link.port import PortReader, PortWriter
 from limbd.xbus.frame import Anomaly, Frame, FrameReader, encode_frame
+from limbd.xbus.messages import ERROR_TEXT
 
 if TYPE_CHECKING:
     from limbd.link.bringup import BusInfo
@@ -429,33 +430,9 @@ class DeviceSession:
         return self.bring_up(device.sample_rate_hz, OutputPlan.from_device_config(device), **kwargs)
 
 
-_ERROR_TEXT = {
-    0x01: "No bus communication possible",
-    0x02: "InitBus and/or SetBID are not issued",
-    0x03: "Period sent is invalid",
-    0x04: "The message is invalid or not implemented",
-    0x10: "InitBus fail: slave did not respond to WaitForSetBID",
-    0x11: "InitBus fail: incorrect answer after WaitForSetBID",
-    0x12: "InitBus fail: after four bus-scans still undetected Motion Trackers",
-    0x14: "SetBID fail: no reply to SetBID",
-    0x15: "SetBID fail: other than SetBIDAck received",
-    0x18: "Timer overflow - period too short to collect all data from Motion Trackers",
-    0x19: "Motion Tracker responds with other than SlaveData message",
-    0x1A: "Total bytes of data of Motion Trackers including sample counter exceeds 255 bytes",
-    0x1D: "No correct response from Motion Tracker during measurement",
-    0x20: "Baud rate does not comply with valid range",
-    0x21: "An invalid parameter is supplied",
-    0x23: "TX PC buffer is full",
-    0x24: "TX PC buffer overflow, cannot fit full message",
-    0x28: "Device error",
-    0x29: "Device generates more data than the bus can handle (baud rate may be too low)",
-    0x2A: "Sample buffer full during a communication outage",
-}
-
-
 def error_text(code: int) -> str:
-    """The text of an Error (0x42) code, from the catalogue when it knows it (fallback: §2.4)."""
-    return _ERROR_TEXT.get(code, f"unknown error code 0x{code:02X}")
+    """The text of an Error (0x42) code, from the protocol core's table (§2.4)."""
+    return ERROR_TEXT.get(code, f"unknown error code 0x{code:02X}")
 
 
 def _mid_name(mid: int) -> str:

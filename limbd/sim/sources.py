@@ -26,13 +26,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from limbd.errors import UsageError
+from limbd.estimator.quat import qmul
 
 log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from limbd.xbus.config import Configuration
 
-__all__ = ["ReplaySource", "SensorReading", "SyntheticSource", "load_replay", "quat_multiply", "scenario_source"]
+__all__ = ["ReplaySource", "SensorReading", "SyntheticSource", "load_replay", "scenario_source"]
 
 MID_CONFIGURATION = 0x0D
 MID_MTDATA = 0x32
@@ -81,7 +82,7 @@ class SyntheticSource:
         for seg in self.segments:
             quats = _rows(recording.q_sensor[seg])
             if earth_frame:
-                quats = [quat_multiply(self.q_earth_from_world, q) for q in quats]
+                quats = [qmul(self.q_earth_from_world, q) for q in quats]
             self._data[seg] = (
                 _rows(recording.acc[seg]), _rows(recording.gyr[seg]), _rows(recording.mag[seg]), quats
             )
@@ -118,18 +119,6 @@ class SyntheticSource:
             temp = self._temp[seg][i] if self._temp else self.temperature_c
             out.append(SensorReading(acc[i], gyr[i], mag[i], q[i], temp))  # type: ignore[arg-type]
         return out
-
-
-def quat_multiply(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
-    """Hamilton product a ⊗ b of [w, x, y, z] quaternions."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return (
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    )
 
 
 def _rows(array: Any) -> list[tuple[float, ...]]:

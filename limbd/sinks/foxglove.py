@@ -15,6 +15,8 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from limbd.estimator.quat import qconj, qmul, qrot
+
 WORLD = "world"
 #: segment -> (joint at its proximal end, joint at its distal end)
 CHAIN: tuple[tuple[str, str, str], ...] = (
@@ -37,32 +39,6 @@ def stamp(ns: int) -> dict[str, int]:
     """Foxglove ``time`` from integer nanoseconds (never from a float: 1e9 * t loses ns)."""
     ns = max(0, int(ns))
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
-def _qmul(a: Vec, b: Vec) -> tuple[float, float, float, float]:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-def _conj(q: Vec) -> tuple[float, float, float, float]:
-    return (q[0], -q[1], -q[2], -q[3])
-
-
-def _rotate(q: Vec, v: Vec) -> tuple[float, float, float]:
-    """v rotated by unit quaternion q ([w,x,y,z])."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    # t = 2 * cross(q.xyz, v); v' = v + w t + cross(q.xyz, t)
-    tx = 2.0 * (y * vz - z * vy)
-    ty = 2.0 * (z * vx - x * vz)
-    tz = 2.0 * (x * vy - y * vx)
-    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
 
 
 def _norm(q: Vec) -> tuple[float, ...]:
@@ -103,9 +79,9 @@ def chain(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
         if q is None or pos is None:
             continue
         q = _norm(q)
-        inv = _conj(p_q)
+        inv = qconj(p_q)
         d = (pos[0] - p_pos[0], pos[1] - p_pos[1], pos[2] - p_pos[2])
-        out.append((parent, seg, _rotate(inv, d), _qmul(inv, q), pos))
+        out.append((parent, seg, qrot(inv, d), qmul(inv, q), pos))
         parent, p_pos, p_q = seg, pos, q
     return out
 
@@ -191,7 +167,7 @@ def scene_update(pose: Mapping[str, Any], stamp_ns: int) -> dict[str, Any] | Non
         end = origins.get(distal) if distal else origins.get("foot_sensor")
         cylinders: list[dict[str, Any]] = []
         if end is not None and end is not pos:
-            c = _cylinder(seg, _rotate(_conj(q), (end[0] - pos[0], end[1] - pos[1], end[2] - pos[2])))
+            c = _cylinder(seg, qrot(qconj(q), (end[0] - pos[0], end[1] - pos[1], end[2] - pos[2])))
             if c is not None:
                 cylinders.append(c)
         joint = {
