@@ -196,6 +196,7 @@ class LimbEstimator:
         self._first_stride_done = False
         self._fwd = (1.0, 0.0)
         self._fwd_n = 0
+        self._fwd_live = False  # provisional forward follows the first swing (see _track)
         self._moved = False
         self._p_still: tuple[float, float, float] | None = None
         self._lookback: deque[tuple] = deque(maxlen=2 * max(self._stance._acc.n, self._stance._gyr.n) + 4)
@@ -346,6 +347,7 @@ class LimbEstimator:
         self._phase = _FOOT_FLAT if self._foot else None
         self._state = "tracking"
         self._provisional = self._foot is not None and c.forward == "first_stride"
+        self._fwd_live = self._provisional and not self._first_stride_done
 
     def _acc_bias(self, acc: tuple[float, ...]) -> tuple[float, float, float]:
         """Accelerometer bias along gravity from a still mean reading: ‖a‖ − g along a/‖a‖.
@@ -596,6 +598,14 @@ class LimbEstimator:
                 p_before = None
                 if len(self._swing_buf) < self._swing_cap:
                     self._swing_buf.append((t, kf.px, kf.py, kf.pz))
+                if self._fwd_live and self._has_stance:
+                    # first swing: the foot sensor's x axis may point 20° off the walking
+                    # direction (misplacement); the swing's own displacement is a better
+                    # provisional forward as soon as the foot has moved 10 cm
+                    ps = self._p_stance
+                    dx, dy = kf.px - ps[0], kf.py - ps[1]
+                    if dx * dx + dy * dy > 0.01:
+                        self._set_heading(math.atan2(dy, dx))
             # gait phase from the peaks of the foot's sagittal rate (anatomical y, + = toes down),
             # §III-C: heel-off ends at the push-off peak, heel strike starts at the foot-slap
             # peak that follows the swing's (negative) peak. A peak is confirmed once the rate
@@ -979,6 +989,7 @@ class LimbEstimator:
         if math.hypot(dx, dy) < 0.3:
             return  # a shuffle, not a stride: wait for a real one
         self._first_stride_done = True
+        self._fwd_live = False
         psi_d = math.atan2(dy, dx)
         if not self._mag_nav:
             for seg in (self._shank, self._thigh):
