@@ -255,6 +255,7 @@ class XbusMasterEmulator:
         self._drop_at = None
         self._count_in_flight()
         self.stats.bytes_discarded += len(self._out) + sum(len(b) for b, _ in self._burst)
+        self._queued -= len(self._out)  # never written: later offsets must line up with _written again
         self._out.clear()
         self._burst.clear()
         self._close_pty()
