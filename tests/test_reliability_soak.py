@@ -159,10 +159,12 @@ def _check(r: dict[str, Any], drops: int) -> dict[str, Any]:
     rate = 100.0 * r["speed"]
     reopen_bound = sum(math.ceil((lat + 0.05) * rate) for lat in latencies)
     # The emulator's count is taken with FIONREAD just before it closes the pty; the daemon's
-    # reader may still read a chunk in between (observed: 44 counted, 43 really lost), so the
-    # lower bound allows one read (the pty's whole buffer at most) per hang-up.
+    # reader may still read once in between. FIONREAD shows the line discipline's read buffer
+    # (< 4096 bytes), and one read takes at most that: <= 36 frames per hang-up. (Before the
+    # emulator's fix in this session its offsets drifted by each drop's discarded output and it
+    # over-counted: 2828 "in flight" at 20x where only 1154 intact frames were missing at all.)
     if sim_in_flight is not None:
-        race = (drops + 1) * math.ceil(pty_buf / MTDATA_FRAME_3MTX)
+        race = (drops + 1) * math.ceil(4096 / MTDATA_FRAME_3MTX)
         assert sim_in_flight - race <= in_flight <= sim_in_flight + reopen_bound + trailing, \
             (in_flight, sim_in_flight, reopen_bound, trailing)
 
