@@ -5,8 +5,9 @@
 Synthetic walker (``limbd.sim.generate``, thigh + shank + foot with magnetometers, noise, bias,
 quantisation, misplacement): per scenario strides detected / true, distance error (sum of 3-D
 stride lengths vs truth), stride-length MAE (horizontal, eq. 23), knee-position RMSE over
-every tracked sample, the chain's own error (knee − ankle vs truth; over all samples and from
-the joint-centre calibration on) and the live foot RMSE.
+every tracked sample and from the joint-centre calibration on (before it, the standing shank is
+assumed along gravity: its ~5° lean is unobservable from a standstill), the chain's own error
+(knee − ankle vs truth; over all samples and from the calibration on) and the live foot RMSE.
 Real data (gaitmap example, foot only, 204.8 Hz, no magnetometer): stride count and
 stride-length MAE against the mocap heel strides of ``position_sample.csv``.
 
@@ -144,6 +145,7 @@ def score(rec, res) -> dict[str, float]:
     rel_rmse = float(np.sqrt(np.nanmean(np.sum(re_**2, axis=1)))) if len(idx) else math.nan
     k0 = res.get("calib_at")
     rel_after = float(np.sqrt(np.nanmean(np.sum(re_[k0:] ** 2, axis=1)))) if k0 is not None else math.nan
+    knee_after = float(np.sqrt(np.nanmean(np.sum(ke[k0:] ** 2, axis=1)))) if k0 is not None else math.nan
     fe = res["foot"] - rec.truth.foot_sensor[idx]
     foot_rmse = float(np.sqrt(np.nanmean(np.sum(fe**2, axis=1)))) if len(idx) else math.nan
     return {
@@ -155,6 +157,7 @@ def score(rec, res) -> dict[str, float]:
         "knee_rmse_m": knee_rmse,
         "knee_rel_rmse_m": rel_rmse,
         "knee_rel_after_calib_m": rel_after,
+        "knee_after_calib_m": knee_after,
         "foot_rmse_m": foot_rmse,
     }
 
@@ -232,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
 
         print(
             f"{'scenario':14s} {'method':6s} {'strides':>9s} {'dist err %':>10s} {'SL MAE cm':>9s} "
-            f"{'knee RMSE cm':>12s} {'knee-ankle cm':>13s} {'(calibrated)':>12s} {'foot RMSE cm':>12s}"
+            f"{'knee RMSE cm':>12s} {'(calibrated)':>12s} {'knee-ankle cm':>13s} {'(calibrated)':>12s} "
+            f"{'foot RMSE cm':>12s}"
         )
         for name in [s for s in args.scenarios.split(",") if s]:
             rec = generate(name, seed=args.seed)
@@ -242,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(
                     f"{name:14s} {method:6s} {s['detected']:>4d}/{s['true']:<3d}{extra:>2s} "
                     f"{s['dist_err_pct']:+10.2f} {100 * s['mae_m']:9.2f} {100 * s['knee_rmse_m']:12.2f} "
+                    f"{100 * s['knee_after_calib_m']:12.2f} "
                     f"{100 * s['knee_rel_rmse_m']:13.2f} {100 * s['knee_rel_after_calib_m']:12.2f} "
                     f"{100 * s['foot_rmse_m']:12.2f}",
                     flush=True,
