@@ -164,9 +164,9 @@ class Daemon:
             sinks.append(RecorderSink(self.recorder, live=True))
         if self.publisher is not None:
             log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(cfg.zenoh.listen) or "-")
-            sinks.append(PublisherSink(self.publisher))
+            sinks.insert(0, PublisherSink(self.publisher))  # live first: the recording can wait 100 µs
         sinks.extend(self.extra_sinks)
-        self.pipeline = Pipeline(cfg, Fanout(sinks), session_start_ns=time.time_ns())
+        self.pipeline = Pipeline(cfg, Fanout(sinks), session_start_ns=time.time_ns(), keep_strides=False)
 
     def _on_command(self, name: str, args: dict[str, Any]) -> Any:
         if name == "realign":

@@ -35,6 +35,8 @@ class Sink:
     """
 
     wants_payload = True
+    wants_poses = True  # False: the pipeline keeps only the last pose (``Pipeline.last_pose``)
+    wants_raw = True
 
     def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
         """Every checksum-valid frame as it arrived (so a session can be re-processed exactly)."""
@@ -52,12 +54,22 @@ class Sink:
         """Anomalies (``gap``, ``checksum``, ...), ``configuration``, ``link`` changes."""
 
 
+class NullSink(Sink):
+    """Wants nothing: an offline run that only needs the summary skips all per-sample output."""
+
+    wants_payload = False
+    wants_poses = False
+    wants_raw = False
+
+
 class Fanout(Sink):
     """Several sinks behind one."""
 
     def __init__(self, sinks: Sequence[Sink]) -> None:
         self.sinks = list(sinks)
         self.wants_payload = any(s.wants_payload for s in self.sinks)
+        self.wants_poses = any(s.wants_poses for s in self.sinks)
+        self.wants_raw = any(s.wants_raw for s in self.sinks)
 
     def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
         for s in self.sinks:
@@ -111,20 +123,26 @@ class Pipeline:
         *,
         session_start_ns: int = 0,
         publish_imu: bool = True,
+        keep_strides: bool = True,
     ) -> None:
         self.config = config
-        self.sink = sink or Sink()
+        self.sink = sink or NullSink()
         self._encode = encode if self.sink.wants_payload else _no_payload
+        self._wants_poses = self.sink.wants_poses
+        self._wants_raw = self.sink.wants_raw
+        self._keep_strides = keep_strides  # the live daemon must not grow a list for hours
         self.session_start_ns = session_start_ns
         self.publish_imu = publish_imu
         self.stats = PipelineStats()
         self.strides: list[dict[str, Any]] = []
-        self.last_pose: dict[str, Any] | None = None
+        self._last_pose: dict[str, Any] | None = None
+        self._last_pose_obj: tuple[Any, int] | None = None  # (LimbPose, stamp_ns), converted lazily
         self._reader = FrameReader()
         self._stream = XbusStream()
         self._estimator: LimbEstimator | None = None
         self._estimator_key: tuple[tuple[str, ...], float] = ((), 0.0)
         self._bid_to_segment: dict[int, str] = {}
+        self._segment_to_bid: dict[str, int] = {}
         self._calibration: dict[int, RawCalibration] = {}
         self._counter0: int | None = None
         self._rate_hz = 0.0
@@ -160,9 +178,20 @@ class Pipeline:
         else:
             self._anomaly(item)
 
+    @property
+    def last_pose(self) -> dict[str, Any] | None:
+        """The latest ``limbd.LimbPose`` message (``None`` while aligning)."""
+        if self._last_pose_obj is not None:
+            pose, stamp_ns = self._last_pose_obj
+            self._last_pose = pose.to_message()
+            self._last_pose["stamp_ns"] = stamp_ns
+            self._last_pose_obj = None
+        return self._last_pose
+
     def feed_frame(self, frame: Frame, recv_ns: int = 0) -> None:
         self.stats.frames += 1
-        self.sink.raw(frame.to_bytes(), recv_ns, self._raw_seq)
+        if self._wants_raw:
+            self.sink.raw(frame.to_bytes(), recv_ns, self._raw_seq)
         self._raw_seq += 1
         for ev in self._stream.feed(frame):
             if isinstance(ev, Sample):
@@ -177,6 +206,7 @@ class Pipeline:
         conf = self._stream.configuration
         assert conf is not None
         self._bid_to_segment = map_segments(self.config, [d.device_id for d in conf.devices])
+        self._segment_to_bid = {seg: bid for bid, seg in self._bid_to_segment.items()}
         self._rate_hz = self._stream.sample_rate_hz or 0.0
         # Raw or calibrated is read from what each device says it sends, not from our config:
         # an .mtb from another tool, or a recording made in raw mode, decodes either way.
@@ -249,30 +279,35 @@ class Pipeline:
             if data is None:
                 continue
             reading = self._reading(bid, data)
-            if reading is None:
-                continue
-            readings[seg] = reading
-            if self.publish_imu:
+            if reading is not None:
+                readings[seg] = reading
+        if not readings:
+            return
+        out = est.update(t, readings, s.missing)
+        sink = self.sink
+        if out.pose is not None:
+            st.poses += 1
+            if self._wants_poses:
+                pose = out.pose.to_message()
+                pose["stamp_ns"] = stamp_ns
+                self._last_pose, self._last_pose_obj = pose, None
+                sink.pose(pose, self._encode(pose))  # first: it is what subscribers wait for
+            else:
+                self._last_pose_obj = (out.pose, stamp_ns)
+        if self.publish_imu:
+            seq = st.samples - 1
+            for seg, reading in readings.items():
                 msg = {
                     "segment": seg,
-                    "bid": bid,
+                    "bid": self._segment_to_bid[seg],
                     "t": t,
-                    "seq": st.samples - 1,
+                    "seq": seq,
                     "stamp_ns": stamp_ns,
                     "acc": list(reading.acc),
                     "gyr": list(reading.gyr),
                     "mag": None if reading.mag is None else list(reading.mag),
                 }
-                self.sink.imu(seg, msg, self._encode(msg))
-        if not readings:
-            return
-        out = est.update(t, readings, s.missing)
-        if out.pose is not None:
-            pose = out.pose.to_message()
-            pose["stamp_ns"] = stamp_ns
-            self.last_pose = pose
-            st.poses += 1
-            self.sink.pose(pose, self._encode(pose))
+                sink.imu(seg, msg, self._encode(msg))
         if out.stride is not None:
             stride = out.stride.to_message()
             st.strides += 1
@@ -280,8 +315,9 @@ class Pipeline:
                 st.distance_m += stride["length_m"]
             if _finite(stride.get("length_3d_m")):
                 st.distance_3d_m += stride["length_3d_m"]
-            self.strides.append(stride)
-            self.sink.stride(stride, self._encode(stride))
+            if self._keep_strides:
+                self.strides.append(stride)
+            sink.stride(stride, self._encode(stride))
 
     def _reading(self, bid: int, data: Any) -> ImuReading | None:
         calib = self._calibration.get(bid)

@@ -80,16 +80,6 @@ def _lists(data: Any) -> Any:
     return data
 
 
-class _Collect(Sink):
-    wants_payload = False
-
-    def __init__(self) -> None:
-        self.last_pose: dict[str, Any] | None = None
-
-    def pose(self, msg: dict[str, Any], payload: bytes) -> None:
-        self.last_pose = msg
-
-
 def process_file(
     src: Path, config: Config, *, out: str | None = None, imu: bool = True, is_mcap: bool | None = None, size: int = 0
 ) -> dict[str, Any]:
@@ -99,8 +89,7 @@ def process_file(
     if is_mcap is None:
         with open(src, "rb") as f:
             is_mcap = f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
-    collect = _Collect()
-    sinks: list[Sink] = [collect]
+    sinks: list[Sink] = []
     recorder = None
     if out:
         from limbd.outputs import RecorderSink
@@ -108,7 +97,7 @@ def process_file(
         out_path = Path(out)
         recorder = _OneFileRecorder(out_path, config, src)
         sinks.append(RecorderSink(recorder.recorder, live=False, imu=imu))
-    pipeline = Pipeline(config, Fanout(sinks), publish_imu=imu and out is not None)
+    pipeline = Pipeline(config, Fanout(sinks) if sinks else None, publish_imu=imu and out is not None)
     progress = Progress(size or src.stat().st_size, f"processing {src.name}")
     t0 = time.perf_counter()
     try:
@@ -135,7 +124,7 @@ def process_file(
             recorder.close()
     elapsed = time.perf_counter() - t0
     st = pipeline.stats
-    last = collect.last_pose
+    last = pipeline.last_pose
     duration = (last["t"] if last else 0.0)
     return {
         "file": str(src),
