@@ -32,7 +32,7 @@ def test_gaitmap_left_foot_strides() -> None:
     g = gaitmap_score(GAITMAP, "left", "ours", EstimatorConfig(acc_range=GAITMAP_ACC_RANGE))
     assert g["detected"] == g["true"] == 28
     mae = float(np.mean(g["abs_errs"]))
-    assert mae < 0.036  # measured 2.9 cm; gaitmap's own RTS-Kalman: 4.2 cm (both feet)
+    assert mae < 0.036  # measured 3.3 cm; gaitmap's own RTS-Kalman: 4.2 cm (both feet)
     p = gaitmap_score(GAITMAP, "left", "paper", EstimatorConfig(acc_range=GAITMAP_ACC_RANGE))
     assert mae < float(np.mean(p["abs_errs"]))  # better than the paper's bare velocity reset
 
@@ -49,7 +49,7 @@ def bench():
 
 @pytest.mark.parametrize(
     ("scenario", "max_dist_pct", "max_mae_m", "max_knee_m"),
-    [("straight", 0.4, 0.006, 0.08), ("stairs_up", 1.0, 0.008, 0.09)],
+    [("straight", 0.1, 0.0015, 0.04), ("stairs_up", 0.2, 0.0025, 0.045)],
 )
 def test_synthetic_walks(bench, scenario: str, max_dist_pct: float, max_mae_m: float, max_knee_m: float) -> None:
     rec = sim.generate(scenario, seed=0)
@@ -64,6 +64,32 @@ def test_synthetic_walks(bench, scenario: str, max_dist_pct: float, max_mae_m: f
     # heights: stairs climb, level walking stays level
     dz = sum(st["height_change_m"] for st in res["strides"])
     assert dz == pytest.approx(sum(t["height_change_m"] for t in rec.truth.strides), abs=0.05)
+
+
+def test_accelerometer_bias_along_gravity_does_not_shorten_strides(bench) -> None:
+    """The root cause of the old −0.1…−0.3 % distance bias: with g taken from the foot's own
+    ‖a‖ (``gravity = 0``) the accelerometer bias along gravity is hidden at rest and turns
+    horizontal when the foot pitches in swing; against the known g it is calibrated out."""
+    from limbd.estimator import EstimatorConfig
+    from limbd.sim.imu import ImuSpec
+
+    rec = sim.generate("straight", seed=0, noise=False, bias=True, imu=ImuSpec(gyr_bias=0.0, mag_bias=0.0))
+    ours = bench.score(rec, bench.run_ours(rec))
+    legacy = bench.score(rec, bench.run_ours(rec, config=EstimatorConfig(gravity=0.0)))
+    assert abs(ours["dist_err_pct"]) < 0.03  # measured +0.005 % (noiseless: -0.008 %)
+    assert legacy["dist_err_pct"] < -0.08  # measured -0.118 % (bias -0.030 m/s² along g)
+
+
+def test_magnetometer_hard_iron_offset_is_fitted_on_turns(bench) -> None:
+    """A sensor-fixed magnetometer offset rotates the heading by a heading-dependent error; the
+    stance circle fit removes most of it on a walk with turns (seed 2: the largest offset)."""
+    from limbd.estimator import EstimatorConfig
+
+    rec = sim.generate("rectangle", seed=2)
+    fitted = bench.score(rec, bench.run_ours(rec))
+    off = bench.score(rec, bench.run_ours(rec, config=EstimatorConfig(mag_calib=False)))
+    assert fitted["foot_rmse_m"] < 0.08  # measured 5.8 cm
+    assert fitted["foot_rmse_m"] < 0.6 * off["foot_rmse_m"]  # 15.3 cm without the fit
 
 
 def test_synthetic_chain_lengths_and_knee_after_calibration(bench) -> None:
