@@ -50,7 +50,6 @@ class _Segment:
 
     __slots__ = (
         "ab",
-        "acc_c",
         "bx",
         "by",
         "bz",
@@ -85,7 +84,6 @@ class _Segment:
         self.bx = self.by = self.bz = 0.0
         # accelerometer bias along gravity (sensor frame): ‖a‖ at rest minus the known local g
         self.ab = (0.0, 0.0, 0.0)
-        self.acc_c = (0.0, 0.0, 0.0)  # bias-corrected specific force, this sample
         self.mag_norm = 0.0  # 0: no usable reference field
         self.mag_dip_sin = 0.0
         self.mag_dip_tol = 0.0
@@ -437,7 +435,6 @@ class LimbEstimator:
         ra = r.acc
         ab = seg.ab
         ax, ay, az = ra[0] - ab[0], ra[1] - ab[1], ra[2] - ab[2]
-        seg.acc_c = (ax, ay, az)
         dev = math.sqrt(ax * ax + ay * ay + az * az) * self._inv_g - 1.0
         if dev < 0.0:
             dev = -dev
@@ -681,7 +678,8 @@ class LimbEstimator:
                 rows = {}
                 for name, seg in self._segs.items():
                     q = qmul(seg.q_pre, seg.q)
-                    rows[name] = (*q, *rates[name], *seg.acc_c)
+                    ra, ab = readings[name].acc, seg.ab
+                    rows[name] = (*q, *rates[name], ra[0] - ab[0], ra[1] - ab[1], ra[2] - ab[2])
                 if jb.push(rows):
                     self._calibrate_joints()
         return Update(self._pose(t, missing, stamp_ns), stride)
