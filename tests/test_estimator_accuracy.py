@@ -88,8 +88,8 @@ def test_magnetometer_hard_iron_offset_is_fitted_on_turns(bench) -> None:
     rec = sim.generate("rectangle", seed=2)
     fitted = bench.score(rec, bench.run_ours(rec))
     off = bench.score(rec, bench.run_ours(rec, config=EstimatorConfig(mag_calib=False)))
-    assert fitted["foot_rmse_m"] < 0.08  # measured 5.8 cm
-    assert fitted["foot_rmse_m"] < 0.6 * off["foot_rmse_m"]  # 15.3 cm without the fit
+    assert fitted["foot_rmse_m"] < 0.07  # measured 5.5 cm (15.3 cm before the fit, with mag_every = 2)
+    assert fitted["foot_rmse_m"] < 0.85 * off["foot_rmse_m"]  # 7.4 cm without the fit
 
 
 def test_synthetic_chain_lengths_and_knee_after_calibration(bench) -> None:

@@ -24,7 +24,11 @@ class EstimatorConfig:
     beta_stance: float = 0.1  # foot gain while the foot is flat (stance-gated gain; 0 in swing)
     beta_chain: float = 0.05  # shank/thigh gain while the foot is flat, with the chain-compensated gravity
     use_magnetometer: bool = True
-    mag_every: int = 2  # MARG step on every n-th sample (IMU step between): heading is slow, MARG costs 2x
+    # MARG step on every n-th sample (IMU step between): heading is slow and MARG costs 2x; and
+    # the gyro's heading is better than the field's over a turn (a hard-iron offset turns the
+    # measured heading by 1-2.5°, heading-dependent, until the foot's fit has seen enough turns):
+    # 2 -> 6 cut the turn-heavy synthetic walks' foot RMSE 11-14 -> 4.6-6.6 cm (seed 2)
+    mag_every: int = 6
     acc_reject: float = 0.15  # skip the gravity correction when |‖a‖/g - 1| exceeds this (swing)
     mag_norm_tol: float = 0.15  # field disturbed if ‖m‖ deviates from the aligned norm by this fraction
     mag_dip_tol_deg: float = 8.0  # ... or the dip angle by this many degrees
