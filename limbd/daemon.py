@@ -75,6 +75,7 @@ class Daemon:
         self._measured_rate = 0.0
         self._ready_sent = False
         self._session: Any = None
+        self._host_dropped = 0  # inbox overflows of sessions already closed
 
     # -- control ---------------------------------------------------------------------------
     def stop(self) -> None:
@@ -214,6 +215,7 @@ class Daemon:
                                            reconnects=self.reconnects)
             self._stream(session)
             session.close()
+            self._host_dropped += session.stats.inbox_dropped
             self._session = None
             if self._stop.is_set():
                 break
@@ -321,6 +323,11 @@ class Daemon:
                     if item.mid == 0x3E:  # WakeUp: the Xbus Master restarted and now sits in Config
                         log.warning("port %s: the device restarted (WakeUp); bringing it up again", self.port_url)
                         return
+                    if item.mid == 0x42 and item.data[:1] == b"\x29":
+                        # "more data than the bus can handle": the XM fell back to Config; a new
+                        # bring-up now beats waiting for the silence timeout
+                        log.warning("port %s: device overflow (Error 0x29); bringing it up again", self.port_url)
+                        return
             if self._realign.is_set():
                 self._realign.clear()
                 pipeline.realign()
@@ -405,6 +412,8 @@ class Daemon:
             "length_mismatches": st.length_mismatches,
             "device_errors": st.device_errors,
             "reader": session_stats,
+            # frames the host could not take in time (inbox full): an overloaded host, not the link
+            "host_dropped": self._host_dropped + (self._session.stats.inbox_dropped if self._session is not None else 0),
             "reconnects": self.reconnects,
             "recording": self.recorder.status() if self.recorder is not None else {"state": "disabled", "file": None},
             "replay": False,
