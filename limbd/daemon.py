@@ -413,7 +413,7 @@ class Daemon:
             "device_errors": st.device_errors,
             "reader": session_stats,
             # frames the host could not take in time (inbox full): an overloaded host, not the link
-            "host_dropped": self._host_dropped + (self._session.stats.inbox_dropped if self._session is not None else 0),
+            "host_dropped": self._host_dropped + (self._session.stats.inbox_dropped if self._session else 0),
             "reconnects": self.reconnects,
             "recording": self.recorder.status() if self.recorder is not None else {"state": "disabled", "file": None},
             "replay": False,
