@@ -11,11 +11,13 @@ cheaper without numpy's per-call overhead.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 from limbd.estimator.quat import qconj, qmul, qrot
+from limbd.sinks.messages import encode_generic, float_texts
 
 WORLD = "world"
 #: segment -> (joint at its proximal end, joint at its distal end)
@@ -89,8 +91,10 @@ def chain(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
 def frame_transforms(pose: Mapping[str, Any], stamp_ns: int) -> dict[str, Any] | None:
     """``foxglove.FrameTransforms`` for one pose; ``None`` when nothing can be placed."""
     links = chain(pose)
-    if not links:
-        return None
+    return _transforms(links, stamp_ns) if links else None
+
+
+def _transforms(links: list[tuple[str, str, Vec, Vec, Vec]], stamp_ns: int) -> dict[str, Any]:
     ts = stamp(stamp_ns)
     return {
         "transforms": [
@@ -194,28 +198,36 @@ def log_message(
     }
 
 
-_TF_ITEM = (
-    '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"%s","child_frame_id":"%s",'
-    '"translation":{"x":%.6g,"y":%.6g,"z":%.6g},"rotation":{"x":%.6g,"y":%.6g,"z":%.6g,"w":%.6g}}'
-)
+#: (parent, child) -> the rest of one transform after its timestamp, a template for its 7 floats
+_TF_LINK: dict[tuple[str, str], str] = {
+    (parent, child): (
+        f'"parent_frame_id":{json.dumps(parent)},"child_frame_id":{json.dumps(child)},'
+        '"translation":{"x":%s,"y":%s,"z":%s},"rotation":{"x":%s,"y":%s,"z":%s,"w":%s}}'
+    )
+    for parent in (WORLD, *(seg for seg, _p, _d in CHAIN))
+    for child, _p, _d in CHAIN
+}
 
 
 def frame_transforms_json(pose: Mapping[str, Any], stamp_ns: int) -> bytes | None:
-    """:func:`frame_transforms` already encoded: the same JSON, ~4x faster than building dicts
-    and ``json.dumps`` (this runs for every sample). Falls back to the generic path for
-    non-finite numbers, which ``%g`` would print as invalid JSON."""
+    """``encode(frame_transforms(pose, stamp_ns))`` byte for byte, without building the dicts.
+
+    Why: the recorder writes ``/tf`` for every sample, and building 3 transforms of nested dicts
+    and rounding them generically cost ~38 µs a pose. The floats go through
+    :func:`limbd.sinks.messages.float_texts` (the text ``encode`` writes); whatever it declines
+    (NaN, numpy, huge) is encoded by the generic path from the same ``chain`` result.
+    """
     links = chain(pose)
     if not links:
         return None
     ns = max(0, int(stamp_ns))
-    sec, nsec = divmod(ns, 1_000_000_000)
-    parts = []
+    head = f'{{"timestamp":{{"sec":{ns // 1_000_000_000},"nsec":{ns % 1_000_000_000}}},'
+    nums: list[Any] = []
+    items = []
     for parent, child, t, r, _ in links:
-        vals = (t[0], t[1], t[2], r[1], r[2], r[3], r[0])
-        if not all(v - v == 0.0 for v in vals):
-            from limbd.sinks.messages import encode
-
-            msg = frame_transforms(pose, stamp_ns)
-            return encode(msg) if msg is not None else None
-        parts.append(_TF_ITEM % (sec, nsec, parent, child, *vals))
-    return ('{"transforms":[' + ",".join(parts) + "]}").encode()
+        nums += (t[0], t[1], t[2], r[1], r[2], r[3], r[0])
+        items.append(head + _TF_LINK[parent, child])
+    texts = float_texts(nums)
+    if texts is None:
+        return encode_generic(_transforms(links, stamp_ns))
+    return (('{"transforms":[' + ",".join(items) + "]}") % tuple(texts)).encode()
