@@ -321,3 +321,36 @@ def test_real_worn_subsets_and_replayed_json() -> None:
         replayed = json.loads(m.encode(msg))
         replayed["replay"] = True
         assert m.encode(replayed) == m.encode_generic(replayed)
+
+
+def _recorded(out: Path) -> dict[str, list[bytes]]:
+    from limbd.commands.process import process_file
+    from limbd.config import Config
+    from limbd.sinks.mcap_reader import iter_messages
+
+    process_file(FIXTURE, Config(), out=str(out))
+    topics: dict[str, list[bytes]] = {}
+    for rec in iter_messages(out):
+        topics.setdefault(rec.topic, []).append(bytes(rec.data))
+    return topics
+
+
+def test_process_out_mcap_is_byte_identical_to_the_generic_encoders(tmp_path: Path, monkeypatch: Any) -> None:
+    """``limbd process --out`` with the fast encoders vs with every encoder forced generic:
+    each channel's messages (pose, imu, /tf, stride, scene, raw) are the same bytes."""
+    import limbd.pipeline
+
+    fast = _recorded(tmp_path / "fast.mcap")
+
+    def tf_generic(pose: dict[str, Any], stamp_ns: int) -> bytes | None:
+        tf = fx.frame_transforms(pose, stamp_ns)
+        return None if tf is None else m.encode_generic(tf)
+
+    monkeypatch.setattr(m, "encode", m.encode_generic)
+    monkeypatch.setattr(limbd.pipeline, "encode", m.encode_generic)
+    monkeypatch.setattr(fx, "frame_transforms_json", tf_generic)
+    generic = _recorded(tmp_path / "generic.mcap")
+    assert {k: len(v) for k, v in fast.items()} == {k: len(v) for k, v in generic.items()}
+    assert {"/limb/pose", "/limb/imu", "/tf"} <= set(fast)
+    for topic in generic:
+        assert fast[topic] == generic[topic], topic
