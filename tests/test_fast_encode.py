@@ -354,3 +354,17 @@ def test_process_out_mcap_is_byte_identical_to_the_generic_encoders(tmp_path: Pa
     assert {"/limb/pose", "/limb/imu", "/tf"} <= set(fast)
     for topic in generic:
         assert fast[topic] == generic[topic], topic
+
+
+def test_import_self_check_passed_and_disabling_falls_back(monkeypatch: Any) -> None:
+    """On CPython the import-time check enables the fast paths; disabled, the bytes are the same."""
+    assert m._ENABLED and m._self_check()
+    pose = _real_messages()[0][100]
+    want = m.encode_generic(pose)
+    monkeypatch.setattr(m, "_ENABLED", False)
+    assert m.float_texts([1.0]) is None
+    assert m._pose_fast(pose) is None
+    assert m.encode(pose) == want
+    assert fx.frame_transforms_json(pose, pose["stamp_ns"]) == m.encode_generic(
+        fx.frame_transforms(pose, pose["stamp_ns"])
+    )

@@ -179,7 +179,7 @@ def float_texts(values: list[Any]) -> list[str] | None:
     it. One ``%`` format call and a few C string passes for all the floats of a message, instead
     of a ``round()`` and a ``repr()`` (≈ 0.45 µs) per float.
     """
-    if set(map(type, values)) != _FLOAT_ONLY or max(values) >= _LIMIT or min(values) <= -_LIMIT:
+    if not _ENABLED or set(map(type, values)) != _FLOAT_ONLY or max(values) >= _LIMIT or min(values) <= -_LIMIT:
         return None
     n = len(values)
     s = (_FMT[n] if n < 64 else "%.6f\x01" * n) % tuple(values)
@@ -191,6 +191,29 @@ def float_texts(values: list[Any]) -> list[str] | None:
     texts = s.replace("." + _SEP, ".0" + _SEP).split(_SEP)
     texts.pop()  # after the last separator
     return texts
+
+
+def _self_check() -> bool:
+    """Whether :func:`float_texts` agrees with ``repr(round(x, 6))`` on this interpreter.
+
+    The equivalence argued above rests on CPython's correctly rounded dtoa (``round`` and ``%``
+    share it); an interpreter built otherwise (or PyPy) gets the generic path everywhere instead
+    of wrong bytes. ~2 ms at import, on the boundaries where rounding or notation changes.
+    """
+    values = [0.0, -0.0, 1.0, -2.0, 1e-4, -1e-4, 5e-7, -5e-7, 1.5e-6, 0.0000125, 123.4564995, 999_999_999.9]
+    for k in range(-1200, 1200, 7):
+        values += [k / 1e6, (k + 0.5) / 1e6, 0.1 + (k + 0.5) / 1e6, 1e4 + k / 1e6, 3.0 * k + 0.0000005]
+    try:
+        return all(
+            float_texts(values[i : i + 50]) == [repr(round(x, 6)) for x in values[i : i + 50]]
+            for i in range(0, len(values), 50)
+        )
+    except Exception:
+        return False
+
+
+_ENABLED = True
+_ENABLED = _self_check()
 
 
 _encode_basestring: Any = getattr(json.encoder, "c_encode_basestring", None) or json.encoder.encode_basestring
