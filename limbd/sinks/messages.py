@@ -185,10 +185,12 @@ def float_texts(values: list[Any]) -> list[str] | None:
     s = (_FMT[n] if n < 64 else "%.6f\x01" * n) % tuple(values)
     if "n" in s:  # "nan": max/min cannot see it
         return None
-    s = _SEP.join(map(str.rstrip, s.split(_SEP), _ZEROS))  # "1.500000" -> "1.5", "2.000000" -> "2."
-    if "0.0000" in s:
-        s = _TINY.sub(_tiny, s)
-    texts = s.replace("." + _SEP, ".0" + _SEP).split(_SEP)
+    texts = list(map(str.rstrip, s.split(_SEP), _ZEROS))  # "1.500000" -> "1.5", "2.000000" -> "2."
+    if "0.0000" in s or ".000000" in s:  # a value below 1e-4 (or zero), or an integral one: rarer
+        s = _SEP.join(texts)
+        if "0.0000" in s:
+            s = _TINY.sub(_tiny, s)
+        texts = s.replace("." + _SEP, ".0" + _SEP).split(_SEP)
     texts.pop()  # after the last separator
     return texts
 
