@@ -136,7 +136,7 @@ class Pipeline:
         self.stats = PipelineStats()
         self.strides: list[dict[str, Any]] = []
         self._last_pose: dict[str, Any] | None = None
-        self._last_pose_obj: tuple[Any, int] | None = None  # (LimbPose, stamp_ns), converted lazily
+        self._last_pose_est: tuple[LimbEstimator, int] | None = None  # (estimator, stamp_ns): built lazily
         self._reader = FrameReader()
         self._stream = XbusStream()
         self._estimator: LimbEstimator | None = None
@@ -181,11 +181,13 @@ class Pipeline:
     @property
     def last_pose(self) -> dict[str, Any] | None:
         """The latest ``limbd.LimbPose`` message (``None`` while aligning)."""
-        if self._last_pose_obj is not None:
-            pose, stamp_ns = self._last_pose_obj
-            self._last_pose = pose.to_message()
-            self._last_pose["stamp_ns"] = stamp_ns
-            self._last_pose_obj = None
+        if self._last_pose_est is not None:
+            est, stamp_ns = self._last_pose_est
+            pose = est.last_pose()
+            self._last_pose_est = None
+            if pose is not None:
+                self._last_pose = pose.to_message()
+                self._last_pose["stamp_ns"] = stamp_ns
         return self._last_pose
 
     def feed_frame(self, frame: Frame, recv_ns: int = 0) -> None:
@@ -283,17 +285,19 @@ class Pipeline:
                 readings[seg] = reading
         if not readings:
             return
-        out = est.update(t, readings, s.missing)
+        wants_poses = self._wants_poses
+        tracking = est.state == "tracking"  # before the update: a tracked sample yields a pose
+        out = est.update(t, readings, s.missing, build_pose=wants_poses)
         sink = self.sink
         if out.pose is not None:
             st.poses += 1
-            if self._wants_poses:
-                pose = out.pose.to_message()
-                pose["stamp_ns"] = stamp_ns
-                self._last_pose, self._last_pose_obj = pose, None
-                sink.pose(pose, self._encode(pose))  # first: it is what subscribers wait for
-            else:
-                self._last_pose_obj = (out.pose, stamp_ns)
+            pose = out.pose.to_message()
+            pose["stamp_ns"] = stamp_ns
+            self._last_pose, self._last_pose_est = pose, None
+            sink.pose(pose, self._encode(pose))  # first: it is what subscribers wait for
+        elif not wants_poses and tracking:
+            st.poses += 1
+            self._last_pose_est = (est, stamp_ns)  # built on demand by ``last_pose``
         if self.publish_imu:
             seq = st.samples - 1
             for seg, reading in readings.items():

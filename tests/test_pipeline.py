@@ -100,3 +100,16 @@ def test_lost_samples_are_counted_and_bridged(walk):
     flagged = [p for p in got.poses if p["missing"]]
     assert sorted(p["missing"] for p in flagged) == [1, 10]
     assert len(got.strides) == len(walk.truth.strides)
+
+
+def test_offline_summary_without_per_sample_poses_is_identical(walk):
+    """``process`` without --out skips building poses; its last pose and strides must not change."""
+    frames = mtb_frames(walk)
+    full, got = _run(frames, Config())
+    lazy = Pipeline(Config())  # no sink: nothing wants poses -> the estimator builds none
+    for f in frames:
+        lazy.feed(f)
+    assert lazy._last_pose_est is not None, "the lazy path was not taken"
+    assert lazy.stats.poses == full.stats.poses == len(got.poses)
+    assert lazy.last_pose == got.poses[-1] == full.last_pose
+    assert lazy.strides == full.strides and lazy.strides

@@ -255,13 +255,18 @@ class LimbEstimator:
         readings: Mapping[str, ImuReading],
         missing: int = 0,
         stamp_ns: int | None = None,
+        *,
+        build_pose: bool = True,
     ) -> Update:
         """Process one sample of every worn sensor (sensor frame, SI units).
 
         ``missing`` = samples lost just before this one (counter gap): the gap is bridged by
         integrating over ``(missing + 1) / rate_hz`` and inflating the trajectory covariance; the
         pose reports it. A segment absent from ``readings`` keeps its previous orientation.
+        ``build_pose=False`` (offline runs that keep only the last pose) skips assembling the
+        pose, about a quarter of an update; ``last_pose()`` builds it for the latest sample.
         """
+        self._build_pose = build_pose
         dt = self.dt * (1 + missing) if missing > 0 else self.dt
         if self._t_prev is not None:
             d = t - self._t_prev
@@ -682,7 +687,29 @@ class LimbEstimator:
                     rows[name] = (*q, *rates[name], ra[0] - ab[0], ra[1] - ab[1], ra[2] - ab[2])
                 if jb.push(rows):
                     self._calibrate_joints()
-        return Update(self._pose(t, missing, stamp_ns), stride)
+        if self._build_pose:
+            return Update(self._pose(t, missing, stamp_ns), stride)
+        self._deferred = (t, missing, stamp_ns, self._seq)
+        self._seq += 1
+        return Update(None, stride)
+
+    _build_pose = True
+    _deferred: tuple[float, int, int | None, int] | None = None
+
+    def last_pose(self) -> LimbPose | None:
+        """The pose of the latest ``update(build_pose=False)``, exactly as it would have been built.
+
+        Valid until the next update (the pose is assembled from the current state).
+        """
+        if self._deferred is None:
+            return None
+        t, missing, stamp_ns, seq = self._deferred
+        after = self._seq
+        self._seq = seq
+        try:
+            return self._pose(t, missing, stamp_ns)
+        finally:
+            self._seq = after
 
     def _compensated(
         self, seg: _Segment, r: ImuReading, dt: float, knee_acc: tuple[float, float, float] | None
