@@ -16,9 +16,11 @@ Why it looks like this (ecosystem.md §1):
 
 from __future__ import annotations
 
+import atexit
 import logging
 import threading
 import time
+import weakref
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -80,6 +82,7 @@ class ZenohPublisher:
         if self._accept_commands:
             self.keys["command"] = f"{self.prefix}/command"
         self.set_info(info)
+        _LIVE.add(self)
 
         cfg = build_config(
             mode="peer",
@@ -314,3 +317,15 @@ def _undeclare(entity: Any) -> None:
         entity.undeclare()
     except Exception as exc:  # already gone with the session
         log.debug("undeclare: %s", exc)
+
+
+#: Publishers not closed yet. Their queryable workers sit in a native ``recv()``; if the
+#: interpreter finalises while they do, glibc's forced unwind through Rust aborts the process
+#: ("FATAL: exception not rethrown"). Registered after zenoh_session's hook, so it runs first.
+_LIVE: weakref.WeakSet[ZenohPublisher] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_live_publishers() -> None:
+    for pub in list(_LIVE):
+        pub.close()
