@@ -87,7 +87,12 @@ class Daemon:
             signal.signal(sig, lambda *_: self.stop())
 
     def request_realign(self) -> None:
+        """Re-align at the next standstill (the Zenoh ``realign`` command lands here)."""
         self._realign.set()
+
+    def wait_stopped(self, timeout: float) -> bool:
+        """True once ``stop()`` was called; waits at most ``timeout`` s (for a status printer)."""
+        return self._stop.wait(timeout)
 
     # -- main ------------------------------------------------------------------------------
     def run(self) -> int:
@@ -171,7 +176,7 @@ class Daemon:
 
     def _on_command(self, name: str, args: dict[str, Any]) -> Any:
         if name == "realign":
-            self._realign.set()
+            self.request_realign()
             return {"accepted": True}
         return {"accepted": False, "error": f"unknown command {name!r}"}
 

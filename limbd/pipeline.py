@@ -30,8 +30,8 @@ from limbd.xbus.stream import Message, Sample, XbusStream
 class Sink:
     """Receives what the pipeline produces. Subclasses override what they need; all no-ops here.
 
-    ``wants_payload = False`` tells the pipeline not to JSON-encode for this sink (encoding is
-    a third of the cost of an offline run); it then receives ``b""`` as ``payload``.
+    ``wants_payload = False``: no JSON is encoded for this sink (it receives ``b""``);
+    ``wants_poses = False``: no per-sample pose is built; ``wants_raw = False``: no frame bytes.
     """
 
     wants_payload = True

@@ -12,7 +12,6 @@ import argparse
 import sys
 import tempfile
 import threading
-import time
 from dataclasses import replace
 from typing import Any, TextIO
 
@@ -133,11 +132,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _print_loop(daemon: Daemon, summary: SummaryLine, status: dict[str, Any], out: TextIO, tty: bool) -> None:
     period = 0.2 if tty else 1.0
-    while not daemon._stop.wait(period):
+    while not daemon.wait_stopped(period):
         line = summary.render(status)
         if tty:
             out.write("\r" + line[:200] + "\033[K")
             out.flush()
         else:
             print(line, file=out, flush=True)
-    time.sleep(0)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -74,7 +73,7 @@ def _config(path: str | None, mcap: Path | None) -> Config:
 
 
 def _lists(data: Any) -> Any:
-    """asdict() gives tuples as lists already; drop empty calibration entries and non-TOML None."""
+    """Drop the ``None`` values ``asdict()`` leaves: TOML (and so ``config_from_dict``) has no null."""
     if isinstance(data, dict):
         return {k: _lists(v) for k, v in data.items() if v is not None}
     return data
@@ -183,7 +182,3 @@ def _write_atomically(path: Path, text: str) -> None:
         os.replace(tmp, path)
     except OSError as exc:
         raise UsageError(f"{path}: cannot write summary: {exc.strerror}") from None
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(run(argparse.Namespace()))
