@@ -110,6 +110,33 @@ def test_synthetic_chain_lengths_and_knee_after_calibration(bench) -> None:
     assert float(np.sqrt(np.mean(np.sum(np.square(errs), axis=1)))) < 0.02
 
 
+def test_calibrated_chain_survives_a_later_heading_refinement(bench) -> None:
+    """The world heading is refined over the first ``forward_strides`` strides; a joint
+    calibration that lands before the last refinement must not be undone by it (it was: the new
+    heading re-derived every segment frame from the alignment and dropped the calibrated long
+    axes and ankle, and the chain error after calibration went from 1.3 to 2.5 cm)."""
+    from limbd.estimator import EstimatorConfig
+
+    rec = sim.generate("straight", seed=0)
+    cfg = EstimatorConfig(forward_strides=12, joint_calib_s=1.5, joint_refine_s=0.0)
+    s = bench.score(rec, bench.run_ours(rec, config=cfg))
+    assert s["knee_rel_after_calib_m"] < 0.016  # measured 1.36 cm (2.50 cm with the bug)
+
+
+def test_an_early_joint_calibration_is_refined_later(bench) -> None:
+    """The first solve comes after 1.5 s of walking (the knee carries the standing lean until
+    then); the second, on 6 s, must not be worse than a single late solve."""
+    from limbd.estimator import EstimatorConfig
+
+    rec = sim.generate("stairs_up", seed=0)
+    two = bench.run_ours(rec)
+    late = bench.run_ours(rec, config=EstimatorConfig(joint_calib_s=4.0, joint_refine_s=0.0))
+    assert two["calib_at"] < late["calib_at"] - 200  # ≥ 2 s earlier at 100 Hz
+    s_two, s_late = bench.score(rec, two), bench.score(rec, late)
+    assert s_two["knee_rel_rmse_m"] < s_late["knee_rel_rmse_m"] - 0.001  # whole run: 2.34 vs 2.62 cm
+    assert s_two["knee_rel_after_calib_m"] < s_late["knee_rel_after_calib_m"] + 0.002
+
+
 def test_magnetic_disturbance_is_detected_and_harmless(bench) -> None:
     clean = sim.generate("straight", seed=0)
     rec = sim.generate("straight", seed=0, mag_disturbance=True)

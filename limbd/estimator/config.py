@@ -47,7 +47,7 @@ class EstimatorConfig:
     align_gyro_max: float = 0.2  # rad/s: max ‖ω‖ during the alignment standstill
     align_acc_dev: float = 0.4  # m/s²: max change of the acceleration during it
     forward: str = "first_stride"  # world x: direction of the first stride, or the foot sensor's x axis
-    forward_strides: int = 3  # ... averaged over this many first strides while they go straight
+    forward_strides: int = 6  # ... averaged over this many first strides while they go straight
     # m/s², local gravity: calibrates each accelerometer's bias along gravity at every standstill
     # (‖a‖ − g); 0 = take g from the foot's mean ‖a‖ at alignment and calibrate nothing
     gravity: float = 9.81
@@ -78,7 +78,8 @@ class EstimatorConfig:
     # foot sensor -> ankle joint centre in the foot frame (x fwd, y left, z up); default: instep
     # sensor 7 cm in front of the ankle at ankle height (measure it on the subject)
     ankle_offset_m: tuple[float, ...] = (-0.07, 0.0, 0.0)
-    joint_calib_s: float = 4.0  # s of walking buffered to locate ankle/knee centres (0 = off)
+    joint_calib_s: float = 1.5  # s of walking buffered to locate ankle/knee centres (0 = off)
+    joint_refine_s: float = 6.0  # ... and solved again on this much (≤ joint_calib_s: no refinement)
     max_foot_flat_s: float = 1.5  # a longer stance is a standstill: the next stride starts at heel-off
 
     def __post_init__(self) -> None:
@@ -113,6 +114,7 @@ class EstimatorConfig:
             "max_gap_s": (0.0, 3600.0),
             "max_foot_flat_s": (0.0, 3600.0),
             "joint_calib_s": (0.0, 600.0),
+            "joint_refine_s": (0.0, 600.0),
             "acc_range": (1.0, 10000.0),
             "zupt_gyro_max": (0.0, 100.0),
             "zupt_var_max": (0.0, 1e6),

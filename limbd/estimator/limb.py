@@ -16,7 +16,9 @@ Segments. Each segment's anatomical frame is defined to coincide with the world 
 alignment standstill (standing upright, facing forward): this removes the sensor misplacement
 (paper eq. 2, R_trans) and makes the segment long axis the gravity direction while standing.
 After ``joint_calib_s`` of walking the ankle and knee centres are located from the motion
-(``joints.py``) and the shank/thigh long axes and the ankle offset are replaced by them.
+(``joints.py``) and the shank/thigh long axes and the ankle offset are replaced by them; after
+``joint_refine_s`` they are solved again on all the motion buffered by then. Until the first
+solve the knee carries the standing lean (a few cm): an early first solve shortens that.
 Without magnetometers the yaw between the sensors' nav frames is unknown at alignment; it is
 found at the first stride from the direction in which the shank/thigh long axes swing (they move
 from "knee ahead" to "ankle ahead" during every swing, i.e. against the walking direction).
@@ -211,10 +213,13 @@ class LimbEstimator:
         self._o_as: tuple[float, float, float] | None = None  # ankle in the shank sensor frame
         self._ak_s: tuple[float, float, float] | None = None  # ankle -> knee, shank sensor frame
         self._o_kt: tuple[float, float, float] | None = None  # knee in the thigh sensor frame
+        # joint-centre solves: a first one early (the knee is off by the standing lean until
+        # then), a refined one on all the motion buffered so far (see _calibrate_joints)
+        self._jneeds = [max(50, round(c.joint_calib_s * self.rate_hz))]
+        if c.joint_refine_s > c.joint_calib_s:
+            self._jneeds.append(round(c.joint_refine_s * self.rate_hz))
         self._jbuf: JointBuffer | None = (
-            JointBuffer(segs, max(50, round(c.joint_calib_s * self.rate_hz)))
-            if c.joint_calib_s > 0 and "foot" in segs and "shank" in segs
-            else None
+            JointBuffer(segs, self._jneeds[0]) if c.joint_calib_s > 0 and "foot" in segs and "shank" in segs else None
         )
         self._acc_sat = 0.995 * c.acc_range
         self._q_rel = c.sigma_acc_rel * c.sigma_acc_rel
@@ -384,11 +389,16 @@ class LimbEstimator:
         qw = qz(-psi)
         for seg in self._segs.values():
             seg.q_pre = qmul(qw, qz(seg.eps))
-            seg.q_post = qconj(qmul(seg.q_pre, seg.q0))
+            if seg.u_func is not None:
+                self._set_long_axis(seg, seg.u_func)  # a calibrated long axis outlives the new heading
+            else:
+                seg.q_post = qconj(qmul(seg.q_pre, seg.q0))
         if self._foot is not None:
             qp = self._foot.q_post  # anatomical -> sensor
             # foot lateral axis (anatomical y) in the sensor frame
             self._lat = _rot(qp, (0.0, 1.0, 0.0))
+            if self._ankle_sensor is not None:
+                self._off = _rot(qconj(qp), self._ankle_sensor)  # so does the calibrated ankle
 
     def _realign_step(self, t: float, readings: Mapping[str, ImuReading]) -> None:
         ready = True
@@ -423,6 +433,8 @@ class LimbEstimator:
             seg.q_post = qmul(qconj(qmul(seg.q_pre, q)), qz(alpha))
         if self._foot is not None:
             self._lat = _rot(self._foot.q_post, (0.0, 1.0, 0.0))
+            if self._ankle_sensor is not None:
+                self._off = _rot(qconj(self._foot.q_post), self._ankle_sensor)
         for r in self._runs.values():
             r.reset()
 
@@ -745,9 +757,13 @@ class LimbEstimator:
     def _calibrate_joints(self) -> None:
         """Solve the ankle/knee joint centres from the buffered motion (see ``joints.py``)."""
         jb = self._jbuf
-        self._jbuf = None
         if jb is None:
             return
+        stage = self._jneeds.index(jb.need) + 1 if jb.need in self._jneeds else len(self._jneeds)
+        if stage < len(self._jneeds):
+            jb.need = self._jneeds[stage]  # keep buffering for the refined solve
+        else:
+            self._jbuf = None
         foot, shank, thigh = self._foot, self._shank, self._thigh
         info: dict[str, float] = {}
         try:
@@ -809,8 +825,12 @@ class LimbEstimator:
         self.calibration = info
 
     def _set_long_axis(self, seg: _Segment, u: tuple[float, float, float]) -> None:
-        """Tilt the segment's anatomical frame so that its z axis is ``u`` (sensor frame)."""
+        """Tilt the segment's anatomical frame so that its z axis is ``u`` (sensor frame).
+
+        Always from the alignment frame (a second calibration replaces the first tilt rather than
+        adding to it, and a new heading keeps it)."""
         seg.u_func = u
+        seg.q_post = qconj(qmul(seg.q_pre, seg.q0))
         ua = _rot(qconj(seg.q_post), u)  # in the current anatomical frame
         # minimal rotation ẑ -> ua
         cx, cy, cz = -ua[1], ua[0], 0.0  # ẑ × ua
