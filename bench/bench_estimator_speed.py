@@ -45,10 +45,10 @@ def _data(seconds: float):
 def time_ours(rec, rows, to_message: bool) -> float:
     est = LimbEstimator(EstimatorConfig(), SEGS, rec.rate_hz)
     t = rec.t.tolist()
-    # warm up through the alignment standstill and the one-off joint-centre calibration (timed
-    # separately below) so that steady-state tracking is what gets timed
+    # warm up through the alignment standstill and the joint-centre calibration, first solve and
+    # refinement (timed separately below), so that steady-state tracking is what gets timed
     k = 0
-    while (est.state == "aligning" or not est.calibration) and k < len(rows) // 2:
+    while (est.state == "aligning" or not est.calibration or est._jbuf is not None) and k < len(rows) // 2:
         est.update(t[k], rows[k])
         k += 1
     upd = est.update
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  ahrs Madgwick.updateMARG x 3 (orientation only) {mc:7.1f} us/update")
     print(f"  ratio ahrs x3 / ours                            {mc / ma:7.1f} x")
     print(f"  runs (us): ours {[round(x, 1) for x in a]}  ahrs {[round(x, 1) for x in c]}")
-    print(f"  one-off joint-centre calibration (after 4 s of walking): {time_calibration(rec, rows):.1f} ms")
+    print(f"  joint-centre solve (after 1.5 s of walking, again after 6 s): {time_calibration(rec, rows):.1f} ms")
     return 0
 
 

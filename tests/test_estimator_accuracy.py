@@ -137,6 +137,27 @@ def test_an_early_joint_calibration_is_refined_later(bench) -> None:
     assert s_two["knee_rel_after_calib_m"] < s_late["knee_rel_after_calib_m"] + 0.002
 
 
+def test_push_off_samples_do_not_tilt_the_foot(bench) -> None:
+    """The stance detector sees the push-off a few samples late; levelling those samples against
+    an accelerometer that already feels the heel rise tilts the foot by ~0.1°, which the swing
+    turns into a height error of ~2 mm per stride that no zero-velocity update can see. Noiseless
+    walk: the per-stride height error with the attitude re-integrated from the last still
+    sample (and a strict "still") against the old behaviour."""
+    from limbd.estimator import EstimatorConfig
+
+    rec = sim.generate("straight", seed=1, noise=False)
+
+    def mean_dz(cfg: EstimatorConfig) -> float:
+        res = bench.run_ours(rec, config=cfg)
+        pairs = zip(res["strides"], rec.truth.strides, strict=False)
+        return float(np.mean([(e["end"][2] - e["start"][2]) - (t["end"][2] - t["start"][2]) for e, t in pairs]))
+
+    new = mean_dz(EstimatorConfig())
+    old = mean_dz(EstimatorConfig(stance_end_attitude=False, move_gyro=0.15, move_acc=0.4))
+    assert abs(new) < 0.0016  # measured +1.08 mm per stride
+    assert old > 0.002  # measured +2.60 mm per stride
+
+
 def test_magnetic_disturbance_is_detected_and_harmless(bench) -> None:
     clean = sim.generate("straight", seed=0)
     rec = sim.generate("straight", seed=0, mag_disturbance=True)

@@ -21,6 +21,7 @@ class EstimatorConfig:
     # swinging thigh's accelerometer is far from gravity, and the gyro bias is re-estimated
     beta_marg: float = 0.01
     beta_imu: float = 0.01
+    stance_end_attitude: bool = True  # re-integrate the attitude of the late-detected push-off samples by the gyro
     beta_stance: float = 0.1  # foot gain while the foot is flat (stance-gated gain; 0 in swing)
     beta_chain: float = 0.05  # shank/thigh gain while the foot is flat, with the chain-compensated gravity
     use_magnetometer: bool = True
@@ -60,8 +61,8 @@ class EstimatorConfig:
     hysteresis: float = 2.0  # leave stance only when a statistic exceeds hysteresis × λ
     min_stance_s: float = 0.03  # a stance must last this long (ZUPT and stride boundary)
     min_swing_s: float = 0.25  # shorter swings are glitches inside one stance
-    move_gyro: float = 0.15  # rad/s: a stance sample rotating faster counts as the foot leaving
-    move_acc: float = 0.4  # m/s²: ... or with ‖a‖ this far from g (look-back re-integration)
+    move_gyro: float = 0.05  # rad/s: a stance sample rotating faster counts as the foot leaving
+    move_acc: float = 0.1  # m/s²: ... or with ‖a‖ this far from g (look-back re-integration)
     phase_gyro_threshold: float = 0.6  # rad/s on the foot's sagittal rate for toe-off / heel-strike
     # --- trajectory (strapdown eqs. 14-15 + ZUPT Kalman filter) ---
     sigma_acc: float = 0.5  # m/s², process noise of the velocity random walk

@@ -607,7 +607,7 @@ class LimbEstimator:
                     kf.zupt(self._lever2 * w2)
                 an = math.sqrt(ax * ax + ay * ay + az * az)
                 moving = w2 > self._move_w2 or abs(an - self.g) > c.move_acc
-                self._lookback.append((anx, any_, anz, dt, moving, kf.px, kf.py, kf.pz))
+                self._lookback.append((anx, any_, anz, dt, moving, kf.px, kf.py, kf.pz, foot.q, gx, gy, gz, ax, ay, az))
             else:
                 p_before = None
                 if len(self._swing_buf) < self._swing_cap:
@@ -633,7 +633,8 @@ class LimbEstimator:
                 self._phase = _FOOT_FLAT
             elif event == 2:
                 self._phase = _HEEL_OFF
-                self._t_ho = t - self._reintegrate((anx, any_, anz, dt))
+                cur = (anx, any_, anz, dt, True, 0.0, 0.0, 0.0, foot.q, gx, gy, gz, ax, ay, az)
+                self._t_ho = t - self._reintegrate(cur)
                 self._t_sw = None
                 self._t_hs = None
                 self._pk_v = 0.0
@@ -841,10 +842,13 @@ class LimbEstimator:
         seg.q_post = qmul(seg.q_post, (w / n, cx / n, cy / n, cz / n))
         seg.u_s = u
 
-    def _reintegrate(self, current: tuple[float, float, float, float]) -> float:
+    def _reintegrate(self, current: tuple) -> float:
         """The stance just ended, but the trailing windows noticed the motion a few samples late
-        and those samples were zero-velocity updated. Re-integrate them from the last still
-        sample (buffered, at most a window or two: O(1) per stride). Returns the time moved."""
+        and those samples were zero-velocity updated, and their attitude was levelled against an
+        accelerometer that already felt the push-off (a few 0.01° a sample: a tilt the swing then
+        turns into ~1 mm of height per stride). Re-integrate them from the last still sample,
+        attitude by the gyro alone, then position (buffered, at most a window or two: O(1) per
+        stride). Returns the time moved."""
         lb = self._lookback
         k = 0
         for item in reversed(lb):
@@ -858,8 +862,18 @@ class LimbEstimator:
             px, py, pz = base[5], base[6], base[7]
             vx = vy = vz = 0.0
             a0x, a0y, a0z = base[0], base[1], base[2]
+            redo = self.config.stance_end_attitude
+            q = base[8]
+            rp = (base[9], base[10], base[11])
+            g = self.g
             for item in [*items[-k:], current]:
                 ix, iy, iz, dt = item[0], item[1], item[2], item[3]
+                if redo:
+                    rr = (item[9], item[10], item[11])
+                    q = _gyro_step(q, rp, rr, dt)
+                    rp = rr
+                    ix, iy, iz = _rot(q, (item[12], item[13], item[14]))
+                    iz -= g
                 h = 0.5 * dt
                 nvx, nvy, nvz = vx + (a0x + ix) * h, vy + (a0y + iy) * h, vz + (a0z + iz) * h
                 px += (vx + nvx) * h
@@ -871,6 +885,9 @@ class LimbEstimator:
             kf = self._kf
             kf.px, kf.py, kf.pz = px, py, pz
             kf.vx, kf.vy, kf.vz = vx, vy, vz
+            if redo:
+                self._foot.q = q  # type: ignore[union-attr]
+                self._a_prev = (a0x, a0y, a0z)
             self._p_still = (base[5], base[6], base[7])
             moved -= current[3]
         else:
@@ -1199,6 +1216,23 @@ def _gamma(
         dz * ox - dx * oz + gz * cx - gx * cz,
         dx * oy - dy * ox + gx * cy - gy * cx,
     )
+
+
+def _gyro_step(q: Quat, rp: tuple[float, float, float], r: tuple[float, float, float], dt: float) -> Quat:
+    """``q`` turned by the rotation over one interval: the trapezoidal rate plus the coning term,
+    as ``LimbEstimator._orient`` integrates it (exact exponential)."""
+    px, py, pz = rp
+    gx, gy, gz = r
+    h = 0.5 * dt
+    k = dt * dt / 12.0
+    ix = (px + gx) * h + k * (py * gz - pz * gy)
+    iy = (py + gy) * h + k * (pz * gx - px * gz)
+    iz = (pz + gz) * h + k * (px * gy - py * gx)
+    a = math.sqrt(ix * ix + iy * iy + iz * iz)
+    if a < 1e-12:
+        return q
+    s = math.sin(0.5 * a) / a
+    return qmul(q, (math.cos(0.5 * a), ix * s, iy * s, iz * s))
 
 
 def _rot(q: Quat, v: tuple[float, float, float]) -> tuple[float, float, float]:
