@@ -1,13 +1,16 @@
 """Accuracy benchmark: limbd's estimator vs the paper's bare velocity-reset method, side by side.
 
-    python bench/bench_accuracy.py [--gaitmap PATH] [--scenarios straight,stairs_up,...] [--seed 0]
+    python bench/bench_accuracy.py [--gaitmap PATH] [--scenarios straight,stairs_up,...] [--seeds 0-4 | --seed N]
 
 Synthetic walker (``limbd.sim.generate``, thigh + shank + foot with magnetometers, noise, bias,
-quantisation, misplacement): per scenario strides detected / true, distance error (sum of 3-D
+quantisation, misplacement): per scenario, over the walks of seeds 0–4 (each seed draws its own
+sensor biases, misplacement and stride variation; one seed alone is a lottery of how its biases
+happen to cancel), strides detected / true (summed), and as means over the seeds: distance error (sum of 3-D
 stride lengths vs truth), stride-length MAE (horizontal, eq. 23), knee-position RMSE over
 every tracked sample and from the joint-centre calibration on (before it, the standing shank is
 assumed along gravity: its ~5° lean is unobservable from a standstill), the chain's own error
-(knee − ankle vs truth; over all samples and from the calibration on) and the live foot RMSE.
+(knee − ankle vs truth; over all samples and from the calibration on), the live foot RMSE, the
+worst seed's knee RMSE and the RMS error of each stride's height change (stairs: the step height).
 Real data (gaitmap example, foot only, 204.8 Hz, no magnetometer): stride count and
 stride-length MAE against the mocap heel strides of ``position_sample.csv``.
 
@@ -137,6 +140,8 @@ def score(rec, res) -> dict[str, float]:
     d_est = sum(s["length_3d_m"] for s in est)
     d_true = sum(s["length_3d_m"] for s in truth)
     mae = float(np.mean([abs(e["length_m"] - t["length_m"]) for e, t in pairs])) if pairs else math.nan
+    dzs = [(e["end"][2] - e["start"][2]) - (t["end"][2] - t["start"][2]) for e, t in pairs]
+    dz_rms = float(np.sqrt(np.mean(np.square(dzs)))) if pairs else math.nan
     idx = res["idx"]
     ke = res["knee"] - rec.truth.knee[idx]
     knee_rmse = float(np.sqrt(np.nanmean(np.sum(ke**2, axis=1)))) if len(idx) else math.nan
@@ -154,6 +159,7 @@ def score(rec, res) -> dict[str, float]:
         "true": len(truth),
         "dist_err_pct": 100.0 * (d_est - d_true) / d_true if d_true else math.nan,
         "mae_m": mae,
+        "dz_rms_m": dz_rms,
         "knee_rmse_m": knee_rmse,
         "knee_rel_rmse_m": rel_rmse,
         "knee_rel_after_calib_m": rel_after,
@@ -207,11 +213,20 @@ def gaitmap_stairs(root: Path, name: str, side: str, config: EstimatorConfig) ->
     return out
 
 
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"`` → [0, 1, 2, 3, 4]; ``"0,3,7"`` → [0, 3, 7]."""
+    if "-" in text and "," not in text:
+        a, b = text.split("-", 1)
+        return list(range(int(a), int(b) + 1))
+    return [int(x) for x in text.split(",") if x.strip()]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--gaitmap", type=Path, default=DEFAULT_GAITMAP, help="gaitmap_example folder")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", default="0-4", help="walker seeds: a range A-B or a list 0,3,7 (default 0-4)")
+    ap.add_argument("--seed", type=int, default=None, help="one seed only (same as --seeds N)")
     ap.add_argument("--no-sim", action="store_true")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="EstimatorConfig override")
     ap.add_argument("--paper-beta", type=float, default=None, help="ζ of the paper baseline (default 0.041/0.033)")
@@ -233,22 +248,31 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_sim:
         from limbd.sim.gait import generate
 
+        seeds = [args.seed] if args.seed is not None else parse_seeds(args.seeds)
+        which = args.seeds if args.seed is None else args.seed
+        print(f"synthetic walks, seeds {which}: strides summed, errors the mean")
         print(
             f"{'scenario':14s} {'method':6s} {'strides':>9s} {'dist err %':>10s} {'SL MAE cm':>9s} "
             f"{'knee RMSE cm':>12s} {'(calibrated)':>12s} {'knee-ankle cm':>13s} {'(calibrated)':>12s} "
-            f"{'foot RMSE cm':>12s}"
+            f"{'foot RMSE cm':>12s} {'worst knee':>10s} {'stride dz mm':>12s}"
         )
         for name in [s for s in args.scenarios.split(",") if s]:
-            rec = generate(name, seed=args.seed)
+            recs = [generate(name, seed=seed) for seed in seeds]
             for method, fn in (("ours", run_ours), ("paper", run_paper)):
-                s = score(rec, fn(rec, config=cfg))
-                extra = f"+{s['extra']}" if s["extra"] else ""
+                sc = [score(rec, fn(rec, config=cfg)) for rec in recs]
+
+                def mean(key: str, sc: list = sc) -> float:
+                    return float(np.mean([x[key] for x in sc]))
+
+                det, true, extra = (sum(x[k] for x in sc) for k in ("detected", "true", "extra"))
+                plus = f"+{extra}" if extra else ""
                 print(
-                    f"{name:14s} {method:6s} {s['detected']:>4d}/{s['true']:<3d}{extra:>2s} "
-                    f"{s['dist_err_pct']:+10.2f} {100 * s['mae_m']:9.2f} {100 * s['knee_rmse_m']:12.2f} "
-                    f"{100 * s['knee_after_calib_m']:12.2f} "
-                    f"{100 * s['knee_rel_rmse_m']:13.2f} {100 * s['knee_rel_after_calib_m']:12.2f} "
-                    f"{100 * s['foot_rmse_m']:12.2f}",
+                    f"{name:14s} {method:6s} {det:>4d}/{true:<3d}{plus:>2s} "
+                    f"{mean('dist_err_pct'):+10.2f} {100 * mean('mae_m'):9.2f} {100 * mean('knee_rmse_m'):12.2f} "
+                    f"{100 * mean('knee_after_calib_m'):12.2f} "
+                    f"{100 * mean('knee_rel_rmse_m'):13.2f} {100 * mean('knee_rel_after_calib_m'):12.2f} "
+                    f"{100 * mean('foot_rmse_m'):12.2f} {100 * max(x['knee_rmse_m'] for x in sc):10.2f} "
+                    f"{1000 * mean('dz_rms_m'):12.2f}",
                     flush=True,
                 )
     if args.gaitmap and (args.gaitmap / "imu_sample.csv").exists():

@@ -152,10 +152,27 @@ def test_push_off_samples_do_not_tilt_the_foot(bench) -> None:
         pairs = zip(res["strides"], rec.truth.strides, strict=False)
         return float(np.mean([(e["end"][2] - e["start"][2]) - (t["end"][2] - t["start"][2]) for e, t in pairs]))
 
-    new = mean_dz(EstimatorConfig())
-    old = mean_dz(EstimatorConfig(stance_end_attitude=False, move_gyro=0.15, move_acc=0.4))
+    new = mean_dz(EstimatorConfig(swing_tilt_correction=False))  # this mechanism alone
+    old = mean_dz(EstimatorConfig(swing_tilt_correction=False, stance_end_attitude=False, move_gyro=0.15, move_acc=0.4))
     assert abs(new) < 0.0016  # measured +1.08 mm per stride
     assert old > 0.002  # measured +2.60 mm per stride
+
+
+def test_swing_tilt_correction_halves_the_per_stride_height_error(bench) -> None:
+    """The tilt error's lever on each stride (ε × Δp) is removed at the next stance, from the
+    velocity the swing left: each stride's height change gets ~2× closer to the truth."""
+    from limbd.estimator import EstimatorConfig
+
+    def dz_rms(cfg: EstimatorConfig) -> float:
+        errs = []
+        for seed in (0, 1):
+            rec = sim.generate("stairs_up", seed=seed)
+            errs.append(bench.score(rec, bench.run_ours(rec, config=cfg))["dz_rms_m"])
+        return float(np.mean(errs))
+
+    on, off = dz_rms(EstimatorConfig()), dz_rms(EstimatorConfig(swing_tilt_correction=False))
+    assert on < 0.0011  # measured 0.76 mm
+    assert on < 0.7 * off  # measured 1.58 mm without
 
 
 def test_magnetic_disturbance_is_detected_and_harmless(bench) -> None:

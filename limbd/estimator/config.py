@@ -21,6 +21,7 @@ class EstimatorConfig:
     # swinging thigh's accelerometer is far from gravity, and the gyro bias is re-estimated
     beta_marg: float = 0.01
     beta_imu: float = 0.01
+    swing_tilt_correction: bool = True  # remove ε × Δp, the tilt error's lever on each stride (see limb.py)
     stance_end_attitude: bool = True  # re-integrate the attitude of the late-detected push-off samples by the gyro
     beta_stance: float = 0.1  # foot gain while the foot is flat (stance-gated gain; 0 in swing)
     beta_chain: float = 0.05  # shank/thigh gain while the foot is flat, with the chain-compensated gravity

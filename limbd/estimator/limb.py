@@ -600,6 +600,8 @@ class LimbEstimator:
                     # step here; tell the filter so the next ZUPT moves the position accordingly
                     kf.p22 += (c.acc_range * dt) ** 2
             if stance:
+                if event == 1 and self._has_stance and c.swing_tilt_correction:
+                    self._swing_tilt_correction(t)
                 p_before = (kf.px, kf.py, kf.pz)
                 w2 = gx * gx + gy * gy + gz * gz
                 if w2 < self._zupt_w2 and self._stance.var_acc < self._zupt_var:
@@ -1009,6 +1011,30 @@ class LimbEstimator:
             if seg is not None:
                 u = _rot(seg.q, seg.u_s)
                 seg.u_h0 = (u[0], u[1])
+
+    def _swing_tilt_correction(self, t: float) -> None:
+        """Undo what the swing's tilt error did to the position, from the velocity it left.
+
+        Why: a tilt error ε (a few 0.01°: the levelling's noise and the accelerometer bias it
+        absorbs) leaks ε × f into the strapdown acceleration. Over a swing from rest to rest,
+        ∫f dt = g·T·ẑ, so the velocity found at the next stance is g·T·(ε × ẑ): it gives ε's
+        horizontal components. The position error is ε × (Δp + g·T²/2·ẑ): the second term is
+        the linear velocity drift that the zero-velocity Kalman update already removes (its
+        position–velocity covariance), the first, ε × Δp, is not — ε_pitch × stride length, about
+        1 mm of height per 0.05° — and it is invisible to any zero-velocity update because the
+        velocity it causes is back to zero at landing. Removed here, once per stride, before the
+        stance's first update."""
+        kf = self._kf
+        dur = t - self._t_ho
+        if not 0.1 < dur < self.config.max_foot_flat_s + 3.0:
+            return
+        gt = self.g * dur
+        ex, ey = -kf.vy / gt, kf.vx / gt
+        ps = self._p_stance
+        dx, dy, dz = kf.px - ps[0], kf.py - ps[1], kf.pz - ps[2]
+        kf.px -= ey * dz
+        kf.py += ex * dz
+        kf.pz -= ex * dy - ey * dx
 
     def _stance_onset(self, t: float, p_before: tuple[float, float, float] | None) -> Stride | None:
         """A new stance was confirmed: close the stride that started at the previous stance."""
