@@ -10,7 +10,9 @@ stride lengths vs truth), stride-length MAE (horizontal, eq. 23), knee-position 
 every tracked sample and from the joint-centre calibration on (before it, the standing shank is
 assumed along gravity: its ~5° lean is unobservable from a standstill), the chain's own error
 (knee − ankle vs truth; over all samples and from the calibration on), the live foot RMSE, the
-worst seed's knee RMSE and the RMS error of each stride's height change (stairs: the step height).
+worst seed's knee RMSE, the RMS error of each stride's height change (stairs: the step height),
+and the "standstill floor": what the initial standstill alone (before the leg first moves, while
+the standing lean is unobservable by any method) contributes to the whole-run knee RMSE.
 Real data (gaitmap example, foot only, 204.8 Hz, no magnetometer): stride count and
 stride-length MAE against the mocap heel strides of ``position_sample.csv``.
 
@@ -151,6 +153,13 @@ def score(rec, res) -> dict[str, float]:
     k0 = res.get("calib_at")
     rel_after = float(np.sqrt(np.nanmean(np.sum(re_[k0:] ** 2, axis=1)))) if k0 is not None else math.nan
     knee_after = float(np.sqrt(np.nanmean(np.sum(ke[k0:] ** 2, axis=1)))) if k0 is not None else math.nan
+    # what the initial standstill alone contributes to the whole-run knee RMSE: before the leg
+    # has moved, the standing lean (and the ankle's true offset) is unobservable by any method
+    p_true = rec.truth.foot_sensor[idx]
+    moved = np.linalg.norm(p_true - p_true[0], axis=1) > 0.001 if len(idx) else np.zeros(0, bool)
+    k_move = int(np.argmax(moved)) if moved.any() else len(idx)
+    ke2 = np.sum(ke**2, axis=1)
+    floor = float(np.sqrt(np.nansum(ke2[:k_move]) / len(ke2))) if len(idx) else math.nan
     fe = res["foot"] - rec.truth.foot_sensor[idx]
     foot_rmse = float(np.sqrt(np.nanmean(np.sum(fe**2, axis=1)))) if len(idx) else math.nan
     return {
@@ -164,6 +173,7 @@ def score(rec, res) -> dict[str, float]:
         "knee_rel_rmse_m": rel_rmse,
         "knee_rel_after_calib_m": rel_after,
         "knee_after_calib_m": knee_after,
+        "knee_standstill_floor_m": floor,
         "foot_rmse_m": foot_rmse,
     }
 
@@ -254,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{'scenario':14s} {'method':6s} {'strides':>9s} {'dist err %':>10s} {'SL MAE cm':>9s} "
             f"{'knee RMSE cm':>12s} {'(calibrated)':>12s} {'knee-ankle cm':>13s} {'(calibrated)':>12s} "
-            f"{'foot RMSE cm':>12s} {'worst knee':>10s} {'stride dz mm':>12s}"
+            f"{'foot RMSE cm':>12s} {'worst knee':>10s} {'stride dz mm':>12s} {'standstill floor cm':>19s}"
         )
         for name in [s for s in args.scenarios.split(",") if s]:
             recs = [generate(name, seed=seed) for seed in seeds]
@@ -272,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
                     f"{100 * mean('knee_after_calib_m'):12.2f} "
                     f"{100 * mean('knee_rel_rmse_m'):13.2f} {100 * mean('knee_rel_after_calib_m'):12.2f} "
                     f"{100 * mean('foot_rmse_m'):12.2f} {100 * max(x['knee_rmse_m'] for x in sc):10.2f} "
-                    f"{1000 * mean('dz_rms_m'):12.2f}",
+                    f"{1000 * mean('dz_rms_m'):12.2f} {100 * mean('knee_standstill_floor_m'):19.2f}",
                     flush=True,
                 )
     if args.gaitmap and (args.gaitmap / "imu_sample.csv").exists():
