@@ -175,6 +175,29 @@ def test_swing_tilt_correction_halves_the_per_stride_height_error(bench) -> None
     assert on < 0.7 * off  # measured 1.58 mm without
 
 
+def test_no_tilt_correction_after_an_over_range_sample(bench) -> None:
+    """A saturated heel strike leaves a velocity error that is no tilt: the stride is left alone
+    (on real NilsPod data, which saturates, the implied "tilt" would be 1.4° and move every
+    stride's height by centimetres). Here most strides saturate (a ±25 m/s² accelerometer)."""
+    from limbd.estimator import EstimatorConfig
+    from limbd.sim.imu import ImuSpec
+
+    rec = sim.generate("straight", seed=0, imu=ImuSpec(acc_range=25.0))
+    sat_t = rec.t[(np.abs(rec.acc["foot"]) >= 0.995 * 25.0).any(axis=1)]
+    # the magnitude guard off, so that this is the over-range guard alone
+    on = bench.run_ours(rec, config=EstimatorConfig(acc_range=25.0, max_tilt_correction_deg=90.0))["strides"]
+    off = bench.run_ours(rec, config=EstimatorConfig(acc_range=25.0, swing_tilt_correction=False))["strides"]
+    hit = [((sat_t > a["t_start"]) & (sat_t <= a["t_end"])).any() for a in on]
+    assert sum(hit) >= 10  # most strides saturate
+    for a, b, h in zip(on, off, hit, strict=True):
+        if h:
+            assert a["height_change_m"] == pytest.approx(b["height_change_m"], abs=1e-12)
+    clean = sim.generate("straight", seed=0)
+    on = bench.run_ours(clean)["strides"]
+    off = bench.run_ours(clean, config=EstimatorConfig(swing_tilt_correction=False))["strides"]
+    assert [s["end"] for s in on] != [s["end"] for s in off]
+
+
 def test_magnetic_disturbance_is_detected_and_harmless(bench) -> None:
     clean = sim.generate("straight", seed=0)
     rec = sim.generate("straight", seed=0, mag_disturbance=True)

@@ -22,6 +22,7 @@ class EstimatorConfig:
     beta_marg: float = 0.01
     beta_imu: float = 0.01
     swing_tilt_correction: bool = True  # remove ε × Δp, the tilt error's lever on each stride (see limb.py)
+    max_tilt_correction_deg: float = 0.5  # ... only for a tilt a levelling error can make (else: not a tilt)
     stance_end_attitude: bool = True  # re-integrate the attitude of the late-detected push-off samples by the gyro
     beta_stance: float = 0.1  # foot gain while the foot is flat (stance-gated gain; 0 in swing)
     beta_chain: float = 0.05  # shank/thigh gain while the foot is flat, with the chain-compensated gravity
@@ -117,6 +118,7 @@ class EstimatorConfig:
             "max_foot_flat_s": (0.0, 3600.0),
             "joint_calib_s": (0.0, 600.0),
             "joint_refine_s": (0.0, 600.0),
+            "max_tilt_correction_deg": (0.0, 90.0),
             "acc_range": (1.0, 10000.0),
             "zupt_gyro_max": (0.0, 100.0),
             "zupt_var_max": (0.0, 1e6),

@@ -222,6 +222,8 @@ class LimbEstimator:
             JointBuffer(segs, self._jneeds[0]) if c.joint_calib_s > 0 and "foot" in segs and "shank" in segs else None
         )
         self._acc_sat = 0.995 * c.acc_range
+        self._swing_sat = False  # an over-range sample since the last stance onset
+        self._tilt_max2 = math.radians(c.max_tilt_correction_deg) ** 2
         self._q_rel = c.sigma_acc_rel * c.sigma_acc_rel
         self._zupt_w2 = c.zupt_gyro_max * c.zupt_gyro_max
         self._zupt_var = c.zupt_var_max if c.zupt_var_max > 0 else math.inf
@@ -599,6 +601,7 @@ class LimbEstimator:
                     # over-range: the true specific force is unknown -> the velocity error is a
                     # step here; tell the filter so the next ZUPT moves the position accordingly
                     kf.p22 += (c.acc_range * dt) ** 2
+                    self._swing_sat = True
             if stance:
                 if event == 1 and self._has_stance and c.swing_tilt_correction:
                     self._swing_tilt_correction(t)
@@ -1026,10 +1029,13 @@ class LimbEstimator:
         stance's first update."""
         kf = self._kf
         dur = t - self._t_ho
-        if not 0.1 < dur < self.config.max_foot_flat_s + 3.0:
-            return
+        sat, self._swing_sat = self._swing_sat, False
+        if sat or not 0.1 < dur < self.config.max_foot_flat_s + 3.0:
+            return  # an over-range sample made a velocity error that is not a tilt
         gt = self.g * dur
         ex, ey = -kf.vy / gt, kf.vx / gt
+        if ex * ex + ey * ey > self._tilt_max2:
+            return  # more than a levelling error can be: the velocity came from something else
         ps = self._p_stance
         dx, dy, dz = kf.px - ps[0], kf.py - ps[1], kf.pz - ps[2]
         kf.px -= ey * dz
