@@ -198,6 +198,21 @@ def test_no_tilt_correction_after_an_over_range_sample(bench) -> None:
     assert [s["end"] for s in on] != [s["end"] for s in off]
 
 
+def test_before_the_hard_iron_fit_the_foot_heading_in_turns_is_the_gyros(bench) -> None:
+    """Until the hard-iron offset is fitted, the field's heading is off by up to 2·|offset|/H·
+    sin(Δψ/2) after a turn Δψ (zero at the alignment heading by definition, ~3° after a half
+    turn on seed 3): beyond 30° from the alignment heading the gyro alone is the better heading,
+    while the stances still feed the fit."""
+    from limbd.estimator import EstimatorConfig
+
+    for name in ("rectangle", "mixed"):
+        rec = sim.generate(name, seed=3)
+        gated = bench.score(rec, bench.run_ours(rec))["foot_rmse_m"]
+        always = bench.score(rec, bench.run_ours(rec, config=EstimatorConfig(mag_prefit_turn_deg=0.0)))["foot_rmse_m"]
+        assert gated < 0.025  # measured 1.5 / 1.3 cm
+        assert gated < 0.4 * always  # measured 6.6 / 8.5 cm with the field used all along
+
+
 def test_magnetic_disturbance_is_detected_and_harmless(bench) -> None:
     clean = sim.generate("straight", seed=0)
     rec = sim.generate("straight", seed=0, mag_disturbance=True)

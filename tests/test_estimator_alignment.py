@@ -73,3 +73,28 @@ def test_gravity_rotation_helper_roundtrip() -> None:
     q = from_euler_zyx(0.3, -0.2, 1.0)
     v = (0.1, -0.4, 2.0)
     assert qrot(q, qrot_inv(q, v)) == pytest.approx(v, abs=1e-12)
+
+
+def test_a_broken_standstill_does_not_forget_the_bias_it_had() -> None:
+    """Gyro noise breaks a long standstill now and then (‖ω‖ over the still threshold); the
+    short still run after the break must refine the bias estimate of the long one, not replace
+    it (a 100-sample estimate is ~3× noisier than a 800-sample one: 0.09 vs 0.03 °/s here, and
+    0.16 °/s of heading-axis error drifts a walk by 5° in 30 s)."""
+    bias = np.radians([0.3, -0.5, 0.8])
+
+    def bias_error_deg_s(cfg: EstimatorConfig) -> float:
+        rng = np.random.default_rng(5)
+        est = LimbEstimator(cfg, ("foot",), 100.0)
+        for i in range(1200):
+            g = bias + rng.normal(size=3) * math.radians(0.7)
+            if i == 800:
+                g = g + 0.3  # one bump: the still run starts again
+            a = np.array([0.0, 0.0, G]) + rng.normal(size=3) * 0.02
+            est.update(i / 100.0, {"foot": ImuReading(tuple(a), tuple(g), None)})
+        f = est._foot
+        return math.degrees(float(np.linalg.norm(np.array([f.bx, f.by, f.bz]) - bias)))
+
+    kept = bias_error_deg_s(EstimatorConfig())
+    forgot = bias_error_deg_s(EstimatorConfig(bias_memory_s=0.0))
+    assert kept < 0.05  # measured 0.029 °/s
+    assert forgot > 1.5 * kept  # measured 0.094 °/s: only the last 400 samples

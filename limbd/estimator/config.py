@@ -41,9 +41,12 @@ class EstimatorConfig:
     # horizontal-field scatter above this fraction of the field² (~100° of turning), and the
     # offset known to 0.3 % of the field
     mag_calib: bool = True
+    # ... and until it is fitted, the foot field is used only this close to the alignment heading (0: always)
+    mag_prefit_turn_deg: float = 30.0
     mag_calib_spread: float = 0.01
     mag_recover_s: float = 10.0  # a steady field rejected only for its heading this long is trusted again
     bias_still_s: float = 1.0  # re-estimate a sensor's gyro bias after this long perfectly still
+    bias_memory_s: float = 300.0  # an earlier standstill's bias estimate fades with this time constant (0: forget it)
     bias_gyro_max: float = 0.05  # rad/s: "perfectly still" for the bias estimate (after bias removal)
     # --- initial alignment (eqs. 1-3) ---
     align_time_s: float = 0.5  # standstill needed before tracking starts
@@ -97,8 +100,10 @@ class EstimatorConfig:
             "mag_heading_tol_deg": (0.0, 180.0),
             "mag_recover_s": (0.0, 3600.0),
             "mag_calib_spread": (0.0, 1.0),
+            "mag_prefit_turn_deg": (0.0, 180.0),
             "bias_still_s": (0.0, 600.0),
             "bias_gyro_max": (0.0, 10.0),
+            "bias_memory_s": (0.0, 1e6),
             "align_time_s": (0.0, 60.0),
             "align_gyro_max": (0.0, 10.0),
             "align_acc_dev": (0.0, 20.0),

@@ -52,6 +52,9 @@ class _Segment:
 
     __slots__ = (
         "ab",
+        "b_base",
+        "bias_t",
+        "bias_w",
         "bx",
         "by",
         "bz",
@@ -86,6 +89,11 @@ class _Segment:
         self.bx = self.by = self.bz = 0.0
         # accelerometer bias along gravity (sensor frame): ‖a‖ at rest minus the known local g
         self.ab = (0.0, 0.0, 0.0)
+        # the biases' weight (samples of still data behind them, fading with bias_memory_s) and
+        # when they were last estimated; b_base: (bias, ab, weight) when this still run began
+        self.bias_w = 0.0
+        self.bias_t = 0.0
+        self.b_base: tuple[float, ...] = (0.0,) * 7
         self.mag_norm = 0.0  # 0: no usable reference field
         self.mag_dip_sin = 0.0
         self.mag_dip_tol = 0.0
@@ -203,6 +211,7 @@ class LimbEstimator:
         self._move_w2 = c.move_gyro * c.move_gyro
         self._bias_n = max(2, round(c.bias_still_s * self.rate_hz))
         self._bias_w2 = c.bias_gyro_max * c.bias_gyro_max
+        self._bias_fade = 1.0 / c.bias_memory_s if c.bias_memory_s > 0 else 1e12
         self._beta_marg, self._beta_imu = c.beta_marg, c.beta_imu
         self._acc_reject, self._mag_tol = c.acc_reject, c.mag_norm_tol
         self._mag_every = c.mag_every
@@ -233,6 +242,9 @@ class LimbEstimator:
         self._hi: list[float] | None = None
         self._hi_sum = [0.0, 0.0, 0.0, 0.0]
         self._hi_q: Quat = IDENTITY
+        self._hi_done = False  # the foot's hard-iron offset has been fitted
+        self._hi_ok = False  # this sample's foot field passed the gates (if not used for heading)
+        self._prefit_cos = math.cos(math.radians(c.mag_prefit_turn_deg)) if c.mag_prefit_turn_deg > 0 else -2.0
         self._hi_min = max(3, round(0.1 * self.rate_hz / c.mag_every))
 
     # ------------------------------------------------------------------ public API
@@ -322,6 +334,7 @@ class LimbEstimator:
             all_mag = all_mag and used
             seg.q = seg.q0 = q
             seg.bx, seg.by, seg.bz = gyr
+            seg.bias_w, seg.bias_t = float(self._runs[name].n), t
             an = math.sqrt(sum(v * v for v in acc))
             seg.u_s = (acc[0] / an, acc[1] / an, acc[2] / an)
             seg.ab = self._acc_bias(acc)
@@ -426,6 +439,7 @@ class LimbEstimator:
             q = qmul(qz(yaw - yaw_of(q)), q)
             seg.q = q
             seg.bx, seg.by, seg.bz = gyr
+            seg.bias_w, seg.bias_t = float(self._runs[name].n), t
             seg.ab = self._acc_bias(acc)
             if seg.u_func is not None:
                 continue  # functionally calibrated axes survive a re-levelling
@@ -470,10 +484,23 @@ class LimbEstimator:
             sa[2] += ra[2]
             seg.still_n += 1
             n = seg.still_n
+            if n == 1:
+                # a still run begins: what we know so far, its weight faded by its age
+                age = self._t_prev - seg.bias_t if self._t_prev is not None else 0.0
+                w0 = seg.bias_w * math.exp(-max(0.0, age) * self._bias_fade)
+                seg.b_base = (seg.bx, seg.by, seg.bz, *seg.ab, w0)
             if n >= self._bias_n and n % self._bias_n == 0:
-                # mean over the whole standstill so far (longer = better estimate)
-                seg.bx, seg.by, seg.bz = st[0] / n, st[1] / n, st[2] / n
-                seg.ab = self._acc_bias((sa[0] / n, sa[1] / n, sa[2] / n))
+                # this run's mean, merged with the earlier estimate by weight: a short still run
+                # (noise breaks a standstill often) must not overwrite a long one's estimate
+                b = seg.b_base
+                w0 = b[6]
+                k0, k1 = w0 / (w0 + n), 1.0 / (w0 + n)
+                seg.bx, seg.by, seg.bz = k0 * b[0] + k1 * st[0], k0 * b[1] + k1 * st[1], k0 * b[2] + k1 * st[2]
+                ra_ = self._acc_bias((sa[0] / n, sa[1] / n, sa[2] / n))
+                k1 = n / (w0 + n)
+                seg.ab = (k0 * b[3] + k1 * ra_[0], k0 * b[4] + k1 * ra_[1], k0 * b[5] + k1 * ra_[2])
+                seg.bias_w = w0 + n
+                seg.bias_t = self._t_prev or 0.0
         elif seg.still_n:
             seg.still_n = 0
             st = seg.still_s
@@ -508,6 +535,17 @@ class LimbEstimator:
                         # the field (rejection timeout, like Fusion's): trust the field again
                         seg.mag_rej += 1
                         used = seg.mag_rej > self._mag_recover_n
+            if used and self._prefit_cos > -1.0 and seg is self._foot and self._hi is not None and not self._hi_done:
+                # before the hard-iron fit the field's heading is off by up to 2·|offset|/H·
+                # sin(Δψ/2) after a turn Δψ from the alignment heading (zero there by definition):
+                # beyond mag_prefit_turn_deg the gyro alone is the better heading
+                w, x, y, z = seg.q
+                w0, x0, y0, z0 = seg.q0
+                c1, s1 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (w * z + x * y)
+                c0, s0 = 1.0 - 2.0 * (y0 * y0 + z0 * z0), 2.0 * (w0 * z0 + x0 * y0)
+                n = math.hypot(c1, s1) * math.hypot(c0, s0)
+                self._hi_ok = True  # still a point for the fit
+                used = n > 0.0 and (c1 * c0 + s1 * s0) > self._prefit_cos * n
         # Rotation over the sample interval: the mean of the previous and the current rate
         # (trapezoidal, like eq. 15) plus the coning term, scaled so that the filter's
         # first-order step q + ½ q⊗ω dt (then normalised) rotates by exactly that angle (eq. 6 is
@@ -572,8 +610,9 @@ class LimbEstimator:
             event = self._stance.update(t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz)
             stance = self._stance.stance
             still = stance and self._stance.var_acc < self._zupt_var
+            self._hi_ok = False
             self._orient(foot, fr, dt, c.beta_stance if still else 0.0)
-            if foot.mag_used and still and self._hi is not None:
+            if (foot.mag_used or self._hi_ok) and still and self._hi is not None:
                 # the foot is flat and the field passed the gates: sum it for this stance's point
                 fm = fr.mag
                 hs = self._hi_sum
@@ -975,6 +1014,7 @@ class LimbEstimator:
         ux, uy = cp * cx - sp * cy, sp * cx + cp * cy
         b = _rot((w, -x, -y, -z), (ux, uy, 0.0))
         foot.mb = b
+        self._hi_done = True
         m0 = foot.m0
         if m0 is None:
             return
