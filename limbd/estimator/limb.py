@@ -73,6 +73,7 @@ class _Segment:
         "q_post",
         "q_pre",
         "rate_prev",
+        "rot_inc",
         "still_a",
         "still_n",
         "still_s",
@@ -113,6 +114,7 @@ class _Segment:
         self.still_a = [0.0, 0.0, 0.0]
         self.w: Quat = IDENTITY  # segment -> world, this sample
         self.rate_prev: tuple[float, float, float] | None = None  # bias-corrected rate, last sample
+        self.rot_inc = (0.0, 0.0, 0.0)  # rotation vector of the last sample interval (sensor frame)
 
 
 def _col_x(q: Quat) -> tuple[float, float, float]:
@@ -562,6 +564,7 @@ class LimbEstimator:
             iz = (pz + gz) * h + k * (px * gy - py * gx)
         else:
             ix, iy, iz = gx * dt, gy * dt, gz * dt
+        seg.rot_inc = (ix, iy, iz)  # kept for the push-off re-integration (_reintegrate)
         a2 = ix * ix + iy * iy + iz * iz
         if a2 < 0.16:  # tan(a/2)/(a/2) by its series (error < 1e-7 below 0.4 rad per sample)
             f = (1.0 + a2 * (1.0 / 12.0 + a2 * (1.0 / 120.0 + a2 * (17.0 / 20160.0)))) / dt
@@ -651,7 +654,9 @@ class LimbEstimator:
                     kf.zupt(self._lever2 * w2)
                 an = math.sqrt(ax * ax + ay * ay + az * az)
                 moving = w2 > self._move_w2 or abs(an - self.g) > c.move_acc
-                self._lookback.append((anx, any_, anz, dt, moving, kf.px, kf.py, kf.pz, foot.q, gx, gy, gz, ax, ay, az))
+                self._lookback.append(
+                    (anx, any_, anz, dt, moving, kf.px, kf.py, kf.pz, foot.q, *foot.rot_inc, ax, ay, az)
+                )
             else:
                 p_before = None
                 if len(self._swing_buf) < self._swing_cap:
@@ -677,7 +682,7 @@ class LimbEstimator:
                 self._phase = _FOOT_FLAT
             elif event == 2:
                 self._phase = _HEEL_OFF
-                cur = (anx, any_, anz, dt, True, 0.0, 0.0, 0.0, foot.q, gx, gy, gz, ax, ay, az)
+                cur = (anx, any_, anz, dt, True, 0.0, 0.0, 0.0, foot.q, *foot.rot_inc, ax, ay, az)
                 self._t_ho = t - self._reintegrate(cur)
                 self._t_sw = None
                 self._t_hs = None
@@ -908,14 +913,11 @@ class LimbEstimator:
             a0x, a0y, a0z = base[0], base[1], base[2]
             redo = self.config.stance_end_attitude
             q = base[8]
-            rp = (base[9], base[10], base[11])
             g = self.g
             for item in [*items[-k:], current]:
                 ix, iy, iz, dt = item[0], item[1], item[2], item[3]
                 if redo:
-                    rr = (item[9], item[10], item[11])
-                    q = _gyro_step(q, rp, rr, dt)
-                    rp = rr
+                    q = _turned(q, item[9], item[10], item[11])
                     ix, iy, iz = _rot(q, (item[12], item[13], item[14]))
                     iz -= g
                 h = 0.5 * dt
@@ -1290,16 +1292,8 @@ def _gamma(
     )
 
 
-def _gyro_step(q: Quat, rp: tuple[float, float, float], r: tuple[float, float, float], dt: float) -> Quat:
-    """``q`` turned by the rotation over one interval: the trapezoidal rate plus the coning term,
-    as ``LimbEstimator._orient`` integrates it (exact exponential)."""
-    px, py, pz = rp
-    gx, gy, gz = r
-    h = 0.5 * dt
-    k = dt * dt / 12.0
-    ix = (px + gx) * h + k * (py * gz - pz * gy)
-    iy = (py + gy) * h + k * (pz * gx - px * gz)
-    iz = (pz + gz) * h + k * (px * gy - py * gx)
+def _turned(q: Quat, ix: float, iy: float, iz: float) -> Quat:
+    """``q`` turned by the rotation vector (ix, iy, iz) (sensor frame), exactly."""
     a = math.sqrt(ix * ix + iy * iy + iz * iz)
     if a < 1e-12:
         return q
