@@ -501,3 +501,36 @@ def test_recover_skips_a_part_that_a_live_recorder_holds(tmp_path: Path, clock: 
     assert [md.name for md in records].count("limbd") == 1
     meta = {md.name: md.metadata for md in records}
     assert meta["limbd"]["prefix"] == "limbd/x/right_leg" and meta["limbd"]["version"]  # merged, one record
+
+
+def test_writes_are_queued_and_reach_the_file_at_the_flush(tmp_path: Path, clock: FakeClock) -> None:
+    """Batched writes: nothing of a second's messages is in the file before its flush, all of it
+    (raw, pose, its /tf, IMU) after; a crash just after a flush loses nothing written before it."""
+    rec = McapRecorder(tmp_path, monotonic=clock)
+    assert rec.path is not None
+    header_only = rec.path.stat().st_size
+    fill(rec, 90)
+    assert rec.path.stat().st_size == header_only  # queued, not written (not even into the open chunk)
+    assert rec.status()["messages"] == 90 * 4  # counted when queued: raw, pose, 2 IMU (the /tf comes at the flush)
+    clock.t += 1.01
+    fill(rec, 1, start=90)  # its raw frame is the first write after flush_s: it drains the queue and flushes
+    assert rec.path.stat().st_size > header_only
+    part = tmp_path / "crash.mcap.part"
+    shutil.copy(rec.path, part)
+    rec.close()
+    [res] = [r for r in recover(tmp_path) if r.source.name == part.name]
+    assert res.output is not None
+    got = {t: len(list(iter_messages(res.output, [t]))) for t in (RAW_TOPIC, "/limb/pose", "/tf", "/limb/imu")}
+    assert got == {RAW_TOPIC: 91, "/limb/pose": 90, "/tf": 90, "/limb/imu": 180}
+    assert len(list(iter_messages(res.output, ["/leg/scene"]))) == 1  # 1 Hz, built from the queued poses
+
+
+def test_close_and_rotation_write_the_queue_first(tmp_path: Path, clock: FakeClock) -> None:
+    rec = McapRecorder(tmp_path, monotonic=clock)
+    fill(rec, 40)
+    rec.rotate()  # no flush has happened yet: the queue goes into the first file before it ends
+    fill(rec, 25, start=40)
+    rec.close()
+    first, second = sorted(tmp_path.glob("*.mcap"))
+    assert read_summary(first)["frames"] == 40 and read_summary(second)["frames"] == 25
+    assert [len(list(iter_messages(f, ["/tf"]))) for f in (first, second)] == [40, 25]

@@ -13,6 +13,13 @@ Why it is built this way (ecosystem.md §2):
 - A full disk (or any ``OSError``) stops the recording, logs one line and shows in
   :meth:`McapRecorder.status`; no write method raises after that, because live publishing must
   go on. All writes take one lock: the raw frames may come from the port-reader thread.
+- Writes are batched: a ``write_*`` call only queues the message (and a pose's ``/tf`` and
+  ``/leg/scene`` are built later), and the queue goes into the MCAP writer right before each
+  flush. At 100 Hz a live daemon wakes up once per sample; every bit of code run in that wake-up
+  runs cold (caches, branch predictors, on a VM an idle vCPU), so ~6 ``add_message`` calls per
+  sample cost several times what the same calls cost back to back once a second. The crash
+  bound is unchanged: queued messages are exactly the ones the open chunk held before, and both
+  reach the disk at the same flush (at most ``flush_s`` is lost on a kill -9).
 """
 
 from __future__ import annotations
@@ -54,6 +61,7 @@ JSON_TOPICS: dict[str, str] = {
     "/log": m.LOG,
 }
 GAP_LOG_NAME = "limbd.gap"
+_POSE = "pose -> /tf, /leg/scene"  # a queued pose whose Foxglove views are built at the flush
 SCENE_PERIOD_NS = 1_000_000_000
 
 OK, DISABLED, DISK_FULL, ERROR = "ok", "disabled", "stopped_disk_full", "error"
@@ -115,6 +123,8 @@ class McapRecorder:
         self._file: Any = None
         self._path: Path | None = None
         self._channels: dict[str, int] = {}
+        #: queued writes, drained into the writer at each flush: (topic | _POSE, data | msg, log, publish, seq)
+        self._pending: list[tuple[str, Any, int, int, int]] = []
         self._next_scene_ns = 0
         self._bytes = 0
         self._closed = False
@@ -174,17 +184,7 @@ class McapRecorder:
         with self._lock:
             self._add("/limb/pose", payload if payload is not None else m.encode(msg), t, stamp, seq)
             if self.foxglove and self.state == OK:
-                try:
-                    tf = fx.frame_transforms_json(msg, stamp)
-                    if tf is not None:
-                        self._add("/tf", tf, t, stamp, seq)
-                    if stamp >= self._next_scene_ns:
-                        scene = fx.scene_update(msg, stamp)
-                        if scene is not None:
-                            self._add("/leg/scene", m.encode(scene), t, stamp, seq)
-                            self._next_scene_ns = stamp + SCENE_PERIOD_NS
-                except (KeyError, TypeError, ValueError, IndexError) as exc:  # a malformed pose
-                    log.debug("no /tf for pose %s: %s", seq, exc)
+                self._pending.append((_POSE, msg, t, stamp, seq))  # /tf and /leg/scene, built at the flush
 
     def write_stride(
         self, msg: Mapping[str, Any], payload: bytes | None = None, log_time_ns: int | None = None
@@ -321,23 +321,52 @@ class McapRecorder:
         if self.state != OK:
             return
         with self._lock:
-            w = self._writer
-            if w is None or self.state != OK:
+            if self._writer is None or self.state != OK:
                 return
-            try:
-                w.add_message(
-                    self._channels[topic],
-                    log_time=int(log_time),
-                    data=data,
-                    publish_time=int(publish_time),
-                    sequence=int(seq) & 0xFFFFFFFF,
-                )
-            except Exception as exc:
-                self._fail(exc)
-                return
+            self._pending.append((topic, data, int(log_time), int(publish_time), int(seq) & 0xFFFFFFFF))
             self.messages += 1
         if self._mono() >= self._next_flush:
             self.poll()
+
+    def _drain(self) -> None:
+        """Write the queued messages (under the lock, before a flush or the file's end)."""
+        pending, self._pending = self._pending, []
+        w = self._writer
+        if not pending or w is None or self.state != OK:
+            return
+        channels, add = self._channels, w.add_message
+        try:
+            for topic, data, log_time, publish_time, seq in pending:
+                if topic is _POSE:
+                    self._derived(data, log_time, publish_time, seq)
+                else:
+                    add(channels[topic], log_time=log_time, data=data, publish_time=publish_time, sequence=seq)
+        except Exception as exc:
+            self._fail(exc)
+
+    def _derived(self, msg: Mapping[str, Any], log_time: int, stamp: int, seq: int) -> None:
+        """A pose's Foxglove views: ``/tf`` every pose, ``/leg/scene`` once a second."""
+        assert self._writer is not None
+        add = self._writer.add_message
+        try:
+            tf = fx.frame_transforms_json(msg, stamp)
+            if tf is not None:
+                add(self._channels["/tf"], log_time=log_time, data=tf, publish_time=stamp, sequence=seq)
+                self.messages += 1
+            if stamp >= self._next_scene_ns:
+                scene = fx.scene_update(msg, stamp)
+                if scene is not None:
+                    add(
+                        self._channels["/leg/scene"],
+                        log_time=log_time,
+                        data=m.encode(scene),
+                        publish_time=stamp,
+                        sequence=seq,
+                    )
+                    self.messages += 1
+                    self._next_scene_ns = stamp + SCENE_PERIOD_NS
+        except (KeyError, TypeError, ValueError, IndexError) as exc:  # a malformed pose
+            log.debug("no /tf for pose %s: %s", seq, exc)
 
     def _fsync_in_background(self) -> None:
         """fsync on a duplicate fd in a thread: on an SD card it can take 100 ms, which the
@@ -375,6 +404,9 @@ class McapRecorder:
             self._fail(exc)
 
     def _flush_now(self) -> None:
+        if self._writer is None or self.state != OK:
+            return
+        self._drain()
         if self._writer is None or self.state != OK:
             return
         try:
@@ -446,6 +478,9 @@ class McapRecorder:
             return
         if self._fsync_thread is not None:
             self._fsync_thread.join(timeout=5.0)
+        self._drain()
+        if self.state != OK:
+            return
         try:
             w.finish()
             f.flush()
@@ -476,6 +511,7 @@ class McapRecorder:
 
     def _drop_file(self) -> None:
         """Let go of the file without finishing it; a ``.part`` left behind is for :func:`recover`."""
+        self._pending = []
         f = self._file
         self._writer, self._file = None, None
         if f is not None:
