@@ -300,6 +300,7 @@ class Pipeline:
             self._last_pose_est = (est, stamp_ns)  # built on demand by ``last_pose``
         if self.publish_imu:
             seq = st.samples - 1
+            imus = []
             for seg, reading in readings.items():
                 msg = {
                     "segment": seg,
@@ -311,7 +312,11 @@ class Pipeline:
                     "gyr": list(reading.gyr),
                     "mag": None if reading.mag is None else list(reading.mag),
                 }
-                sink.imu(seg, msg, self._encode(msg))
+                imus.append((seg, msg, self._encode(msg)))
+            # Handed over back to back (all encoded first): Zenoh's transmit thread, woken by the
+            # first put, then takes all three in one wake-up instead of sleeping between them.
+            for seg, msg, payload in imus:
+                sink.imu(seg, msg, payload)
         if out.stride is not None:
             stride = out.stride.to_message()
             st.strides += 1
