@@ -229,3 +229,21 @@ def test_writer_never_interleaves_frames_from_several_threads(pty_pair):
     port.close()
     with pytest.raises(LinkLost, match=path):
         writer.write(frames[0])
+
+
+def test_stop_wakes_a_reader_blocked_on_a_long_read_timeout(pty_pair):
+    """The POSIX fast path waits on the port *and* pyserial's cancel pipe: stop() is immediate."""
+    path, state = pty_pair
+    port = open_port(path, timeout=5.0)
+    chunks: list[bytes] = []
+    reader = PortReader(port, chunks.append).start()
+    os.write(state["master"], b"\xfa\xff\x32")
+    deadline = time.monotonic() + 2
+    while not chunks and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert b"".join(chunks) == b"\xfa\xff\x32"  # one read returns all there is, well before the timeout
+    t0 = time.monotonic()
+    reader.stop(timeout=3)
+    assert not reader.alive and time.monotonic() - t0 < 1.0
+    assert not reader.lost.is_set()
+    port.close()

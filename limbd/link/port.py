@@ -13,9 +13,12 @@ Why each choice (xbus-protocol.md §1.1, ecosystem.md §5):
 - ``socket://host:port`` (and any other pyserial URL) goes through ``serial.serial_for_url``;
   baud rate and stop bits mean nothing there.
 - The reader reads ``read(in_waiting or 1)`` with a short timeout: lowest CPU for a given
-  latency (measured in ecosystem.md §5.1). On ``SerialException``/``OSError`` the link is gone
-  (rfcomm hang-up, unplug, closed pty): it reports that **once** and stops, because re-reading a
-  hung-up tty raises again immediately and would spin a core.
+  latency (measured in ecosystem.md §5.1). On a POSIX port (a tty path) it skips pyserial's
+  read and does one ``select`` + one ``os.read`` per wake-up: pyserial's way costs two selects,
+  two reads and an ioctl for each frame, which at 100 Hz was a third of the reader's CPU.
+  On ``SerialException``/``OSError`` the link is gone (rfcomm hang-up, unplug, closed pty): it
+  reports that **once** and stops, because re-reading a hung-up tty raises again immediately
+  and would spin a core.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import errno
 import logging
 import os
 import queue
+import select
 import stat
 import threading
 from collections.abc import Callable
@@ -224,6 +228,10 @@ class PortReader:
 
     def _run(self) -> None:
         port = self.port
+        fd, abort = getattr(port, "fd", None), getattr(port, "pipe_abort_read_r", None)
+        if isinstance(fd, int) and isinstance(abort, int) and isinstance(port, serial.Serial):
+            self._run_posix(fd, abort, port.timeout or 0.05)
+            return
         while not self._stop.is_set():
             try:
                 data = port.read(port.in_waiting or 1)
@@ -235,6 +243,44 @@ class PortReader:
                 return
             if not data:
                 continue
+            self.bytes_read += len(data)
+            self.chunks += 1
+            if self._use_queue:
+                self.queue.put(data)
+            if self._on_data is not None:
+                try:
+                    self._on_data(data)
+                except Exception:  # a consumer bug must not look like a lost link
+                    log.exception("port reader: data callback failed; reading on")
+
+    def _run_posix(self, fd: int, abort: int, timeout: float) -> None:
+        """The same loop on the raw fd: wait for data (or ``cancel_read``'s pipe), read all there is.
+
+        Mirrors pyserial's posix ``read``: EAGAIN/EINTR are retried, and a readable fd that gives
+        no bytes is a hang-up (the tty or pty peer is gone), reported as a lost link.
+        """
+        wait = [fd, abort]
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select(wait, [], [], timeout)
+                if abort in ready:
+                    os.read(abort, 1000)
+                    continue  # cancel_read(): the loop condition decides
+                if not ready:
+                    continue
+                data = os.read(fd, 4096)
+                if not data:
+                    raise serial.SerialException(
+                        "device reports readiness to read but returned no data "
+                        "(device disconnected or multiple access on port?)"
+                    )
+            except (BlockingIOError, InterruptedError):
+                continue
+            except (serial.SerialException, OSError, ValueError) as exc:  # ValueError: fd closed meanwhile
+                if self._stop.is_set():
+                    break
+                self._report_lost(exc)
+                return
             self.bytes_read += len(data)
             self.chunks += 1
             if self._use_queue:
