@@ -167,7 +167,7 @@ class Daemon:
                 raise UsageError(f"recording dir {self.record_dir}: cannot record: {self.recorder.error}")
             else:
                 log.info("recording to %s", self.recorder.path)
-            sinks.append(RecorderSink(self.recorder, live=True))
+            sinks.append(RecorderSink(self.recorder, live=True, imu=cfg.recording.imu))
         if self.publisher is not None:
             log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(cfg.zenoh.listen) or "-")
             sinks.insert(0, PublisherSink(self.publisher))  # live first: the recording can wait 100 µs

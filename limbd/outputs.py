@@ -46,6 +46,9 @@ class RecorderSink(Sink):
             self._last_stamp_ns = int(msg["stamp_ns"])
             self.recorder.write_imu(segment, msg, payload, self._log_time(self._last_stamp_ns))
 
+    def imu_wanted(self, segment: str) -> bool:
+        return self.imu_enabled
+
     def event(self, kind: str, detail: dict[str, Any]) -> None:
         if kind == "configuration":
             self.recorder.set_metadata("device", detail)
@@ -71,5 +74,9 @@ class PublisherSink(Sink):
         self.publisher.publish_stride(msg, payload)
 
     def imu(self, segment: str, msg: dict[str, Any], payload: bytes) -> None:
-        if self.imu_enabled:
+        if self.imu_enabled and self.publisher.imu_wanted(segment):
             self.publisher.publish_imu(segment, msg, payload)
+
+    def imu_wanted(self, segment: str) -> bool:
+        """Only while a subscriber matches ``imu/<segment>`` (the recording asks on its own)."""
+        return self.imu_enabled and self.publisher.imu_wanted(segment)

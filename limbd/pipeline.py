@@ -50,6 +50,11 @@ class Sink:
     def imu(self, segment: str, msg: dict[str, Any], payload: bytes) -> None:
         """A ``limbd.ImuSample`` per worn segment per sample."""
 
+    def imu_wanted(self, segment: str) -> bool:
+        """Asked every sample: ``False`` and the pipeline neither builds nor encodes that segment's
+        ``ImuSample`` (nobody subscribes to it and it is not recorded)."""
+        return True
+
     def event(self, kind: str, detail: dict[str, Any]) -> None:
         """Anomalies (``gap``, ``checksum``, ...), ``configuration``, ``link`` changes."""
 
@@ -86,6 +91,9 @@ class Fanout(Sink):
     def imu(self, segment: str, msg: dict[str, Any], payload: bytes) -> None:
         for s in self.sinks:
             s.imu(segment, msg, payload)
+
+    def imu_wanted(self, segment: str) -> bool:
+        return any(s.imu_wanted(segment) for s in self.sinks)
 
     def event(self, kind: str, detail: dict[str, Any]) -> None:
         for s in self.sinks:
@@ -302,6 +310,8 @@ class Pipeline:
             seq = st.samples - 1
             imus = []
             for seg, reading in readings.items():
+                if not sink.imu_wanted(seg):
+                    continue
                 msg = {
                     "segment": seg,
                     "bid": self._segment_to_bid[seg],

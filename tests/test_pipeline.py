@@ -10,7 +10,7 @@ import pytest
 
 from limbd.config import Config, config_from_dict
 from limbd.errors import ConfigError
-from limbd.pipeline import Pipeline, Sink
+from limbd.pipeline import Fanout, Pipeline, Sink
 from limbd.sim.gait import generate
 from limbd.sim.mtb import mtb_frames
 
@@ -113,3 +113,33 @@ def test_offline_summary_without_per_sample_poses_is_identical(walk):
     assert lazy.stats.poses == full.stats.poses == len(got.poses)
     assert lazy.last_pose == got.poses[-1] == full.last_pose
     assert lazy.strides == full.strides and lazy.strides
+
+
+class CountImu(Sink):
+    def __init__(self, want: bool) -> None:
+        self.want, self.imus, self.poses = want, 0, 0
+
+    def imu(self, segment: str, msg: dict, payload: bytes) -> None:
+        self.imus += 1
+
+    def pose(self, msg: dict, payload: bytes) -> None:
+        self.poses += 1
+
+    def imu_wanted(self, segment: str) -> bool:
+        return self.want
+
+
+def test_no_imu_sample_is_built_when_no_sink_wants_it(walk, reference) -> None:
+    """``imu_wanted`` False on every sink: the same poses, and not one ImuSample built or encoded;
+    one sink that wants them is enough for every sample of every segment."""
+    frames = mtb_frames(walk)
+    alone = CountImu(False)
+    p = Pipeline(Config(), Fanout([alone]))
+    for f in frames:
+        p.feed(f)
+    off, on = CountImu(False), CountImu(True)
+    p2 = Pipeline(Config(), Fanout([off, on]))
+    for f in frames:
+        p2.feed(f)
+    assert alone.poses == len(reference[1].poses) and alone.imus == 0
+    assert on.imus == 3 * p2.stats.samples and off.imus == on.imus  # Fanout hands a built sample to all

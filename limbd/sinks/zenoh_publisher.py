@@ -70,6 +70,8 @@ class ZenohPublisher:
         self._info: dict[str, Any] = {}
         self._info_payload = b"{}"
         self._imu: dict[str, Any] = {}
+        self._imu_matching: dict[str, bool] = {}  # segment -> a subscriber matches (kept by a listener)
+        self._imu_listeners: list[Any] = []
         self._workers: list[threading.Thread] = []
         self.keys = {
             "pose": f"{self.prefix}/pose",
@@ -147,14 +149,9 @@ class ZenohPublisher:
         """Publish a ``limbd.ImuSample`` on ``<prefix>/imu/<segment>`` (publisher declared on first use)."""
         pub = self._imu.get(segment)
         if pub is None:
-            if self._closed:
-                return b""
-            pub = self._imu[segment] = self._session.declare_publisher(
-                f"{self.prefix}/imu/{segment}",
-                encoding=self._encoding(m.IMU_SAMPLE),
-                congestion_control=zenoh.CongestionControl.DROP,
-                priority=zenoh.Priority.DATA_HIGH,
-            )
+            pub = self._declare_imu(segment)
+        if pub is None:
+            return b""
         data = payload if payload is not None else self._encode(msg)
         att = m.pack_attachment(msg.get("seq", 0), msg.get("stamp_ns") or time.time_ns(), self.replay)
         self._put(pub, data, att)
@@ -185,6 +182,40 @@ class ZenohPublisher:
         self._info = full
         self._info_payload = m.encode(full)
 
+    def imu_wanted(self, segment: str) -> bool:
+        """Whether a subscriber matches ``<prefix>/imu/<segment>`` right now.
+
+        Why: 3 IMU messages per sample are most of what the daemon puts, and the usual consumer
+        (a pose viewer, or nobody while the wearer walks) wants none of them. The answer is a
+        flag kept by a matching listener (no native call per sample); the publisher is declared
+        on the first question, so a subscriber that comes later is seen at once.
+        """
+        if segment not in self._imu and self._declare_imu(segment) is None:
+            return False
+        return self._imu_matching.get(segment, False)
+
+    def _declare_imu(self, segment: str) -> Any:
+        if self._closed:
+            return None
+        pub = self._session.declare_publisher(
+            f"{self.prefix}/imu/{segment}",
+            encoding=self._encoding(m.IMU_SAMPLE),
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.DATA_HIGH,
+        )
+
+        def on_matching(status: Any) -> None:
+            self._imu_matching[segment] = bool(status.matching)
+
+        try:
+            self._imu_listeners.append(pub.declare_matching_listener(on_matching))
+            self._imu_matching[segment] = bool(pub.matching_status.matching)
+        except Exception as exc:  # no matching status: publish always, as before
+            log.debug("imu/%s: no matching listener (%s); publishing always", segment, exc)
+            self._imu_matching[segment] = True
+        self._imu[segment] = pub
+        return pub
+
     @property
     def matching_pose_subscribers(self) -> bool:
         """Whether anyone subscribes to poses right now (``matching_status`` is mistyped as bool)."""
@@ -204,6 +235,8 @@ class ZenohPublisher:
             entity = self.__dict__.get(name)
             if entity is not None:
                 _undeclare(entity)
+        for listener in self._imu_listeners:
+            _undeclare(listener)
         for pub in self._imu.values():
             _undeclare(pub)
         # Queryables are borrowed by their workers' recv(); closing the session ends the recv
