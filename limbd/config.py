@@ -142,6 +142,7 @@ class RecordingConfig:
     rotate_minutes: float = 10.0
     flush_s: float = 1.0
     fsync_s: float = 5.0
+    imu: bool = True  # /limb/imu; false: raw frames only (`limbd process --out` derives it again)
 
     def __post_init__(self) -> None:
         if self.rotate_mb <= 0 or self.rotate_minutes <= 0:
