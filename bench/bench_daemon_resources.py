@@ -14,6 +14,10 @@ Processes (all on this host, all started and stopped by this script):
   search for the MTData header) — the floor for "a Python process reading a pty at 100 Hz";
 * **peer "ahrs"** (``--role ahrs``): reads PTY_2, decodes with limbd's FrameReader/XbusStream
   and runs ``ahrs`` Madgwick.updateMARG × 3 per sample — a minimal orientation-only daemon.
+* **peer "zenoh"** (``--role zput``): plain zenoh (no limbd import), one session that declares
+  publishers with limbd's QoS and puts what limbd puts, on absolute 10 ms deadlines: a pose-sized
+  express REAL_TIME message + 3 IMU-sized DATA_HIGH messages per sample, a status per second,
+  to the same counting subscriber — the floor of "publish limbd's stream with zenoh from Python".
 
 The emulators need no bring-up from the peers: an Xbus Master whose WakeUp is not answered
 goes to Measurement by itself after 500 ms (sends its Configuration first).
@@ -160,32 +164,80 @@ def role_ahrs(path: str, seconds: float, init: list[bytes]) -> int:
     return 0 if n and q else 1
 
 
+PEER_PREFIX = "benchpeer/zput"
+
+
 def role_count(endpoint: str, seconds: float) -> int:
-    """A plain zenoh subscriber on ``limbd/**`` that only counts (so the daemon publishes for real)."""
+    """A plain zenoh subscriber on ``limbd/**`` (and the zenoh peer's keys) that only counts.
+
+    ``endpoint`` may list several, comma-separated: the daemon's and the zenoh peer's.
+    """
     import zenoh
 
     conf = zenoh.Config.from_json5(json.dumps({
         "mode": "peer",
-        "connect": {"endpoints": [endpoint], "timeout_ms": -1, "retry": {"period_init_ms": 200, "period_max_ms": 500}},
+        "connect": {"endpoints": endpoint.split(","), "timeout_ms": -1,
+                    "retry": {"period_init_ms": 200, "period_max_ms": 500}},
         "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
         "scouting": {"multicast": {"enabled": False}},
     }))
     counts: dict[str, int] = {}
 
     def on_sample(s: Any) -> None:
-        k = str(s.key_expr).rsplit("/", 1)[-1]
+        key = str(s.key_expr)
+        k = ("peer_" if key.startswith(PEER_PREFIX) else "") + key.rsplit("/", 1)[-1]
         counts[k] = counts.get(k, 0) + 1
 
     with zenoh.open(conf) as session:
-        sub = session.declare_subscriber("limbd/**", on_sample)
+        subs = [session.declare_subscriber(k, on_sample) for k in ("limbd/**", f"{PEER_PREFIX}/**")]
         print("ready", flush=True)
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             r, _, _ = select.select([sys.stdin], [], [], 0.5)
             if r and not sys.stdin.readline():
                 break
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
     print(json.dumps(counts), flush=True)
+    return 0
+
+
+def role_zput(endpoint: str, seconds: float, sizes: tuple[int, int, int] = (626, 183, 817)) -> int:
+    """Peer "zenoh": limbd's puts per second from plain zenoh, nothing else (sizes: pose, imu, status)."""
+    import zenoh
+
+    conf = zenoh.Config.from_json5(json.dumps({
+        "mode": "peer",
+        "listen": {"endpoints": [endpoint]},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {"link": {"tx": {"queue": {"size": {"real_time": 8}}}}},  # as limbd's publisher
+    }))
+    drop = zenoh.CongestionControl.DROP
+    pose_b, imu_b, status_b = (b"x" * n for n in sizes)
+    att = bytes(17)
+    with zenoh.open(conf) as session:
+        pose = session.declare_publisher(f"{PEER_PREFIX}/pose", congestion_control=drop,
+                                         priority=zenoh.Priority.REAL_TIME, express=True)
+        imus = [session.declare_publisher(f"{PEER_PREFIX}/imu/{seg}", congestion_control=drop,
+                                          priority=zenoh.Priority.DATA_HIGH) for seg in ("thigh", "shank", "foot")]
+        status = session.declare_publisher(f"{PEER_PREFIX}/status", congestion_control=drop,
+                                           priority=zenoh.Priority.DATA)
+        print("ready", flush=True)
+        n = 0
+        t0 = time.monotonic()
+        end = t0 + seconds
+        while time.monotonic() < end:
+            pose.put(pose_b, attachment=att)
+            for pub in imus:
+                pub.put(imu_b, attachment=att)
+            if n % 100 == 0:
+                status.put(status_b, attachment=att)
+            n += 1
+            left = t0 + n * 0.01 - time.monotonic()
+            r, _, _ = select.select([sys.stdin], [], [], max(0.0, left))
+            if r and not sys.stdin.readline():
+                break
+    print(json.dumps({"samples": n}), flush=True)
     return 0
 
 
@@ -247,10 +299,13 @@ def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0, daem
                 if not _first_line(p, 30).startswith("/dev/"):
                     raise SystemExit("bench_daemon_resources: an emulator did not start")
             endpoint = f"tcp/127.0.0.1:{free_port()}"
+            peer_endpoint = f"tcp/127.0.0.1:{free_port()}"
             horizon = seconds + warmup + 120
+            peers["zenoh"] = _spawn([str(HERE), "--role", "zput", "--endpoint", peer_endpoint, "--seconds",
+                                     str(horizon)], env=env, stdin=True)
             if subscriber:
-                counter = _spawn([str(HERE), "--role", "count", "--endpoint", endpoint, "--seconds", str(horizon)],
-                                 env=env, stdin=True)
+                counter = _spawn([str(HERE), "--role", "count", "--endpoint", f"{endpoint},{peer_endpoint}",
+                                  "--seconds", str(horizon)], env=env, stdin=True)
                 procs.append(counter)
             init = ",".join(c.hex() for c in init_commands())
             for role, link in (("read", links[1]), ("ahrs", links[2])):
@@ -329,19 +384,20 @@ def _report(samples: dict[str, list[tuple[float, float, float]]], seconds: float
     print(f"  {'process':<34s} {'cpu %':>6s} {'median':>7s} {'max':>6s} {'rss start':>9s} {'end':>6s} "
           f"{'max':>6s} {'MB/min':>7s}")
     labels = {"limbd": "limbd run (estimator+zenoh+MCAP)", "read": "peer: read pty + count frames",
-              "ahrs": "peer: read + decode + ahrs x 3", "emulator": "(emulator feeding limbd)"}
+              "ahrs": "peer: read + decode + ahrs x 3", "zenoh": "peer: plain zenoh, limbd's puts/s",
+              "emulator": "(emulator feeding limbd)"}
     for k, r in res.items():
         print(f"  {labels[k]:<34s} {r['cpu_pct']:6.2f} {r['cpu_pct_median_interval']:7.2f} "
               f"{r['cpu_pct_max_interval']:6.1f} {r['rss_start_mb']:9.1f} {r['rss_end_mb']:6.1f} "
               f"{r['rss_max_mb']:6.1f} {r['rss_slope_mb_per_min']:7.3f}")
     lim = res.get("limbd", {})
-    for k in ("read", "ahrs"):
+    for k in ("read", "ahrs", "zenoh"):
         if k in res and lim and res[k]["cpu_pct"] > 0:
             print(f"  limbd / peer {k}: cpu {lim['cpu_pct'] / res[k]['cpu_pct']:.1f}x, "
                   f"rss {lim['rss_end_mb'] / res[k]['rss_end_mb']:.1f}x")
     print(f"  delivered: limbd recorded {summary.get('frames')} frames, {summary.get('poses')} poses, "
           f"lost {summary.get('lost_samples')}; subscriber got {got.get('count')}; peers {got.get('read')} "
-          f"{got.get('ahrs')}")
+          f"{got.get('ahrs')} {got.get('zenoh')}")
     met_cpu = bool(lim) and lim["cpu_pct"] <= TARGET_CPU_PCT
     # "flat": the slope would add less than 1 % of the start RSS per hour
     flat = bool(lim) and abs(lim["rss_slope_mb_per_min"]) * 60 <= 0.01 * lim["rss_start_mb"] + 1.0
@@ -351,7 +407,7 @@ def _report(samples: dict[str, list[tuple[float, float, float]]], seconds: float
             "processes": res, "delivered": {"summary": {k: summary.get(k) for k in ("frames", "poses", "lost_samples",
                                                                                   "duration_s")},
                                             "subscriber": got.get("count"), "read": got.get("read"),
-                                            "ahrs": got.get("ahrs")},
+                                            "ahrs": got.get("ahrs"), "zenoh": got.get("zenoh")},
             "target_cpu_pct": TARGET_CPU_PCT, "met_cpu": met_cpu, "met_flat": flat}
 
 
@@ -364,7 +420,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="extra `limbd run` arguments, e.g. --daemon-args=--no-record (A/B: what recording costs)")
     ap.add_argument("--no-subscriber", action="store_true", help="no zenoh subscriber connected to the daemon")
     ap.add_argument("--json", metavar="OUT.json")
-    ap.add_argument("--role", choices=("bench", "read", "ahrs", "count"), default="bench", help=argparse.SUPPRESS)
+    ap.add_argument("--role", choices=("bench", "read", "ahrs", "count", "zput"), default="bench",
+                    help=argparse.SUPPRESS)
     ap.add_argument("--port", help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--seconds", type=float, default=3600.0, help=argparse.SUPPRESS)
@@ -377,6 +434,8 @@ def main(argv: list[str] | None = None) -> int:
         return role_ahrs(args.port, args.seconds, init)
     if args.role == "count":
         return role_count(args.endpoint, args.seconds)
+    if args.role == "zput":
+        return role_zput(args.endpoint, args.seconds)
     write_json(args.json, run(args.minutes, args.interval, args.warmup, args.daemon_args, not args.no_subscriber))
     return 0
 

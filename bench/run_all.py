@@ -151,11 +151,14 @@ def rows_resources(d: dict[str, Any] | None, _text: str) -> list[Row]:
     if not d or "limbd" not in d["processes"]:
         return [("daemon CPU at 100 Hz", "failed", "", "", "≤ 3 %", "n/a")]
     P = d["processes"]
-    lim, rd, ah = P["limbd"], P.get("read", {}), P.get("ahrs", {})
+    lim, rd, ah, zp = P["limbd"], P.get("read", {}), P.get("ahrs", {}), P.get("zenoh", {})
     m = f"{d['minutes']:g} min"
     peers = f"{rd.get('cpu_pct', 0):.2f} % (read pty) / {ah.get('cpu_pct', 0):.2f} % (decode+ahrs × 3)"
     ratio = (f"{_ratio(lim['cpu_pct'], rd.get('cpu_pct'), '{:.0f}×')} / "
              f"{_ratio(lim['cpu_pct'], ah.get('cpu_pct'), '{:.1f}×')}")
+    if zp:  # plain zenoh putting limbd's messages/s: the floor of the publishing alone
+        peers += f" / {zp['cpu_pct']:.2f} % (plain zenoh, same puts/s)"
+        ratio += f" / {_ratio(lim['cpu_pct'], zp.get('cpu_pct'), '{:.1f}×')}"
     rss = f"{lim['rss_start_mb']:.0f} → {lim['rss_end_mb']:.0f}, {lim['rss_slope_mb_per_min']:+.3f}"
     rss_peer = f"{ah.get('rss_end_mb', 0):.0f} MB, {ah.get('rss_slope_mb_per_min', 0):+.3f} (decode+ahrs)"
     return [
