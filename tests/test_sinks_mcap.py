@@ -534,3 +534,39 @@ def test_close_and_rotation_write_the_queue_first(tmp_path: Path, clock: FakeClo
     first, second = sorted(tmp_path.glob("*.mcap"))
     assert read_summary(first)["frames"] == 40 and read_summary(second)["frames"] == 25
     assert [len(list(iter_messages(f, ["/tf"]))) for f in (first, second)] == [40, 25]
+
+
+def test_memory_is_bounded_by_rotation(tmp_path: Path, clock: FakeClock) -> None:
+    """The one thing a recording keeps in memory is the MCAP chunk index (~1 kB per chunk, one
+    chunk per 1 s flush), and each rotation lets it go: over several files the recorder's traced
+    memory is that of one file, not their sum (a 10-minute RSS slope sees the growth inside a
+    file; this is the bound)."""
+    import gc
+    import tracemalloc
+
+    rec = McapRecorder(tmp_path, rotate_s=40, monotonic=clock, foxglove=False)
+
+    def seconds(n: int, start: int) -> None:
+        for k in range(n):  # one flush (one chunk) per second, 20 samples each
+            fill(rec, 20, start=start + 20 * k)
+            clock.t += 1.0
+            rec.poll()
+
+    tracemalloc.start()
+    try:
+        seconds(42, 0)  # the first file and 2 s of the second
+        gc.collect()
+        one_file = tracemalloc.get_traced_memory()[0]
+        seconds(36, 900)  # 38 s into the second file
+        gc.collect()
+        mid_file = tracemalloc.get_traced_memory()[0]
+        seconds(124, 1700)  # three more files: 2 s into the fifth, the same phase as one_file
+        gc.collect()
+        later = tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+        rec.close()
+    assert len(list(tmp_path.glob("*.mcap"))) >= 5
+    grew = mid_file - one_file
+    assert grew > 10_000  # inside a file the index grows, chunk by chunk
+    assert later - one_file < 0.5 * grew  # across three more files it does not add up
