@@ -243,15 +243,7 @@ class PortReader:
                 return
             if not data:
                 continue
-            self.bytes_read += len(data)
-            self.chunks += 1
-            if self._use_queue:
-                self.queue.put(data)
-            if self._on_data is not None:
-                try:
-                    self._on_data(data)
-                except Exception:  # a consumer bug must not look like a lost link
-                    log.exception("port reader: data callback failed; reading on")
+            self._deliver(data)
 
     def _run_posix(self, fd: int, abort: int, timeout: float) -> None:
         """The same loop on the raw fd: wait for data (or ``cancel_read``'s pipe), read all there is.
@@ -281,15 +273,19 @@ class PortReader:
                     break
                 self._report_lost(exc)
                 return
-            self.bytes_read += len(data)
-            self.chunks += 1
-            if self._use_queue:
-                self.queue.put(data)
-            if self._on_data is not None:
-                try:
-                    self._on_data(data)
-                except Exception:  # a consumer bug must not look like a lost link
-                    log.exception("port reader: data callback failed; reading on")
+            self._deliver(data)
+
+    def _deliver(self, data: bytes) -> None:
+        """Count a chunk and hand it on (queue and/or callback), whichever loop read it."""
+        self.bytes_read += len(data)
+        self.chunks += 1
+        if self._use_queue:
+            self.queue.put(data)
+        if self._on_data is not None:
+            try:
+                self._on_data(data)
+            except Exception:  # a consumer bug must not look like a lost link
+                log.exception("port reader: data callback failed; reading on")
 
     def _report_lost(self, exc: BaseException) -> None:
         self.error = exc
