@@ -226,11 +226,10 @@ class LimbEstimator:
         self._o_kt: tuple[float, float, float] | None = None  # knee in the thigh sensor frame
         # joint-centre solves: a first one early (the knee is off by the standing lean until
         # then), a refined one on all the motion buffered so far (see _calibrate_joints)
-        self._jneeds = [max(50, round(c.joint_calib_s * self.rate_hz))]
-        if c.joint_refine_s > c.joint_calib_s:
-            self._jneeds.append(round(c.joint_refine_s * self.rate_hz))
+        self._jneed_first = max(50, round(c.joint_calib_s * self.rate_hz))
+        self._jneed_last = max(self._jneed_first, round(c.joint_refine_s * self.rate_hz))
         self._jbuf: JointBuffer | None = (
-            JointBuffer(segs, self._jneeds[0]) if c.joint_calib_s > 0 and "foot" in segs and "shank" in segs else None
+            JointBuffer(segs, self._jneed_first) if c.joint_calib_s > 0 and "foot" in segs and "shank" in segs else None
         )
         self._acc_sat = 0.995 * c.acc_range
         self._swing_sat = False  # an over-range sample since the last stance onset
@@ -246,7 +245,7 @@ class LimbEstimator:
         self._hi_q: Quat = IDENTITY
         self._hi_done = False  # the foot's hard-iron offset has been fitted
         self._hi_ok = False  # this sample's foot field passed the gates (if not used for heading)
-        self._prefit_cos = math.cos(math.radians(c.mag_prefit_turn_deg)) if c.mag_prefit_turn_deg > 0 else -2.0
+        self._prefit_turn = math.radians(c.mag_prefit_turn_deg)  # 0: the field is used at any heading
         self._hi_min = max(3, round(0.1 * self.rate_hz / c.mag_every))
 
     # ------------------------------------------------------------------ public API
@@ -496,11 +495,12 @@ class LimbEstimator:
                 # (noise breaks a standstill often) must not overwrite a long one's estimate
                 b = seg.b_base
                 w0 = b[6]
-                k0, k1 = w0 / (w0 + n), 1.0 / (w0 + n)
-                seg.bx, seg.by, seg.bz = k0 * b[0] + k1 * st[0], k0 * b[1] + k1 * st[1], k0 * b[2] + k1 * st[2]
-                ra_ = self._acc_bias((sa[0] / n, sa[1] / n, sa[2] / n))
-                k1 = n / (w0 + n)
-                seg.ab = (k0 * b[3] + k1 * ra_[0], k0 * b[4] + k1 * ra_[1], k0 * b[5] + k1 * ra_[2])
+                k0, k1 = w0 / (w0 + n), n / (w0 + n)  # weights of the earlier estimate and this run's
+                seg.bx = k0 * b[0] + k1 * st[0] / n
+                seg.by = k0 * b[1] + k1 * st[1] / n
+                seg.bz = k0 * b[2] + k1 * st[2] / n
+                ab_run = self._acc_bias((sa[0] / n, sa[1] / n, sa[2] / n))
+                seg.ab = (k0 * b[3] + k1 * ab_run[0], k0 * b[4] + k1 * ab_run[1], k0 * b[5] + k1 * ab_run[2])
                 seg.bias_w = w0 + n
                 seg.bias_t = self._t_prev or 0.0
         elif seg.still_n:
@@ -537,17 +537,12 @@ class LimbEstimator:
                         # the field (rejection timeout, like Fusion's): trust the field again
                         seg.mag_rej += 1
                         used = seg.mag_rej > self._mag_recover_n
-            if used and self._prefit_cos > -1.0 and seg is self._foot and self._hi is not None and not self._hi_done:
+            if used and self._prefit_turn > 0.0 and seg is self._foot and self._hi is not None and not self._hi_done:
                 # before the hard-iron fit the field's heading is off by up to 2·|offset|/H·
                 # sin(Δψ/2) after a turn Δψ from the alignment heading (zero there by definition):
                 # beyond mag_prefit_turn_deg the gyro alone is the better heading
-                w, x, y, z = seg.q
-                w0, x0, y0, z0 = seg.q0
-                c1, s1 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (w * z + x * y)
-                c0, s0 = 1.0 - 2.0 * (y0 * y0 + z0 * z0), 2.0 * (w0 * z0 + x0 * y0)
-                n = math.hypot(c1, s1) * math.hypot(c0, s0)
                 self._hi_ok = True  # still a point for the fit
-                used = n > 0.0 and (c1 * c0 + s1 * s0) > self._prefit_cos * n
+                used = abs(math.remainder(yaw_of(seg.q) - yaw_of(seg.q0), 2.0 * math.pi)) < self._prefit_turn
         # Rotation over the sample interval: the mean of the previous and the current rate
         # (trapezoidal, like eq. 15) plus the coning term, scaled so that the filter's
         # first-order step q + ½ q⊗ω dt (then normalised) rotates by exactly that angle (eq. 6 is
@@ -809,9 +804,8 @@ class LimbEstimator:
         jb = self._jbuf
         if jb is None:
             return
-        stage = self._jneeds.index(jb.need) + 1 if jb.need in self._jneeds else len(self._jneeds)
-        if stage < len(self._jneeds):
-            jb.need = self._jneeds[stage]  # keep buffering for the refined solve
+        if jb.need < self._jneed_last:
+            jb.need = self._jneed_last  # keep buffering for the refined solve
         else:
             self._jbuf = None
         foot, shank, thigh = self._foot, self._shank, self._thigh
@@ -966,7 +960,7 @@ class LimbEstimator:
         w, x, y, z = self._hi_q
         hx = (1.0 - 2.0 * (y * y + z * z)) * mx + 2.0 * (x * y - w * z) * my + 2.0 * (x * z + w * y) * mz
         hy = 2.0 * (x * y + w * z) * mx + (1.0 - 2.0 * (x * x + z * z)) * my + 2.0 * (y * z - w * x) * mz
-        psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        psi = yaw_of(self._hi_q)
         cp, sp = math.cos(psi), math.sin(psi)
         vx, vy = cp * hx + sp * hy, -sp * hx + cp * hy  # levelled, heading removed
         r2 = vx * vx + vy * vy
