@@ -78,7 +78,9 @@ class Session:
         sim_out, _ = self.sim.communicate(timeout=20)
         stats_line = next(line for line in sim_out.splitlines() if line.startswith("stats: "))
         self.sim_stats = json.loads(stats_line[len("stats: "):])
-        time.sleep(0.5)  # the daemon drains what is still in the pty
+        # the emulator let the daemon read what it had sent before it hung up (a switched-off
+        # device takes nothing back); the daemon may still be processing the last of it
+        time.sleep(0.5)
         self.daemon.send_signal(signal.SIGTERM)
         t0 = time.monotonic()
         _, self.daemon_err = self.daemon.communicate(timeout=20)
@@ -159,6 +161,7 @@ def test_live_session_end_to_end(session_factory):
     # belong to no session; from GoToMeasurement on, nothing may be missing up to the very last)
     counters = [int.from_bytes(m.data[4:6], "big") for m in mtdata]
     assert all((b - a) & 0xFFFF == 1 for a, b in itertools.pairwise(counters)), "a hole in the recording"
+    assert s.sim_stats["samples_lost_in_flight"] == 0, "the daemon did not read what it was sent in 1 s"
     assert counters[-1] == s.sim_stats["last_counter"] & 0xFFFF, (counters[-1], s.sim_stats)
     summary = read_summary(s.mcap)
     assert summary["complete"] and summary["lost_samples"] == 0

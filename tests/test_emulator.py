@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
+import select
 import struct
+import threading
 import time
 from collections.abc import Callable, Iterator
 
@@ -323,6 +326,57 @@ def test_stop_closes_every_fd_and_joins_the_thread(tmp_path) -> None:
         assert not emu.running and emu.path is None
     assert fds() == before and threading.active_count() == threads
     assert not list(tmp_path.iterdir())
+
+
+def _read_until_hangup(c: Client, timeout: float = 5.0) -> list[int]:
+    """Read until the emulator hangs up; the counters of every MTData the client got.
+
+    On the port's fd directly, as limbd's reader does: pyserial's ``read(n)`` raises at the
+    hang-up and throws away what it had read of ``n`` so far, which would look like a loss here.
+    """
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        ready, _, _ = select.select([c.port.fd], [], [], 0.05)
+        try:
+            data = os.read(c.port.fd, 4096) if ready else None
+        except OSError:  # EIO: hung up
+            break
+        if data == b"":  # readable and empty: hung up
+            break
+        for item in c.reader.feed(data or b""):
+            if isinstance(item, Frame):
+                c.frames.append(item)
+    else:
+        raise AssertionError(f"the emulator did not hang up within {timeout} s")
+    return [struct.unpack_from(">H", f.data)[0] for f in c.frames if f.mid == MID.MTData]
+
+
+@pytest.mark.parametrize("drain_s", [1.0, 0.0])
+def test_stop_lets_the_client_read_what_it_was_sent(make, ports, drain_s: float) -> None:
+    """A stop is a device switched off, not a link drop: the client keeps every byte it was sent.
+
+    In fast mode the emulator keeps ~4 KB ahead of the reader, so a client that paused has
+    something unread in the pty at the stop, which the kernel flushes at the hang-up. With ``drain_s=0`` (an
+    immediate hang-up) that loss happens and must be counted instead.
+    """
+    emu = make()
+    c = Client(ports(emu.path))
+    bring_up(c, 3, [(0x0002, 0)] * 3)
+    first = [struct.unpack_from(">H", f.data)[0] for f in c.mtdata(20)]
+    time.sleep(0.1)  # the client falls behind: the emulator fills the pty meanwhile
+    stopping = threading.Thread(target=emu.stop, args=(drain_s,), daemon=True)
+    stopping.start()
+    got = first + _read_until_hangup(c)
+    stopping.join(5.0)
+    assert got and all((b - a) & 0xFFFF == 1 for a, b in itertools.pairwise(got))
+    unread = (emu.stats.last_counter - got[-1]) & 0xFFFF
+    if drain_s:
+        assert unread == 0, f"{unread} samples sent before the stop never reached the client"
+        assert emu.stats.samples_lost_in_flight == 0
+    else:
+        # counted, from the slave's FIONREAD: exact for a reader that keeps up, a lower bound
+        # for one this far behind (the kernel holds more than FIONREAD shows)
+        assert 0 < emu.stats.samples_lost_in_flight <= unread
 
 
 def test_link_never_replaces_a_real_file(tmp_path) -> None:

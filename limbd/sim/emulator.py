@@ -65,6 +65,12 @@ MAX_SAMPLES_PER_TURN = 500
 IDLE_WAKE_S = 0.05
 #: Written bytes older than this are certainly out of the pty's buffers (~22 KB).
 IN_FLIGHT_HORIZON = 1 << 18
+#: How long stop() lets the client read what it was sent before it hangs up.
+STOP_DRAIN_S = 1.0
+#: ... and gives up sooner once the client has read nothing for this long (it may have closed the port).
+STOP_STALL_S = 0.15
+#: ... and is done once the client's input queue has stayed empty for this long.
+STOP_EMPTY_S = 0.02
 
 
 class XbusMasterEmulator:
@@ -113,6 +119,7 @@ class XbusMasterEmulator:
         self._stop = threading.Event()
         self._wake_r, self._wake_w = -1, -1  # self-pipe: stop() and requests end a select() at once
         self._lock = threading.Lock()
+        self._stop_lock = threading.Lock()
         self._requests: list[Callable[[float], bytes]] = []
         self._out = bytearray()
         self._burst: list[tuple[bytes, int | None]] = []  # (frame bytes, counter if a valid MTData)
@@ -149,19 +156,30 @@ class XbusMasterEmulator:
         self._thread.start()
         return self
 
-    def stop(self) -> None:
-        """Stop the thread, close the pty, remove the link. Idempotent."""
+    def stop(self, drain_s: float = STOP_DRAIN_S) -> None:
+        """Stop measuring, let the client read what it was sent, close the pty, remove the link.
+
+        Why the drain: closing the master hangs the pty up, and Linux then flushes what the
+        client had not read yet, whereas a device switched off at the end of a session, on a cable,
+        never takes back bytes the host has received. The client gets up to ``drain_s`` s to read
+        them (less once it reads nothing for ``STOP_STALL_S``: it may have closed the port); what
+        it still has not read then is counted in ``samples_lost_in_flight``, as at a link drop.
+        ``drain_s=0`` hangs up at once. Idempotent, and safe from several threads at once.
+        """
         self._stop.set()
         self._wake()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=5.0)
-        self._close_pty()
-        self.path = None
-        for fd in (self._wake_r, self._wake_w):
-            if fd >= 0:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-        self._wake_r = self._wake_w = -1
+        with self._stop_lock:
+            if self._thread is not None and self._thread is not threading.current_thread():
+                self._thread.join(timeout=5.0)
+            if self._master >= 0:
+                self._drain(drain_s)
+            self._close_pty()
+            self.path = None
+            for fd in (self._wake_r, self._wake_w):
+                if fd >= 0:
+                    with contextlib.suppress(OSError):
+                        os.close(fd)
+            self._wake_r = self._wake_w = -1
 
     def __enter__(self) -> XbusMasterEmulator:
         return self.start()
@@ -245,6 +263,38 @@ class XbusMasterEmulator:
                 with contextlib.suppress(OSError):
                     os.close(fd)
         self._master = self._slave = -1
+
+    def _unread(self) -> int:
+        """Bytes written to the pty that the client has not read yet (the slave's FIONREAD)."""
+        try:
+            return struct.unpack("i", fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"))[0]
+        except OSError:
+            return 0
+
+    def _drain(self, timeout: float) -> None:
+        """Write out what is queued and wait for the client to read it all: at most ``timeout`` s,
+        and no longer than ``STOP_STALL_S`` without the client reading a byte (it may be gone)."""
+        self._flush_burst()
+        now = time.monotonic()
+        end, stalled_at, left, empty_since = now + timeout, now + STOP_STALL_S, -1, None
+        while now < end and now < stalled_at:
+            self._write()
+            unread = len(self._out) + self._unread()
+            if unread == 0:
+                # FIONREAD sees the line discipline's buffer only; the kernel moves what else
+                # the pty holds into it a moment later. Empty for a while is empty.
+                empty_since = now if empty_since is None else empty_since
+                if now - empty_since >= STOP_EMPTY_S:
+                    break
+            else:
+                empty_since = None
+            if unread != left:
+                left, stalled_at = unread, now + STOP_STALL_S
+            time.sleep(0.005)
+            now = time.monotonic()
+        self._count_in_flight()
+        self.stats.bytes_discarded += len(self._out)
+        self._out.clear()
 
     def _drop(self, now: float, down_s: float | None = None) -> None:
         """Hang up (close the master): the client sees EIO, like an rfcomm/USB loss."""
@@ -390,11 +440,7 @@ class XbusMasterEmulator:
         (FIONREAD). The kernel shows at most its ~4 KiB line-discipline buffer there, so the
         count is exact while the reader keeps up and a lower bound when it lags further.
         """
-        try:
-            unread = struct.unpack("i", fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"))[0]
-        except OSError:
-            unread = 0
-        received = self._written - unread
+        received = self._written - self._unread()
         lost = sum(1 for end, _ in self._in_flight if end > received)
         lost += sum(1 for _, c in self._burst if c is not None)
         delivered = [c for end, c in self._in_flight if end <= received]
