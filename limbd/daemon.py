@@ -513,7 +513,7 @@ class Daemon:
         if self.publisher is not None:
             self.publisher.close()
         if self._emulator is not None:
-            self._emulator.stop()
+            self._emulator.stop(drain_s=0)  # the session is closed: nobody reads what is left
             with contextlib.suppress(OSError):
                 os.rmdir(os.path.dirname(self.port_url))
 

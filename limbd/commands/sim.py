@@ -2,7 +2,8 @@
 
 The first line of stdout is the pty path (flushed at once, so a parent process can read it and
 open the port); with --link, the stable symlink also points there. Runs until SIGINT/SIGTERM
-or --duration, then prints its counters as one JSON line ("stats: {...}").
+or --duration, then stops measuring, gives the client up to 1 s to read what it was sent (a
+hang-up would make the kernel flush it), and prints its counters as one JSON line ("stats: {...}").
 """
 
 from __future__ import annotations
