@@ -18,6 +18,7 @@ from typing import Any, TextIO
 from limbd.commands.run import build_config, exit_now
 from limbd.daemon import Daemon
 from limbd.errors import UsageError
+from limbd.malloc_tuning import fix_mmap_threshold
 from limbd.pipeline import Sink
 
 DEMO_BAUDRATE = 460800
@@ -97,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
     with XbusMasterEmulator(source, 3, link=link, realtime=True, faults=faults, speed=args.speed,
                             baudrate=config.device.baudrate) as emulator:
+        fix_mmap_threshold()  # as `limbd run` does (see there)
         daemon = Daemon(config, port=link, extra_sinks=[summary], on_status=status_box.update)
         daemon.install_signal_handlers()
         print(f"emulated Xbus Master on {emulator.path} (scenario {args.scenario}); "
@@ -117,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
                 timer.cancel()
             daemon.stop()
             printer.join(timeout=1.0)
+            emulator.stop(drain_s=0)  # the daemon has closed the port: nobody reads what is left
     if tty:
         out.write("\n")
     print(summary.render(status_box), file=out)

@@ -1,0 +1,53 @@
+"""glibc's mmap threshold pinned by ``limbd run``: large blocks keep going back to the kernel.
+
+Each case runs in a fresh interpreter (the threshold is process-wide) and calls glibc's own
+``malloc``/``free`` through ctypes, so the block sizes are exactly the ones the test means;
+``mallinfo2().hblks`` (blocks currently served by mmap) says where a block came from.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+PROBE = r"""
+import ctypes, sys
+from limbd.malloc_tuning import fix_mmap_threshold
+
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd",
+                                                 "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = MallInfo2
+libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
+if sys.argv[1] == "pinned":
+    assert fix_mmap_threshold()
+# a recorder flush: a megabyte-sized buffer freed (glibc then raises its threshold to 1 MiB) ...
+libc.free(libc.malloc(1 << 20))
+before = libc.mallinfo2().hblks
+# ... and the next 600 KiB buffer: mmapped (returned to the kernel on free) or from the heap?
+block = libc.malloc(600 << 10)
+print(libc.mallinfo2().hblks - before)
+"""
+
+
+def _mmapped_after_a_large_free(mode: str) -> int:
+    out = subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, timeout=60)
+    if "mallinfo2" in out.stderr:  # not glibc >= 2.33: the property cannot be observed here
+        pytest.skip("this C library has no mallinfo2")
+    assert out.returncode == 0, out.stderr
+    return int(out.stdout)
+
+
+def test_pinned_threshold_keeps_large_blocks_mmapped() -> None:
+    assert _mmapped_after_a_large_free("pinned") == 1
+
+
+def test_without_it_glibc_moves_large_blocks_to_the_heap() -> None:
+    """The problem being fixed, shown on this very C library (if this fails, glibc changed and
+    the pin may no longer be needed)."""
+    assert _mmapped_after_a_large_free("plain") == 0
