@@ -375,6 +375,8 @@ class Daemon:
             return
         except Exception:  # a bug must not cost the recording: log it and keep going
             log.exception("pipeline failed on %s", type(item).__name__)
+        if self.recorder is not None:
+            self.recorder.between_samples()  # a due flush starts now, not on the next sample
         mid = getattr(item, "mid", None)
         if mid == 0x3E:  # WakeUp: the Xbus Master restarted and now sits in Config
             self._restart = "the device restarted (WakeUp)"

@@ -596,6 +596,39 @@ def test_background_writer_flushes_and_rotates_on_its_own(tmp_path: Path) -> Non
     assert sum(len(list(iter_messages(f, ["/tf"]))) for f in files) == 50
 
 
+def test_a_paced_flush_starts_between_samples(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Once the live caller says where its samples end (``between_samples``), a due flush waits
+    for the next such moment instead of starting whenever its timer fires (which lands on a
+    sample's arrival once a second: the p99 of the pose latency). The wait is made long here
+    so the order is the property tested, not a time bound."""
+    import limbd.sinks.mcap_recorder as mr
+
+    monkeypatch.setattr(mr, "LULL_WAIT_S", 30.0)
+    rec = McapRecorder(tmp_path, flush_s=0.05, background=True, foxglove=False)
+    try:
+        part = rec.path
+        rec.between_samples()  # the caller paces the flushes from now on
+        fill(rec, 10)
+        time.sleep(0.3)  # six flush periods
+        assert not list(iter_raw_frames(part)), "flushed while a sample could be arriving"
+        rec.between_samples()
+        assert wait_until(lambda: len(list(iter_raw_frames(part))) == 10, 5.0), "not flushed in the lull"
+    finally:
+        rec.close()
+
+
+def test_a_paced_flush_still_happens_when_no_sample_comes(tmp_path: Path) -> None:
+    """A silent link must not hold the crash bound back: the wait for a lull is short."""
+    rec = McapRecorder(tmp_path, flush_s=0.05, background=True, foxglove=False)
+    try:
+        part = rec.path
+        rec.between_samples()
+        fill(rec, 10)  # and then no between_samples() at all
+        assert wait_until(lambda: len(list(iter_raw_frames(part))) == 10, 3.0)
+    finally:
+        rec.close()
+
+
 def test_a_stalled_disk_never_blocks_the_writer_and_the_queue_is_bounded(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -72,6 +72,7 @@ GAP_LOG_NAME = "limbd.gap"
 _POSE = "pose -> /tf, /leg/scene"  # a queued pose whose Foxglove views are built at the flush
 _META = "metadata record"  # a queued set_metadata (background mode): the record's name
 CLOSE_WAIT_S = 10.0  # close(): how long to wait for a writer thread stuck on the disk
+LULL_WAIT_S = 0.05  # a due flush waits this long at most for between_samples() (5 samples at 100 Hz)
 SCENE_PERIOD_NS = 1_000_000_000
 
 OK, DISABLED, DISK_FULL, ERROR = "ok", "disabled", "stopped_disk_full", "error"
@@ -152,6 +153,11 @@ class McapRecorder:
         self._fsync_thread: threading.Thread | None = None
         self._fsync_error: OSError | None = None
         self._kick = threading.Event()  # wakes the writer thread: a flush is due or asked for
+        # Flushes paced to the sample stream (background mode, once between_samples() is called):
+        # the writer thread waits for the lull after a sample before it takes the GIL for the drain.
+        self._paced = False
+        self._awaiting_lull = False
+        self._lull = threading.Event()
         self._flush_asap = False
         self._stopping = False
         self._writer_thread: threading.Thread | None = None
@@ -332,6 +338,29 @@ class McapRecorder:
         if self.state == OK and (self._bytes >= self.rotate_bytes or now - self._opened >= self.rotate_s):
             self.rotate()
 
+    def between_samples(self) -> None:
+        """The live caller has finished a sample: the best moment for a due flush to start.
+
+        Why: the flush's drain is a few ms of Python (``/tf``, the mcap records) that holds the
+        GIL. Started at a random moment, it lands on a sample's arrival once a second, and that
+        sample's pose waits: a 1 % tail at 100 Hz, exactly the p99. Started right after a
+        sample, it is mostly over before the next one comes (10 ms later). Costs the caller two
+        attribute accesses per sample; once called, the writer thread waits for it (at most
+        ``LULL_WAIT_S``, so a silent link does not hold a flush back).
+        """
+        self._paced = True
+        if self._awaiting_lull:
+            self._awaiting_lull = False
+            self._lull.set()
+
+    def _wait_for_lull(self) -> None:
+        if not self._paced:
+            return
+        self._lull.clear()
+        self._awaiting_lull = True
+        self._lull.wait(LULL_WAIT_S)
+        self._awaiting_lull = False
+
     def _writer_loop(self) -> None:
         """Background mode: every ``flush_s`` (or when kicked) take the queue to the disk.
 
@@ -343,6 +372,8 @@ class McapRecorder:
                 self._kick.wait(delay)
                 self._kick.clear()
                 continue
+            if not self._flush_asap:
+                self._wait_for_lull()  # close() cuts it short
             with self._io_lock:
                 if self._stopping or self._closed:
                     return
@@ -371,6 +402,7 @@ class McapRecorder:
         if thread is not None:
             self._stopping = True
             self._kick.set()
+            self._lull.set()
             thread.join(CLOSE_WAIT_S)
         if not self._io_lock.acquire(timeout=CLOSE_WAIT_S):
             log.error("recording: the disk did not answer for %.0f s; %s left for recovery", CLOSE_WAIT_S, self._path)
