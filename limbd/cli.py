@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 from limbd import __version__
 from limbd.errors import LimbdError
+from limbd.malloc_tuning import fix_mmap_threshold
 
 VERBS: dict[str, str] = {
     "run": "the daemon: device -> estimator -> Zenoh + MCAP",
@@ -26,6 +27,9 @@ VERBS: dict[str, str] = {
     "info": "summary of a recording",
     "decode": "raw XBus stream / .mtb -> one JSON object per line",
 }
+
+#: verbs that run for hours, whose heap must not creep (see ``limbd.malloc_tuning``)
+LONG_RUNNING = frozenset({"run", "demo"})
 
 
 class _Parser(argparse.ArgumentParser):
@@ -62,6 +66,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Only build the sub-parser of the verb asked for: importing every verb would load zenoh
     # and mcap for a plain `limbd decode`.
     chosen = next((a for a in argv if a in VERBS), None)
+    if chosen in LONG_RUNNING:  # before the verb's imports: what they allocate stays for hours
+        fix_mmap_threshold()
     parser = build_parser([chosen] if chosen else [])
     args = parser.parse_args(argv)
     # The daemon logs its life (INFO, to the journal); interactive verbs only warnings, unless -v.

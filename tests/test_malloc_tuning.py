@@ -26,6 +26,12 @@ libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
 libc.free.argtypes = [ctypes.c_void_p]
 if sys.argv[1] == "pinned":
     assert fix_mmap_threshold()
+elif sys.argv[1].startswith("cli-"):  # the command line as started: `limbd VERB --help`
+    from limbd.cli import main
+    try:
+        main([sys.argv[1][4:], "--help"])
+    except SystemExit:
+        pass
 # a recorder flush: a megabyte-sized buffer freed (glibc then raises its threshold to 1 MiB) ...
 libc.free(libc.malloc(1 << 20))
 before = libc.mallinfo2().hblks
@@ -37,6 +43,7 @@ print(libc.mallinfo2().hblks - before)
 
 def _mmapped_after_a_large_free(mode: str) -> int:
     out = subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, timeout=60)
+    out.stdout = out.stdout.splitlines()[-1] if out.stdout.strip() else ""  # after any --help text
     if "mallinfo2" in out.stderr:  # not glibc >= 2.33: the property cannot be observed here
         pytest.skip("this C library has no mallinfo2")
     assert out.returncode == 0, out.stderr
@@ -51,3 +58,10 @@ def test_without_it_glibc_moves_large_blocks_to_the_heap() -> None:
     """The problem being fixed, shown on this very C library (if this fails, glibc changed and
     the pin may no longer be needed)."""
     assert _mmapped_after_a_large_free("plain") == 0
+
+
+@pytest.mark.parametrize(("verb", "pinned"), [("run", 1), ("demo", 1), ("decode", 0)])
+def test_the_long_running_verbs_pin_it_before_their_imports(verb: str, pinned: int) -> None:
+    """``limbd run`` / ``demo`` pin it first thing (their imports are heap that lasts for hours);
+    a short verb leaves malloc alone."""
+    assert _mmapped_after_a_large_free(f"cli-{verb}") == pinned

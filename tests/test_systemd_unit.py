@@ -64,6 +64,13 @@ def test_unit_has_the_promised_hardening():
         assert line in text, line
 
 
+def test_unit_pins_the_same_mmap_threshold_as_limbd_run():
+    """Set from the start by systemd, and by ``limbd run`` itself otherwise: the same value."""
+    from limbd.malloc_tuning import MMAP_THRESHOLD
+
+    assert f"Environment=MALLOC_MMAP_THRESHOLD_={MMAP_THRESHOLD}\n" in UNIT.read_text()
+
+
 def test_security_exposure_stays_low(tmp_path):
     unit = _unit_for_here(tmp_path)
     r = subprocess.run([_analyze(), "security", "--offline=true", "--threshold=30", str(unit)],

@@ -18,7 +18,6 @@ from typing import Any, TextIO
 from limbd.commands.run import build_config, exit_now
 from limbd.daemon import Daemon
 from limbd.errors import UsageError
-from limbd.malloc_tuning import fix_mmap_threshold
 from limbd.pipeline import Sink
 
 DEMO_BAUDRATE = 460800
@@ -98,7 +97,6 @@ def run(args: argparse.Namespace) -> int:
 
     with XbusMasterEmulator(source, 3, link=link, realtime=True, faults=faults, speed=args.speed,
                             baudrate=config.device.baudrate) as emulator:
-        fix_mmap_threshold()  # as `limbd run` does (see there)
         daemon = Daemon(config, port=link, extra_sinks=[summary], on_status=status_box.update)
         daemon.install_signal_handlers()
         print(f"emulated Xbus Master on {emulator.path} (scenario {args.scenario}); "
