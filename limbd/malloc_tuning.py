@@ -4,11 +4,11 @@ Why: glibc serves blocks above its mmap threshold (128 KiB) with ``mmap`` and re
 the kernel on ``free``; but each such free *raises* the threshold to that block's size (up to
 32 MiB). The recorder frees a chunk buffer and a zstd context of about a megabyte at every 1 s
 flush, so after the first one those come from the heap instead, interleaved with small objects
-that stay, and the heap's resident size creeps up for hours (``limbd run`` side by side with
-and without this, 9 minutes with rotation every minute: +0.14 vs +0.02 MB/min, see
-``bench/README.md``). Setting the threshold explicitly turns the adjustment off (mallopt(3)):
-large blocks always go back to the kernel. The same as ``MALLOC_MMAP_THRESHOLD_=131072`` in the
-environment, but it needs no unit-file line and holds however limbd is started.
+that stay, and the heap's resident size creeps up with every file rotated (see
+``bench/README.md`` "Daemon memory" for the side-by-side runs). Setting the threshold explicitly
+turns the adjustment off (mallopt(3)): large blocks always go back to the kernel. The CLI does it
+before a long-running verb imports anything (``limbd.cli.LONG_RUNNING``); the unit file also sets
+``MALLOC_MMAP_THRESHOLD_=131072``, the same from the interpreter's very start.
 
 Other C libraries (musl) have no ``mallopt``; there this does nothing.
 """
