@@ -224,7 +224,8 @@ def stats_ms(lat_ns: list[int]) -> dict[str, Any]:
     if not xs:
         return {"n": 0}
     return {"n": len(xs), "p50": round(percentile(xs, 50), 3), "p90": round(percentile(xs, 90), 3),
-            "p99": round(percentile(xs, 99), 3), "max": round(xs[-1], 3), "min": round(xs[0], 3)}
+            "p99": round(percentile(xs, 99), 3), "p99.9": round(percentile(xs, 99.9), 3), "max": round(xs[-1], 3),
+            "min": round(xs[0], 3)}
 
 
 def match_poses(stamps: dict[int, int], rows: list[tuple[int, dict[str, Any]]]) -> tuple[list[int], int]:
@@ -370,11 +371,12 @@ def run(seconds: float = 30.0) -> dict[str, Any]:
     la1 = os.getloadavg()
     print(f"100 Hz, {seconds:g} s measured per side (after bring-up {ours['bringup_s']} s and the 6 s alignment); "
           f"load average before {la0[0]:.2f}, after {la1[0]:.2f}")
-    print(f"  {'':<44s} {'n':>6s} {'p50':>8s} {'p90':>8s} {'p99':>8s} {'max':>8s}  (ms)")
+    print(f"  {'':<44s} {'n':>6s} {'p50':>8s} {'p90':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s}  (ms)")
     for label, r in (("limbd: pty write -> pose at subscriber", ours),
                      (f"peer: zenoh put -> sub, {ours.get('payload_bytes')} B", peer)):
         if r.get("n"):
-            print(f"  {label:<44s} {r['n']:6d} {r['p50']:8.3f} {r['p90']:8.3f} {r['p99']:8.3f} {r['max']:8.3f}")
+            print(f"  {label:<44s} {r['n']:6d} {r['p50']:8.3f} {r['p90']:8.3f} {r['p99']:8.3f} {r['p99.9']:8.3f} "
+                  f"{r['max']:8.3f}")
         else:
             print(f"  {label:<44s} no samples")
     if ours.get("n") and peer.get("n"):
