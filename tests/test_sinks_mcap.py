@@ -286,6 +286,9 @@ def test_reader_errors_are_one_line_usage_errors(tmp_path: Path) -> None:
 def test_disabled_recorder_from_config(tmp_path: Path) -> None:
     rec = McapRecorder.from_config(RecordingConfig(dir=str(tmp_path), enabled=False), {})
     assert isinstance(rec, DisabledRecorder)
+    # a stand-in for the real one wherever a recorder is used: every public method is there
+    methods = {n for n in dir(McapRecorder) if not n.startswith("_") and callable(getattr(McapRecorder, n))}
+    assert sorted(methods - {"from_config"} - set(dir(DisabledRecorder))) == []
     rec.write_pose(sample_pose(0))
     rec.mark_gap(1, "x")
     assert rec.status()["state"] == "disabled" and list(tmp_path.iterdir()) == []

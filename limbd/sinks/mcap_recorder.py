@@ -699,7 +699,7 @@ class DisabledRecorder:
         return None
 
     write_raw = write_pose = write_stride = write_imu = write_status = write_log = write_encoded = _noop
-    mark_gap = set_metadata = poll = rotate = close = _noop
+    mark_gap = set_metadata = poll = rotate = close = between_samples = _noop
 
 
 def _strings(data: Mapping[str, Any]) -> dict[str, str]:
