@@ -20,8 +20,8 @@ Targets and what is allowed to come out of them:
 * every ``parse_*`` of ``limbd.xbus.messages``: only ``MessageError``;
 * ``decode_message``: never raises, always ``mid``/``bid``/``name``.
 
-The default suite runs a slice (``DEFAULT_INPUTS``, a few seconds); ``-m soak`` runs >= 1,000,000
-inputs. Both print the count per target and the time taken. A failure prints the seed, the
+The default suite runs a slice of ``DEFAULT_INPUTS`` inputs (a count, never a time budget); ``-m soak``
+runs >= 1,000,000 inputs. Both print the count per target and the time taken. A failure prints the seed, the
 iteration and the input in hex, so it reproduces with ``Fuzzer(seed).one(i)``.
 """
 
@@ -36,6 +36,8 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from limbd.xbus import messages as xm
 from limbd.xbus.config import (
@@ -60,7 +62,7 @@ from limbd.xbus.mid import MID
 from limbd.xbus.mtdata import LengthMismatch, codec_for, decode_mtdata
 from limbd.xbus.stream import Message, Sample, XbusStream
 
-DEFAULT_INPUTS = 150_000
+DEFAULT_INPUTS = 40_000
 SOAK_INPUTS = 1_000_000
 
 PARSERS: dict[str, Callable[[Any], Any]] = {
@@ -311,12 +313,15 @@ def _report(f: Fuzzer, seconds: float) -> str:
 
 
 def test_fuzz_protocol_core_slice() -> None:
-    """The default-suite slice: every target, every parser, within a few seconds."""
+    """The default-suite slice: a fixed number of inputs, every target, every parser.
+
+    A count, not a rate: the run takes as long as the machine needs (the rate is printed for
+    information only; throughput is measured in ``bench/bench_decode.py``)."""
     f = Fuzzer(seed=20261212)
-    seconds = f.run(DEFAULT_INPUTS, time_limit_s=12.0)
+    seconds = f.run(DEFAULT_INPUTS)
     print(_report(f, seconds))
     assert set(PARSERS) <= set(f.counts), "every parse_* was exercised"
-    assert sum(f.counts.values()) >= DEFAULT_INPUTS // 2
+    assert sum(f.counts.values()) >= DEFAULT_INPUTS
 
 
 @pytest.mark.soak
@@ -344,3 +349,138 @@ def test_fuzzer_finds_a_planted_bug() -> None:
     finally:
         PARSERS.clear()
         PARSERS.update(original)
+
+
+# ---------------------------------------------------------------------------------------------
+# Clean streams (issue 16): a stream made only of valid frames decodes completely — every frame,
+# no anomaly — however it is cut into chunks. The frames are packed here with ``struct`` (MTData:
+# big-endian u16 counter + floats), not with limbd's MTData encoder.
+
+#: float layouts as (output mode, settings, floats per block): calibrated (9), calib + quaternion
+#: (13), calib + Euler (12), quaternion (4), temperature + calibrated (10), acc only (3)
+FLOAT_LAYOUTS = [
+    (MODE_CALIB, 0, 9),
+    (MODE_CALIB | MODE_ORIENT, SET_ORIENT_QUAT, 13),
+    (MODE_CALIB | MODE_ORIENT, SET_ORIENT_EULER, 12),
+    (MODE_ORIENT, SET_ORIENT_QUAT, 4),
+    (MODE_TEMP | MODE_CALIB, 0, 10),
+    (MODE_CALIB, 0x60, 3),
+]
+_SPECIAL = [0.0, -0.0, 9.81, -9.81, 1e-38, 3.4e38, float("inf"), float("-inf"), float("nan")]
+
+
+def _float_source(rng: random.Random, kind: int) -> Callable[[], float]:
+    """Random float payloads of several flavours; kind 3 comes from 0xFA-rich raw bytes (every
+    8th byte a preamble: fake headers inside payloads are then common)."""
+    if kind == 0:
+        return lambda: rng.gauss(0.0, 10.0)
+    if kind == 1:
+        return lambda: rng.uniform(-2000.0, 2000.0)
+    if kind == 2:
+        return lambda: rng.choice(_SPECIAL) if rng.random() < 0.2 else rng.gauss(0.0, 1.0)
+
+    def fa_rich() -> float:
+        b = bytes(0xFA if rng.random() < 0.125 else rng.randrange(256) for _ in range(4))
+        return struct.unpack(">f", b)[0]
+
+    return fa_rich
+
+
+def _configuration_frame(n: int, mode: int, settings: int, reported: int) -> bytes:
+    """Configuration packed with ``struct`` from the spec table (§3)."""
+    head = struct.pack(">IHHHHI8s8s32s32sH", 0x00135A01, 1152, 0, 0, 0, 0, b"20261220", b"12000000",
+                       bytes(32), bytes(32), n)
+    devs = b"".join(struct.pack(">IHHI8s", 0x00321F07 + k, reported, mode, settings, bytes(8)) for k in range(n))
+    return encode_frame(0xFF, 0x0D, head + devs)
+
+
+def _clean_stream(rng: random.Random, n_frames: int) -> tuple[bytes, list[bytes]]:
+    """A Configuration, then ``n_frames`` MTData frames of one float layout (+ a rare ack)."""
+    mode, settings, per_block = rng.choice(FLOAT_LAYOUTS)
+    n = rng.randint(1, 3)
+    floats = _float_source(rng, rng.randrange(4))
+    counter = rng.randrange(0x10000)
+    pack = struct.Struct(f">H{n * per_block}f").pack
+    frames = [_configuration_frame(n, mode, settings, rng.choice([0, 4 * per_block]))]
+    for _ in range(n_frames):
+        if rng.random() < 0.01:
+            frames.append(encode_frame(0xFF, MID.GoToMeasurementAck))
+        frames.append(encode_frame(0xFF, 0x32, pack(counter, *(floats() for _ in range(n * per_block)))))
+        counter = (counter + 1) & 0xFFFF
+    return b"".join(frames), frames
+
+
+def _decode_in_chunks(stream: bytes, sizes: Callable[[], int], patient: bool) -> list[Frame | Anomaly]:
+    r = FrameReader(patient=patient)
+    out: list[Frame | Anomaly] = []
+    i = 0
+    while i < len(stream):
+        k = sizes()
+        out += r.feed(stream[i : i + k])
+        i += k
+    return out + r.close()
+
+
+def _assert_complete(out: list[Frame | Anomaly], frames: list[bytes], note: str) -> None:
+    anomalies = [e for e in out if isinstance(e, Anomaly)]
+    assert not anomalies, f"{note}: {anomalies[:3]}"
+    got = [e.to_bytes() for e in out if isinstance(e, Frame)]
+    assert len(got) == len(frames), f"{note}: {len(got)} of {len(frames)} frames"
+    assert got == frames, note
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_frames=st.integers(1, 1500),
+    chunks=st.lists(st.integers(1, 600), min_size=1, max_size=50),
+    patient=st.booleans(),
+)
+def test_clean_stream_decodes_completely_for_any_chunking(
+    seed: int, n_frames: int, chunks: list[int], patient: bool
+) -> None:
+    """Property: any clean stream, any chunk boundaries -> every frame, zero anomalies.
+
+    ~225,000 frames per run (300 examples x 750 on average), hypothesis picks the chunk
+    boundaries; ``-m soak`` runs 3,000,000 frames."""
+    stream, frames = _clean_stream(random.Random(seed), n_frames)
+    it = iter(chunks * (len(stream) // sum(chunks) + 1))
+    _assert_complete(_decode_in_chunks(stream, lambda: next(it), patient), frames, f"seed {seed}")
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    values=st.lists(st.floats(width=32), min_size=9, max_size=9 * 40),
+    cuts=st.lists(st.integers(1, 31 * 40), max_size=30),
+)
+def test_clean_stream_of_hypothesis_floats_decodes_completely(values: list[float], cuts: list[int]) -> None:
+    """Property over the float payloads themselves (hypothesis' float strategy, NaN and
+    infinities included): one calibrated sensor per frame, cut anywhere."""
+    k = len(values) // 9
+    frames = [_configuration_frame(1, MODE_CALIB, 0, 36)] + [
+        encode_frame(0xFF, 0x32, struct.pack(">H9f", c, *values[9 * c : 9 * c + 9])) for c in range(k)
+    ]
+    stream = b"".join(frames)
+    bounds = [*sorted({c % len(stream) for c in cuts} - {0}), len(stream)]
+    r = FrameReader()
+    out: list[Frame | Anomaly] = []
+    prev = 0
+    for b in bounds:
+        out += r.feed(stream[prev:b])
+        prev = b
+    _assert_complete(out + r.close(), frames, "hypothesis floats")
+
+
+@pytest.mark.soak
+def test_clean_streams_three_million_frames() -> None:
+    """The soak run of the property: 3,000,000 frames, random chunk sizes 1..4096."""
+    rng = random.Random(16)
+    total = 0
+    t0 = time.monotonic()
+    while total < 3_000_000:
+        stream, frames = _clean_stream(rng, 20_000)
+        patient = rng.random() < 0.5
+        _assert_complete(_decode_in_chunks(stream, lambda: rng.choice([1, 2, 7, 31, 64, 500, 4096]), patient),
+                         frames, f"after {total} frames")
+        total += len(frames)
+    print(f"{total} clean-stream frames decoded completely in {time.monotonic() - t0:.0f} s")

@@ -137,8 +137,13 @@ def test_patient_reader_waits_only_while_recovering() -> None:
     # a stray header near the end of the payload claims bytes beyond the frame
     good = encode_frame(0xFF, 0x32, bytes(96) + bytes([0xFA, 0x01, 0x32, 0x40]) + bytes(4))
     for patient in (False, True):
+        # at the start of the stream, or right after a frame, a frame is where the stream
+        # says one starts: nobody waits
         r = FrameReader(patient=patient)
-        first = r.feed(good)  # nothing before it: judged on what is there
+        assert [f.to_bytes() for f in r.feed(good) if isinstance(f, Frame)] == [good]
+        # after garbage (recovering) the patient reader holds it until the next bytes settle it
+        r = FrameReader(patient=patient)
+        first = r.feed(b"\x00" + good)
         assert [f.to_bytes() for f in first if isinstance(f, Frame)] == ([] if patient else [good])
         out = first + r.feed(good) + r.close()
         assert [f.to_bytes() for f in out if isinstance(f, Frame)] == [good, good]
@@ -165,3 +170,103 @@ def test_hypothesis_encode_then_read_back(frames, chunks) -> None:
     got = [e for e in out if isinstance(e, Frame)]
     assert [(f.bid, f.mid, f.data) for f in got] == frames
     assert [f.offset for f in got] == [sum(map(len, raw[:j])) for j in range(len(raw))]
+
+
+# Issue 16: seven valid MTData frames (one device, counters 0x0D98..0x0D9E) from a real 200 Hz
+# foot recording. The third holds an inner "FA 3F BD 20 ..." (BID 0x3F, MID 0xBD, 32 bytes)
+# whose checksum passes by chance; the old reader rejected the real frame for it.
+ISSUE16 = bytes.fromhex(
+    "faff321a0d98c10ce315408aa797c1350d663f5e89d340d7cbef3f97173ae9faff321a0d99c116993a40a1fce9c13b3e"
+    "c43f85671940dcbfce3fadce28d2faff321a0d9ac11a7c0340b811b1c14202633fa3dea140e20ffa3fbd204aa0faff32"
+    "1a0d9bc11f7bd040c8d35cc1460ba23fca82a840e723c03fccd36b71faff321a0d9cc11fde3e40c7fa74c149a1753ff0"
+    "599240ea0d303fd893f15ffaff321a0d9dc123716840ba9978c14ef47b400d4b3a40eaf4853fe0cdb7adfaff321a0d9e"
+    "c1269dd840a14647c1545337401cbda340eaa2c83fdf46e508"
+)
+
+
+def _chunked(stream: bytes, cuts: list[int], patient: bool = False) -> list:
+    r = FrameReader(patient=patient)
+    out: list = []
+    prev = 0
+    for c in [*sorted(set(cuts)), len(stream)]:
+        out += r.feed(stream[prev:c])
+        prev = c
+    return out + r.close()
+
+
+def _assert_issue16(out: list) -> None:
+    assert [e for e in out if isinstance(e, Anomaly)] == []
+    frames = [e for e in out if isinstance(e, Frame)]
+    assert [int.from_bytes(f.data[:2], "big") for f in frames] == list(range(0x0D98, 0x0D9F))
+    assert [f.offset for f in frames] == [31 * k for k in range(7)]
+    assert b"".join(f.to_bytes() for f in frames) == ISSUE16
+
+
+def test_issue16_bytes_are_seven_checksum_valid_frames() -> None:
+    """The bytes themselves, checked without the reader: 7 x 31-byte frames, sums 0 mod 256,
+    and the trap: a checksum-valid reading at offset 87 (inside frame 3) up to offset 124."""
+    assert len(ISSUE16) == 217
+    for k in range(7):
+        f = ISSUE16[31 * k : 31 * (k + 1)]
+        assert f[:4] == bytes([0xFA, 0xFF, 0x32, 26]) and sum(f[1:]) % 256 == 0
+    assert ISSUE16[87:91] == bytes([0xFA, 0x3F, 0xBD, 0x20]) and sum(ISSUE16[88:124]) % 256 == 0
+
+
+@pytest.mark.parametrize("patient", [False, True])
+def test_issue16_whole_buffer_decodes_all_seven(patient: bool) -> None:
+    _assert_issue16(_chunked(ISSUE16, [], patient))
+
+
+@pytest.mark.parametrize("patient", [False, True])
+def test_issue16_byte_by_byte_decodes_all_seven(patient: bool) -> None:
+    _assert_issue16(_chunked(ISSUE16, list(range(1, len(ISSUE16))), patient))
+
+
+@pytest.mark.parametrize("patient", [False, True])
+def test_issue16_every_single_cut_decodes_all_seven(patient: bool) -> None:
+    for cut in range(1, len(ISSUE16)):
+        _assert_issue16(_chunked(ISSUE16, [cut], patient))
+
+
+@settings(max_examples=300, deadline=None)
+@given(cuts=st.lists(st.integers(1, len(ISSUE16) - 1), max_size=40), patient=st.booleans())
+def test_issue16_random_chunkings_decode_all_seven(cuts: list[int], patient: bool) -> None:
+    _assert_issue16(_chunked(ISSUE16, cuts, patient))
+
+
+def test_inner_reading_must_be_plausible_to_count() -> None:
+    """The fake-header trap stays caught: after garbage, a checksum-valid "FA FF 32 LEN" whose
+    span is exactly two real (plausible) acks is rejected and both acks come out."""
+    acks = encode_frame(0xFF, 0x31) + encode_frame(0xFF, 0x11)
+    body = b"\x01\x02" + acks
+    head = bytes([0xFA, 0xFF, 0x32, len(body) - 1])
+    fake = head + body
+    # make the fake span checksum-valid through its first junk byte
+    junk = (-(sum(fake[1:]) - fake[4])) & 0xFF
+    fake = head + bytes([junk]) + body[1:]
+    assert sum(fake[1:]) % 256 == 0
+    good = encode_frame(0xFF, 0x32, bytes(10))
+    out = _chunked(good + b"\x00" + fake + good, [])
+    frames = [e.to_bytes() for e in out if isinstance(e, Frame)]
+    assert frames == [good, *(acks[:5], acks[5:]), good]
+
+
+def test_bus_rules_judge_bid_mid_and_length() -> None:
+    from limbd.xbus import messages as m
+    from limbd.xbus.config import Configuration, DeviceSetup
+    from limbd.xbus.plausible import BusRules
+
+    rules = BusRules()
+    assert rules.plausible(0xFF, 0x32, 26) and rules.plausible(0xFF, 0x31, 0)
+    assert not rules.plausible(0x3F, 0xBD, 32)  # issue 16's inner reading: unknown MID
+    assert not rules.plausible(0xFF, 0x31, 3)  # GoToConfigAck carries nothing
+    assert not rules.plausible(0x80, 0x31, 0)  # no bus has BID 0x80
+    assert not rules.plausible(0xFF, 0x32, 300)  # over the XM's payload cap
+    assert rules.plausible(0xFF, 0x0D, 98 + 20 * 3) and not rules.plausible(0xFF, 0x0D, 100)
+    # a Configuration reporting data length 0 (real legacy devices do): lengths from the modes
+    cfg = Configuration(0x00135A01, devices=tuple(DeviceSetup(0x00321F07 + k, 0, 0x0002, 0) for k in range(3)))
+    r = FrameReader()
+    r.feed(encode_frame(0xFF, 0x0D, m.configuration_payload(cfg)))
+    assert r.rules.n_devices == 3 and r.rules.mtdata_length == 2 + 3 * 36
+    assert r.rules.plausible(3, 0xD1, 0) and not r.rules.plausible(4, 0xD1, 0)
+    assert r.rules.plausible(0xFF, 0x32, 110) and not r.rules.plausible(0xFF, 0x32, 26)

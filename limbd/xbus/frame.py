@@ -23,6 +23,8 @@ from dataclasses import asdict, dataclass
 from typing import Any, NamedTuple
 from zlib import adler32
 
+from limbd.xbus.plausible import BusRules
+
 PREAMBLE = 0xFA
 BID_MASTER = 0xFF
 BID_BROADCAST = 0x00
@@ -34,6 +36,7 @@ MAX_LEN = 0xFFFF
 ANOMALY_KINDS = ("garbage", "checksum", "truncated", "length_mismatch", "gap", "device_error")
 
 _PRE = b"\xfa"
+_CONFIGURATION = 0x0D
 _tuple_new = tuple.__new__
 
 
@@ -44,19 +47,10 @@ def _cs_bad(body: bytes | bytearray) -> int:
         return (adler32(body) - 1) & 0xFF
     return sum(body) & 0xFF
 
-# Chain length (contiguous valid frames) that outweighs a checksum-valid candidate whose span
-# they cut through; random payload bytes form such a chain with p ~ 2**-40.
-LOOKAHEAD_CHAIN = 3
 # A recovering reader waits at most this many bytes past a candidate's end for the evidence.
 MAX_DEFER = 2048
 ACCEPT, REJECT, WAIT = 0, 1, 2
 _DEAD, _FOUND, _OPEN = 0, 1, 2
-
-
-def _plausible_bid(bid: int) -> bool:
-    """0xFF (master), 0 (broadcast) or 1..63: every BID a real bus uses (an Awinda master has
-    up to 32 trackers). Only a tie-breaker between two checksum-valid readings of the bytes."""
-    return bid == BID_MASTER or bid < 64
 
 
 class Frame(NamedTuple):
@@ -140,11 +134,14 @@ class FrameReader:
     Never raises on input; call ``close()`` at end of stream to flush what is pending.
     """
 
-    def __init__(self, patient: bool = False) -> None:
+    def __init__(self, patient: bool = False, rules: BusRules | None = None) -> None:
         """``patient``: when recovering from corruption, hold a checksum-valid candidate until
         the bytes that would show it is bogus have arrived (at most ``MAX_DEFER`` more bytes).
         Right for files and continuous streams (``limbd decode``); wrong for request/reply
-        exchanges, where the bytes may never come — hence off by default."""
+        exchanges, where the bytes may never come — hence off by default.
+
+        ``rules``: what a plausible frame on this bus looks like (default: a fresh ``BusRules``,
+        which learns the bus from every Configuration the reader passes)."""
         self._buf = bytearray()
         self._base = 0  # stream offset of _buf[0]
         self._g_start = -1  # pending garbage run (stream offsets), -1 = none
@@ -156,7 +153,10 @@ class FrameReader:
         self._la_scan = 0
         self._la_open: list[int] = []
         self._patient = patient
-        self._anchor = -1  # stream offset just after the last frame (a frame there is trusted more)
+        # stream offset where the stream says a frame starts: just after the last frame, or the
+        # very first byte (a frame there is trusted more)
+        self._anchor = 0
+        self.rules = rules if rules is not None else BusRules()
         self.stats = ReaderStats()
 
     # -- public -------------------------------------------------------------------------
@@ -217,89 +217,100 @@ class FrameReader:
             return 0, -1
         return 6, i + 7 + (buf[i + 4] << 8 | buf[i + 5])
 
-    def _valid_at(self, buf: bytearray, j: int, n: int) -> int:
-        """End of a complete checksum-valid frame at ``j``, else -1."""
+    def _strict_at(self, buf: bytearray, j: int, n: int) -> int:
+        """A frame at ``j`` that would count as evidence: its end; 0 = not all here yet; -1 = no.
+
+        Evidence must be judged as strictly as the frame it would overrule: checksum-valid
+        *and* plausible on this bus (BID, MID, length: ``BusRules``)."""
+        if buf[j] != PREAMBLE:
+            return -1
+        hdr, end = self._frame_end(buf, j, n)
+        if end < 0:
+            return 0
+        if not self.rules.plausible(buf[j + 1], buf[j + 2], end - j - hdr - 1):
+            return -1
+        if end > n:
+            return 0
+        return -1 if _cs_bad(buf[j + 1 : end]) else end
+
+    def _valid_state(self, buf: bytearray, j: int, n: int) -> int:
+        """A checksum-valid frame at ``j``: its end; 0 = not all here yet; -1 = no."""
         if buf[j] != PREAMBLE:
             return -1
         _, end = self._frame_end(buf, j, n)
-        if end < 0 or end > n or _cs_bad(buf[j + 1 : end]):
-            return -1
-        return end
+        if end < 0 or end > n:
+            return 0
+        return -1 if _cs_bad(buf[j + 1 : end]) else end
 
-    def _chain(self, buf: bytearray, j: int, n: int, want: int) -> bool:
-        """True if ``want`` contiguous valid frames start at ``j``."""
-        for _ in range(want):
-            if j >= n:
-                return False
-            j = self._valid_at(buf, j, n)
-            if j < 0:
-                return False
-        return True
+    def _judge(self, buf: bytearray, i: int, start: int, end: int, n: int, patient: bool, anchored: bool) -> int:
+        """Verdict on a checksum-valid candidate ``[i, end)``: ACCEPT, REJECT or WAIT.
 
-    def _judge(self, buf: bytearray, i: int, start: int, end: int, n: int, patient: bool) -> int:
-        """Verdict on a checksum-valid candidate ending at ``end``: ACCEPT, REJECT or WAIT.
+        Two readings of the bytes compete. A: the candidate is a frame, and the stream goes on
+        at ``end``. B: a chain of frames starts at a preamble inside it (``start .. end - 2``)
+        and the bytes before that chain are garbage. B's frames must be *plausible*
+        (``_strict_at``), A's later frames only checksum-valid: the burden of proof is on the
+        reading that would throw a checksum-valid frame away.
 
-        Two claims compete: the candidate, and a chain of valid frames starting at a preamble
-        inside it (``start`` .. ``end - 1``) whose first frame to reach ``end`` is S. The
-        candidate loses when S ends exactly where it ends (its span is made of real frames);
-        or when S runs past ``end``, no preamble follows the candidate but a valid frame
-        follows S (or S ends where the received bytes end); or when the chain is
-        ``LOOKAHEAD_CHAIN`` frames long. That is the signature of a truncated frame (a
-        Bluetooth drop) or a garbage header whose span covers real frames and whose checksum
-        passed by chance (1/256). A genuine frame loses only on two independent 1/256
-        coincidences per stray 0xFA in its payload. Tie-breaker: a candidate whose BID no
-        device uses (see ``_plausible_bid``) loses to a straddling frame with a plausible one.
+        * B's chain ends exactly at ``end``: B explains the candidate's span with real frames.
+          The candidate wins only where the stream says a frame starts (``anchored``: directly
+          after the previous frame, or at the start of the stream); otherwise it is the classic
+          garbage header whose span covers real frames.
+        * B's chain runs past ``end``: walk both readings forward. If they meet at one
+          boundary, A explains more bytes with frames: ACCEPT. If A breaks (no preamble, or a
+          complete frame with a bad checksum) at a byte that a complete frame of B covers:
+          REJECT — the signature of a frame truncated by a Bluetooth drop whose span took in
+          the head of the next real frame, or of a garbage header. If B breaks first: ACCEPT.
+        * Bytes run out first: ``patient`` readers WAIT (at most ``MAX_DEFER`` bytes past
+          ``end``), others ACCEPT.
 
-        ``patient`` (a patient reader, and a candidate not directly after the previous frame,
-        i.e. while recovering): WAIT for the bytes that would settle it, at most ``MAX_DEFER``
-        bytes past ``end``.
+        Consequence (the property ``tests/test_fuzz_protocol.py`` checks): in a clean stream
+        every candidate is anchored and reading A never breaks, so no frame of a clean stream is
+        ever rejected, whatever the chunking.
         """
-        cand_plausible = _plausible_bid(buf[i + 1])
-        j = buf.find(_PRE, start, end - 1)
+        find = buf.find
+        j = find(_PRE, start, end - 1)
         while j >= 0:
-            verdict = self._judge_chain(buf, j, end, n, patient, cand_plausible)
+            verdict = self._judge_chain(buf, j, end, n, patient, anchored)
             if verdict != ACCEPT:
                 return verdict
-            j = buf.find(_PRE, j + 1, end - 1)
+            j = find(_PRE, j + 1, end - 1)
         return ACCEPT
 
-    def _judge_chain(
-        self, buf: bytearray, p: int, end: int, n: int, patient: bool, cand_plausible: bool
-    ) -> int:
-        count = 0
-        crossed = False
-        after_candidate_is_pre = buf[end] == PREAMBLE if end < n else False
-        while True:
-            if p >= n:
-                # S ended exactly where the received bytes end
-                if crossed and not after_candidate_is_pre:
-                    return REJECT
-                return WAIT if patient else ACCEPT
-            if buf[p] != PREAMBLE:
+    def _judge_chain(self, buf: bytearray, p: int, end: int, n: int, patient: bool, anchored: bool) -> int:
+        while True:  # reading B up to the first frame that reaches ``end``
+            fe = self._strict_at(buf, p, n)
+            if fe < 0:
                 return ACCEPT
-            _, fe = self._frame_end(buf, p, n)
-            if fe < 0 or fe > n:  # incomplete: the evidence is not here yet
-                if patient and (fe < 0 or fe - end <= MAX_DEFER):
-                    return WAIT
-                return ACCEPT
-            if _cs_bad(buf[p + 1 : fe]):
-                return ACCEPT
-            count += 1
-            if not cand_plausible and _plausible_bid(buf[p + 1]):
-                return REJECT  # a real-looking frame inside beats a candidate with an impossible BID
-            if not crossed and fe >= end:
-                # S: the BID decides between a plausible and an impossible reading
-                s_plausible = _plausible_bid(buf[p + 1])
-                if s_plausible != cand_plausible:
-                    return REJECT if s_plausible else ACCEPT
-                if fe == end:
-                    return REJECT
-                crossed = True
-            elif crossed and not after_candidate_is_pre:
-                return REJECT  # a valid frame follows S, none follows the candidate
-            if crossed and count >= LOOKAHEAD_CHAIN:
-                return REJECT
+            if fe == 0:
+                return WAIT if patient and self._defer_ok(buf, p, end, n) else ACCEPT
+            if fe == end:
+                return ACCEPT if anchored else REJECT
+            if fe > end:
+                break
             p = fe
+        a, b = end, fe
+        while a != b:
+            x = a if a < b else b
+            if x >= n:
+                return WAIT if patient and n - end <= MAX_DEFER else ACCEPT
+            if a < b:  # reading A: checksum-valid frames from ``end``
+                r = self._valid_state(buf, a, n)
+                if r < 0:
+                    return REJECT
+                a = r
+            else:  # reading B: plausible frames
+                r = self._strict_at(buf, b, n)
+                if r < 0:
+                    return ACCEPT
+                b = r
+            if r == 0:
+                return WAIT if patient and self._defer_ok(buf, x, end, n) else ACCEPT
+        return ACCEPT
+
+    def _defer_ok(self, buf: bytearray, p: int, end: int, n: int) -> bool:
+        """A patient reader waits for an incomplete inner frame only up to ``MAX_DEFER`` bytes."""
+        _, fe = self._frame_end(buf, p, n)
+        return fe < 0 or fe - end <= MAX_DEFER
 
     def _lookahead(self, buf: bytearray, i: int, n: int, anchored: bool) -> int:
         """Position of evidence that the pending (incomplete) header at ``i`` is bogus, else -1.
@@ -337,20 +348,19 @@ class FrameReader:
         return -1
 
     def _evidence(self, buf: bytearray, j: int, n: int, anchored: bool) -> int:
-        """Is the preamble at ``j`` the start of real frames? _FOUND, _DEAD or _OPEN (need bytes)."""
-        _, fe = self._frame_end(buf, j, n)
-        if fe < 0 or fe > n:
-            return _OPEN
-        if _cs_bad(buf[j + 1 : fe]):
-            return _DEAD
+        """Is the preamble at ``j`` the start of real frames? _FOUND, _DEAD or _OPEN (need bytes).
+
+        Only plausible frames count (``_strict_at``): a genuine long frame still arriving must
+        not be given up for checksum-valid readings of its own payload."""
+        fe = self._strict_at(buf, j, n)
+        if fe <= 0:
+            return _OPEN if fe == 0 else _DEAD
         if fe == n:
             return _OPEN if anchored else _FOUND
-        if buf[fe] != PREAMBLE:
-            return _DEAD
-        _, fe2 = self._frame_end(buf, fe, n)
-        if fe2 < 0 or fe2 > n:
-            return _OPEN
-        return _DEAD if _cs_bad(buf[fe + 1 : fe2]) else _FOUND
+        fe2 = self._strict_at(buf, fe, n)
+        if fe2 <= 0:
+            return _OPEN if fe2 == 0 else _DEAD
+        return _FOUND
 
     def _parse(self, out: list, final: bool) -> None:
         buf = self._buf
@@ -410,14 +420,19 @@ class FrameReader:
             bad_cs = (adler32(buf[i + 1 : end]) - 1) & 0xFF if end - i <= 257 else sum(buf[i + 1 : end]) & 0xFF
             verdict = ACCEPT
             if not bad_cs and find(_PRE, i + hdr, end - 1) >= 0:
-                patient = self._patient and not final and base + i != anchor
-                verdict = self._judge(buf, i, i + hdr, end, n, patient)
+                anchored = base + i == anchor
+                patient = self._patient and not final and not anchored
+                verdict = self._judge(buf, i, i + hdr, end, n, patient, anchored)
                 if verdict == WAIT:
                     break
             if not bad_cs and verdict == ACCEPT:
                 if self._g_start >= 0:
                     self._flush_garbage(out)
-                append(_tuple_new(Frame, (buf[i + 1], buf[i + 2], bytes(buf[i + hdr : end - 1]), base + i)))
+                mid = buf[i + 2]
+                data = bytes(buf[i + hdr : end - 1])
+                append(_tuple_new(Frame, (buf[i + 1], mid, data, base + i)))
+                if mid == _CONFIGURATION:
+                    self.rules.learn(mid, data)
                 frames += 1
                 pos = end
                 anchor = base + end
