@@ -178,7 +178,7 @@ def test_output_mode_and_settings_per_bid(dev: XbusMasterDevice) -> None:
         (MID.SetBaudrate, b"\x02\x00", 0xFF, ErrorCode.INVALID_MESSAGE),
         (0x77, b"", 0xFF, ErrorCode.INVALID_MESSAGE),  # unknown MID
         (MID.ReqData, b"", 0xFF, ErrorCode.INVALID_MESSAGE),  # not on an XM
-        (MID.SetOutputMode, b"\x00\x02", 0xFF, ErrorCode.INVALID_MESSAGE),  # the XM has no mode
+        (MID.ReqOutputMode, b"", 0xFF, ErrorCode.INVALID_MESSAGE),  # the XM has no mode of its own
         (MID.ReqBatLevel, b"", 1, ErrorCode.INVALID_MESSAGE),  # an MTx has no battery
     ],
 )
@@ -234,11 +234,13 @@ def test_payload_over_254_is_error_1a() -> None:
     assert d.state is DeviceState.CONFIG
 
 
-def test_over_baud_budget_is_error_29(dev: XbusMasterDevice) -> None:
+def test_over_baud_budget_is_the_xbus_master_eras_error_18(dev: XbusMasterDevice) -> None:
+    """The Xbus Master era's list of error codes stops at 0x24 (reference §2.4, XSRV/ETHZ-DEF);
+    0x29 is XDA-era. 0x18: "Timer overflow - period too short to collect all data"."""
     # 3 x calib+quat (52) at 100 Hz = 163 B/frame = 163 kbit/s > 115200
     for bid in (1, 2, 3):
         cmd(dev, MID.SetOutputMode, b"\x00\x06", bid)
-    assert error_code(cmd(dev, MID.GoToMeasurement)) == ErrorCode.OVER_BUDGET
+    assert error_code(cmd(dev, MID.GoToMeasurement)) == 0x18
     for bid in (1, 2, 3):
         cmd(dev, MID.SetOutputMode, b"\x00\x02", bid)  # 3 x 36: 115 B/frame fits
     assert cmd(dev, MID.GoToMeasurement) == encode_frame(0xFF, MID.GoToMeasurementAck)
@@ -332,7 +334,7 @@ def test_any_host_bytes_give_only_valid_frames(chunks: list[bytes]) -> None:
 
 
 def test_automatic_measurement_respects_the_limits() -> None:
-    """Stored settings that cannot stream: Configuration, Error 0x29, and the device waits in Config."""
+    """Stored settings that cannot stream: Configuration, Error 0x18, and the device waits in Config."""
     d = XbusMasterDevice(SyntheticSource(fake_recording()), 3)
     d.power_up(0)
     d.receive(encode_frame(0xFF, MID.GoToConfig) + encode_frame(0xFF, MID.InitBus), 0.1)
@@ -340,5 +342,30 @@ def test_automatic_measurement_respects_the_limits() -> None:
         d.receive(encode_frame(bid, MID.SetOutputMode, b"\x00\x06"), 0.2)
     d.receive(encode_frame(0xFF, MID.Reset), 0.3)
     out = frames(d.poll(1.0))
-    assert [f.mid for f in out] == [MID.Configuration, MID.Error] and out[1].data == b"\x29"
+    assert [f.mid for f in out] == [MID.Configuration, MID.Error] and out[1].data == b"\x18"
     assert d.state is DeviceState.CONFIG and d.next_sample() == b""
+
+
+@pytest.mark.parametrize("bid", [0xFF, 1, 3])
+def test_restore_factory_defaults_is_acked_with_0f(dev: XbusMasterDevice, bid: int) -> None:
+    """CMT3 ``restoreFactoryDefaults`` sends 0x0E to the device's BID and waits for 0x0F."""
+    for b in (1, 2, 3):
+        cmd(dev, MID.SetOutputMode, b"\x00\x02", b)
+    assert one(cmd(dev, MID.RestoreFactoryDef, b"", bid)) == Frame(bid, MID.RestoreFactoryDefAck, b"")
+    modes = [d.output_mode for d in dev.setups()]
+    if bid == 0xFF:
+        assert modes == [0x0002] * 3  # the master's own settings, not the trackers'
+    else:
+        assert modes[bid - 1] == 0x0004 and modes.count(0x0002) == 2  # MT0100P default: quaternion
+
+
+@pytest.mark.parametrize("bid", [0xFF, 0x00])
+def test_set_output_mode_to_master_or_broadcast_configures_all(dev: XbusMasterDevice, bid: int) -> None:
+    """CMT3 ``setDeviceMode2`` for the broadcast id sets each MT, then sends SetOutputMode and
+    SetOutputSettings to BID 0xFF and waits for their acks: broadcast configures all devices."""
+    assert one(cmd(dev, MID.SetOutputMode, b"\x00\x02", bid)) == Frame(0xFF, MID.SetOutputModeAck, b"")
+    assert one(cmd(dev, MID.SetOutputSettings, bytes.fromhex("00000060"), bid)) == Frame(
+        0xFF, MID.SetOutputSettingsAck, b"")
+    assert [(d.output_mode, d.output_settings) for d in dev.setups()] == [(0x0002, 0x60)] * 3
+    # what an MTx cannot do is refused as it is per device
+    assert error_code(cmd(dev, MID.SetOutputMode, b"\x40\x02", bid)) == ErrorCode.INVALID_PARAMETER

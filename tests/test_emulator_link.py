@@ -100,7 +100,8 @@ def test_limbd_link_brings_the_emulator_up(emulator, plan: OutputPlan) -> None:
 
 
 def test_device_refuses_what_limbd_budget_would_refuse(emulator) -> None:
-    """The device's own Error 0x29: at 115200 three calibrated+quaternion blocks do not fit."""
+    """The device's own refusal (Error 0x18, the Xbus Master era's "period too short to collect all
+    data"): at 115200 three calibrated+quaternion blocks do not fit."""
     from limbd.link.errors import DeviceErrorReply, LinkBudgetError
     from limbd.xbus import messages as msg
 
@@ -114,4 +115,4 @@ def test_device_refuses_what_limbd_budget_would_refuse(emulator) -> None:
             session.request(msg.set_output_mode(0x0006, bid))
         with pytest.raises(DeviceErrorReply) as info:
             session.request(msg.go_to_measurement())
-        assert info.value.code == 0x29
+        assert info.value.code == 0x18

@@ -67,7 +67,7 @@ def test_raw_mode_and_a_re_bring_up_while_measuring(emulator):
     assert samples and samples[0].sensors[2].raw is not None
 
 
-def test_our_budget_refuses_before_the_emulator_would_answer_0x29(emulator):
+def test_our_budget_refuses_before_the_emulator_would_answer_0x18(emulator):
     emu = emulator()
     with DeviceSession(open_port(emu.path), timeout=0.5) as s, pytest.raises(LinkBudgetError):
         s.bring_up(100.0, OutputPlan(orientation=True))

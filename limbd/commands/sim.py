@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                         help="walker rate and power-up sample rate (default 100)")
     parser.add_argument("--baudrate", type=int, default=None,
-                        help="the device's link rate, for its Error 0x29 budget (default 115200; for a "
+                        help="the device's link rate, for its Error 0x18 budget (default 115200; for a "
                              "replay the lowest rate its recorded layout fits)")
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     parser.add_argument("--seed", type=int, default=0, help="walker seed (default 0)")

@@ -3,8 +3,9 @@
 An Xbus Master sends one MTData frame per sample period: ``5`` (short header + checksum; ``7``
 with an extended length) ``+ 2`` (the XM's sample counter) ``+ Σ`` per-sensor block lengths. On
 an asynchronous serial line each byte costs ``1 start + 8 data + stop`` bits. If ``frame bytes ×
-rate × bits per byte`` exceeds the baud rate, the XM cannot keep up and reports Error 0x29 ("more
-data than the bus can handle") — or samples silently go missing over Bluetooth. Independently,
+rate × bits per byte`` exceeds the baud rate, the XM cannot keep up and refuses GoToMeasurement with
+Error 0x18 ("period too short to collect all data"; XDA-era firmware says 0x29, "more data than
+the bus can handle") — or samples silently go missing over Bluetooth. Independently,
 the XM refuses a payload over its cap with Error 0x1A. We refuse such a plan ourselves, in one
 line that names a fix that would work, instead of waiting for the device to fail.
 
@@ -146,7 +147,7 @@ def _refusal(b: Budget, plan: OutputPlan | None) -> str:
         problem = (f"link budget: {what} at {_fmt_rate(b.rate_hz)} Hz need {b.bits_per_second:.0f} bit/s "
                    f"({b.frame_bytes}-byte frames x {_fmt_bits(b.bits_per_byte)} bit), "
                    f"more than {b.baudrate} baud ({100 * b.utilisation:.0f} %; "
-                   "the device would answer Error 0x29)")
+                   "the device would answer Error 0x18)")
     return f"{problem}; fix: {_fixes(b, plan)}"
 
 

@@ -72,7 +72,8 @@ class LinkBudgetError(UsageError):
     """The output plan cannot fit the serial link (or the XM's payload cap): fix the config.
 
     Raised before GoToMeasurement so the user reads what to change instead of the device's
-    Error 0x29 ("more data than the bus can handle") or 0x1A (payload over 255 bytes).
+    Error 0x18 ("period too short to collect all data"; 0x29 on XDA-era firmware) or 0x1A
+    (payload over 255 bytes).
     """
 
     def __init__(self, message: str, budget: object | None = None) -> None:

@@ -9,7 +9,7 @@ Behaviour (reference: ``shared/reference/xbus-protocol.md``):
 
 * ``power_up(now)`` sends WakeUp (0x3E). WakeUpAck (or GoToConfig, acked) within 500 ms →
   Config; otherwise ``poll`` moves it to Measurement by itself, sending the Configuration first
-  (§1.3). That automatic path scans the bus like InitBus does, and applies the 0x1A / 0x29
+  (§1.3). That automatic path scans the bus like InitBus does, and applies the 0x1A / 0x18
   limits below (Configuration, then the Error, then Config state). Power-up output of every
   MTx: quaternion, float (MT0100P's default). Reset (acked) restarts WakeUp.
   Host frames other than WakeUpAck / GoToConfig / Reset are ignored while waking up.
@@ -21,22 +21,26 @@ Behaviour (reference: ``shared/reference/xbus-protocol.md``):
 * Measurement state accepts GoToConfig, Reset and GoToMeasurement; anything else is answered
   with Error 0x04 (not valid in this state). MTData frames come from ``next_sample()``, paced
   by the caller.
+* SetOutputMode / SetOutputSettings addressed to the master (or broadcast, BID 0) set every MT,
+  as CMT3 ``setDeviceMode2`` relies on; RestoreFactoryDef (0x0E) is acked with 0x0F (master: the
+  period back to 100 Hz; an MT: its output back to the quaternion default).
 * Not emulated (answered with Error 0x04 "not implemented"): eMTS, ReqData, BusPower, SetBID,
-  SyncMode, OpMode, XM/MT error modes, filter/heading/alignment settings, XMPowerOff, and any Set
-  of an output mode/settings on the master itself.
+  SyncMode, OpMode, XM/MT error modes, filter/heading/alignment settings, XMPowerOff, and a
+  request (no data) of an output mode/settings from the master itself.
 * Errors (Error 0x42 from BID 0xFF, ``[code]`` or ``[code, bid]`` when a device is concerned):
   0x04 unknown MID, a Set with the wrong length, a message not valid in this state or not for
   this BID; 0x03 SetPeriod outside 225..65535 ticks (≤ 512 Hz); 0x21 a BID that is not on the
   bus or an output mode/settings value an MTx cannot do (raw together with other outputs,
   aux/MTi-G bits, Euler|matrix together, double precision, reserved bits); 0x20 an unknown
   baud code; 0x02 GoToMeasurement or a per-BID command before InitBus; 0x1A at
-  GoToMeasurement when the MTData payload (counter + blocks) exceeds 254 bytes; 0x29 at
+  GoToMeasurement when the MTData payload (counter + blocks) exceeds 254 bytes; 0x18 ("period
+  too short to collect all data", the Xbus Master era's code; 0x29 is XDA-era) at
   GoToMeasurement when frames × rate × 10 bits exceed the baud rate (8N1 on the device side).
   A host frame with a bad checksum is ignored, as a device does (counted in
   ``stats.commands_ignored``).
 * ReqDataLength to the master answers the whole MTData payload length (2 + Σ blocks); to BID n
   that device's block length. SetBaudrate takes effect at the next Reset (as on the device);
-  on a pty the number only matters for the 0x29 budget.
+  on a pty the number only matters for the 0x18 budget.
 * A ``ReplaySource`` fixes the Configuration (master and device ids, modes, period) to the
   recorded one: Sets are acknowledged but change nothing, so the data always matches what a
   re-read Configuration says.
@@ -99,6 +103,7 @@ BID_BROADCAST = 0x00
 WAKEUP_TIMEOUT_S = 0.5
 TICKS_PER_S = 115200
 MIN_PERIOD = 225  # 512 Hz, the fastest period in CMT's table
+PERIOD_DEFAULT = 1152  # 100 Hz, CMT_DEFAULT_PERIOD
 MAX_PAYLOAD = 254
 BITS_PER_BYTE = 10  # the device sends 8N1
 
@@ -139,10 +144,13 @@ class ErrorCode(enum.IntEnum):
     BUS_NOT_INITIALISED = 0x02
     INVALID_PERIOD = 0x03
     INVALID_MESSAGE = 0x04
+    PERIOD_TOO_SHORT = 0x18
     TOO_MUCH_DATA = 0x1A
     NO_MT_RESPONSE = 0x1D
     INVALID_BAUDRATE = 0x20
     INVALID_PARAMETER = 0x21
+    #: XDA-era code (not in the Xbus Master era's list, which stops at 0x24): only the injected
+    #: ``overflow`` fault sends it, to exercise hosts that meet newer firmware (ETHZ#42).
     OVER_BUDGET = 0x29
 
 
@@ -537,11 +545,15 @@ class XbusMasterDevice:
         return self._ack(bid, mid) + self._enter_measurement()
 
     def _measurement_refusal(self) -> ErrorCode | None:
-        """Why the device cannot measure with its current settings (0x1A, 0x29), or None."""
+        """Why the device cannot measure with its current settings (0x1A, 0x18), or None."""
         if self.payload_length > MAX_PAYLOAD:
             return ErrorCode.TOO_MUCH_DATA
         if not fits_baudrate(self.payload_length, self.period, self.baudrate):
-            return ErrorCode.OVER_BUDGET
+            # The Xbus Master era's code for "the period is too short for the data": 0x18 "Timer
+            # overflow - period too short to collect all data from Motion Trackers" (reference
+            # xbus-protocol.md §2.4, text from XSRV / ETHZ-DEF MTErrorMessage). The era's list
+            # stops at 0x24; 0x29 ("more data than the bus can handle") is XDA-era.
+            return ErrorCode.PERIOD_TOO_SHORT
         return None
 
     def _enter_measurement(self) -> bytes:
@@ -554,9 +566,53 @@ class XbusMasterDevice:
             self.ended = False
         return b""
 
+    def _master_restore_defaults(self, bid: int, mid: int, data: bytes) -> bytes:
+        """RestoreFactoryDef (0x0E) to the master: its own settings (the period) go back to the
+        default; acked 0x0F as CMT3 ``restoreFactoryDefaults`` expects."""
+        if data:
+            return self._error(ErrorCode.INVALID_MESSAGE)
+        if self._recorded is None:
+            self.period = PERIOD_DEFAULT
+        return self._ack(bid, mid)
+
+    def _master_output_mode(self, bid: int, mid: int, data: bytes) -> bytes:
+        """SetOutputMode to the master or broadcast sets every MT (CMT3 ``setDeviceMode2`` sends
+        it to BID 0xFF after the per-device Sets and waits for the ack). A request (no data)
+        to the master stays unimplemented: an XM has no output mode of its own."""
+        if len(data) != 2:
+            return self._error(ErrorCode.INVALID_MESSAGE)
+        (mode,) = struct.unpack(">H", data)
+        if not _mode_ok(mode):
+            return self._error(ErrorCode.INVALID_PARAMETER)
+        if self._recorded is None:
+            for mt in self._mts:
+                mt.output_mode = mode
+        return self._ack(bid, mid)
+
+    def _master_output_settings(self, bid: int, mid: int, data: bytes) -> bytes:
+        """SetOutputSettings to the master or broadcast: every MT (see ``_master_output_mode``)."""
+        if len(data) != 4:
+            return self._error(ErrorCode.INVALID_MESSAGE)
+        (settings,) = struct.unpack(">I", data)
+        if not _settings_ok(settings):
+            return self._error(ErrorCode.INVALID_PARAMETER)
+        if self._recorded is None:
+            for mt in self._mts:
+                mt.output_settings = settings
+        return self._ack(bid, mid)
+
     # per-MT (BID 1..N) messages
     def _mt(self, bid: int) -> _Mt:
         return self._mts[bid - 1]
+
+    def _mt_restore_defaults(self, bid: int, mid: int, data: bytes) -> bytes:
+        """RestoreFactoryDef to an MT: its output goes back to the power-up default (quaternion)."""
+        if data:
+            return self._error(ErrorCode.INVALID_MESSAGE, bid)
+        if self._recorded is None:
+            mt = self._mt(bid)
+            mt.output_mode, mt.output_settings = DEFAULT_OUTPUT_MODE, DEFAULT_OUTPUT_SETTINGS
+        return self._ack(bid, mid)
 
     def _mt_output_mode(self, bid: int, mid: int, data: bytes) -> bytes:
         mt = self._mt(bid)
@@ -565,7 +621,7 @@ class XbusMasterDevice:
         if len(data) != 2:
             return self._error(ErrorCode.INVALID_MESSAGE, bid)
         (mode,) = struct.unpack(">H", data)
-        if mode & ~_MODE_ALLOWED or (mode & MODE_RAW and mode != MODE_RAW):
+        if not _mode_ok(mode):
             return self._error(ErrorCode.INVALID_PARAMETER, bid)
         if self._recorded is None:
             mt.output_mode = mode
@@ -578,11 +634,7 @@ class XbusMasterDevice:
         if len(data) != 4:
             return self._error(ErrorCode.INVALID_MESSAGE, bid)
         (settings,) = struct.unpack(">I", data)
-        if (
-            settings & ~_SETTINGS_ALLOWED
-            or settings & SET_ORIENT_MASK == SET_ORIENT_MASK
-            or settings & SET_FORMAT_MASK == SET_FORMAT_DOUBLE
-        ):
+        if not _settings_ok(settings):
             return self._error(ErrorCode.INVALID_PARAMETER, bid)
         if self._recorded is None:
             mt.output_settings = settings
@@ -619,15 +671,33 @@ class XbusMasterDevice:
         MID.ReqBatLevel: _bat_level,
         MID.ReqBaudrate: _baudrate,
         MID.GoToMeasurement: _go_to_measurement,
+        MID.RestoreFactoryDef: _master_restore_defaults,
+        MID.SetOutputMode: _master_output_mode,
+        MID.SetOutputSettings: _master_output_settings,
     }
     _mt_handlers: ClassVar[dict[int, Any]] = {
         MID.ReqDID: _mt_did,
+        MID.RestoreFactoryDef: _mt_restore_defaults,
         MID.ReqOutputMode: _mt_output_mode,
         MID.ReqOutputSettings: _mt_output_settings,
         MID.ReqDataLength: _mt_data_length,
         MID.ReqFWRev: _mt_fw,
         MID.ReqProductCode: _mt_product,
     }
+
+
+def _mode_ok(mode: int) -> bool:
+    """An output mode an MTx can do (raw only on its own, no aux/MTi-G bits)."""
+    return not (mode & ~_MODE_ALLOWED or (mode & MODE_RAW and mode != MODE_RAW))
+
+
+def _settings_ok(settings: int) -> bool:
+    """Output settings an MTx can do (no reserved bits, not Euler|matrix, not double)."""
+    return not (
+        settings & ~_SETTINGS_ALLOWED
+        or settings & SET_ORIENT_MASK == SET_ORIENT_MASK
+        or settings & SET_FORMAT_MASK == SET_FORMAT_DOUBLE
+    )
 
 
 def fits_baudrate(payload_length: int, period: int, baudrate: int) -> bool:
