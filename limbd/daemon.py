@@ -292,7 +292,7 @@ class Daemon:
         conf = self.bus.configuration if self.bus is not None else None
         if conf is None:
             return False
-        expected = 2 + sum(d.data_length for d in conf.devices)
+        expected = conf.mtdata_length()  # from the modes: devices may report a data length of 0
         seen: list[Any] = []
         end = time.monotonic() + listen_s
         while time.monotonic() < end:

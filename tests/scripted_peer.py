@@ -77,6 +77,8 @@ class PeerScript:
     stream_frames: int = 5  # MTData frames sent after GoToMeasurement (None: until stopped)
     stream_interval: float = 0.01
     measuring_at_start: bool = False  # already streaming MTData before the host says anything
+    reported_data_length: int | None = None  # Configuration's per-device data length (None: the real one;
+    # 0 is what real legacy-mode devices report)
 
 
 class ScriptedPeer:
@@ -163,7 +165,8 @@ class ScriptedPeer:
         return block_length(self.modes[bid], self.settings[bid])
 
     def configuration(self) -> bytes:
-        devs = [(did, self.data_length(b), self.modes[b], self.settings[b])
+        reported = self.script.reported_data_length
+        devs = [(did, self.data_length(b) if reported is None else reported, self.modes[b], self.settings[b])
                 for b, did in enumerate(self.device_ids, start=1)]
         return configuration_payload(self.master_id, self.period, devs)
 

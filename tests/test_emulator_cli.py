@@ -94,3 +94,21 @@ def test_bad_arguments_exit_2_with_one_line(args: list[str], word: str) -> None:
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and word in lines[0], r.stderr
     assert r.stdout == ""
+
+
+def test_limbd_sim_data_length_zero_and_limbd_brings_it_up(sim) -> None:
+    """``limbd sim --data-length-zero`` (a real subprocess) against limbd's own bring-up on the
+    pty (pyserial): the Configuration says 0 per device, bring-up computes the blocks."""
+    from limbd.link.plan import OutputPlan
+    from limbd.link.port import open_port
+    from limbd.link.session import DeviceSession
+
+    p = sim("--scenario", "straight", "--data-length-zero")
+    path = _first_line(p)
+    with DeviceSession(open_port(path), timeout=0.5) as s:
+        info = s.bring_up(100.0, OutputPlan())
+        assert [d.data_length for d in info.configuration.devices] == [0, 0, 0]
+        assert [d.data_length for d in info.devices] == [36, 36, 36]
+    p.send_signal(signal.SIGTERM)
+    _out, err = p.communicate(timeout=10)
+    assert p.returncode == 0, err

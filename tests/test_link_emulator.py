@@ -111,3 +111,15 @@ def test_probe_reads_a_measuring_emulator_and_puts_it_back(emulator):
     assert d["was_measuring"] and d["state_after"] == "measurement" and d["restore_error"] is None
     assert [x["device_id"] for x in d["devices"]] == [f"0x{i:08X}" for i in emu.device.device_ids]
     assert emu.device.state == DeviceState.MEASUREMENT
+
+
+def test_bring_up_an_emulator_whose_configuration_reports_data_length_0(emulator):
+    """End to end on a real pty (pyserial): the emulator's Configuration lists a data length of
+    0 per device, as real legacy-mode devices do; bring-up computes 36 from the modes."""
+    emu = emulator(report_data_length=False)
+    with DeviceSession(open_port(emu.path), timeout=0.5) as s:
+        info = s.bring_up(100.0, OutputPlan())
+        assert [d.data_length for d in info.configuration.devices] == [0, 0, 0]
+        assert {d.data_length for d in info.devices} == {36}
+        samples = _samples(s, 10)
+    assert len(samples) == 10 and all(set(x.sensors) == {1, 2, 3} for x in samples)

@@ -16,6 +16,7 @@ from limbd.link.port import open_port
 from limbd.link.session import DeviceSession
 from limbd.xbus.frame import Anomaly, Frame, encode_frame
 from limbd.xbus.mtdata import decode_mtdata
+from limbd.xbus.stream import XbusStream
 
 
 @pytest.fixture
@@ -242,3 +243,24 @@ def test_a_device_without_initbus_is_not_an_xbus_master(make):
     _, s = make(PeerScript(not_implemented={0x02}), master_id=0x00321F00)
     with pytest.raises(BringUpError, match="0x00321F00 does not know InitBus: not an Xbus Master"):
         s.bring_up(100.0)
+
+
+def test_bring_up_when_the_configuration_reports_data_length_0(make):
+    """Real legacy-mode devices report a data length of 0 per device (the MTw capture in
+    shared/captures does): the block length comes from output mode and settings."""
+    _peer, s = make(PeerScript(reported_data_length=0))
+    info = s.bring_up(100.0, OutputPlan())
+    assert [d.data_length for d in info.configuration.devices] == [0, 0, 0]  # as reported
+    assert {d.data_length for d in info.devices} == {36}  # as computed
+    assert info.budget.payload_bytes == 110 and info.budget.fits
+    first = s.read(1.0)
+    assert isinstance(first, Frame) and first.mid == 0x0D
+    stream = XbusStream()
+    events = [e for f in (first, *(s.read(1.0) for _ in range(3))) for e in stream.feed(f)]
+    assert [type(e).__name__ for e in events] == ["Message", "Sample", "Sample", "Sample"]
+
+
+def test_a_non_zero_reported_data_length_still_cross_checks(make):
+    _peer, s = make(PeerScript(reported_data_length=40))
+    with pytest.raises(BringUpError, match="reports a 40-byte data block, expected 36"):
+        s.bring_up(100.0, OutputPlan())

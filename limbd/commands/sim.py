@@ -50,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "MTx; default: the walker's world frame, comparable with its truth")
     parser.add_argument("--no-loop", action="store_true",
                         help="stop streaming at the end of the scenario (a replay never loops)")
+    parser.add_argument("--data-length-zero", action="store_true",
+                        help="the Configuration reports a data length of 0 per device, as real "
+                             "legacy-mode devices do")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -79,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
         emulator = XbusMasterEmulator(
             source, args.sensors, link=args.link, realtime=not args.fast, faults=faults,
             speed=args.speed, rate_hz=None if args.replay else args.rate, baudrate=baudrate,
+            report_data_length=not args.data_length_zero,
         )
     except ValueError as exc:
         raise UsageError(f"cannot start the emulator: {exc}") from None

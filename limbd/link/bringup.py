@@ -24,7 +24,7 @@ from limbd.link.budget import DEVICE_TX_STOP_BITS, Budget, link_budget
 from limbd.link.errors import BringUpError, DeviceErrorReply, DeviceTimeout, LinkLost
 from limbd.link.plan import SETTINGS_TIMESTAMP_MASK, OutputPlan, describe_output
 from limbd.xbus import messages as msg
-from limbd.xbus.config import Configuration, period_for_rate, rate_for_period
+from limbd.xbus.config import Configuration, DeviceSetup, UnsupportedLayout, period_for_rate, rate_for_period
 from limbd.xbus.frame import Frame
 
 if TYPE_CHECKING:
@@ -44,7 +44,10 @@ INIT_BUS_TIMEOUT = 3.0  # the XM scans the bus up to four times before answering
 
 @dataclass(frozen=True)
 class BusDevice:
-    """One Motion Tracker on the bus, as the re-read Configuration reports it."""
+    """One Motion Tracker on the bus, as the re-read Configuration reports it.
+
+    ``data_length`` is the block length computed from mode and settings (a device may report 0).
+    """
 
     bid: int
     device_id: int
@@ -180,7 +183,7 @@ def bring_up(session: DeviceSession, rate_hz: float | None, plan: OutputPlan | N
 
     devices = tuple(
         BusDevice(bid=i + 1, device_id=int(d.device_id), output_mode=int(d.output_mode),
-                  output_settings=int(d.output_settings), data_length=int(d.data_length),
+                  output_settings=int(d.output_settings), data_length=_block_length(d),
                   firmware=dev_fw[i], product_code=dev_pc[i])
         for i, d in enumerate(cfg.devices)
     )
@@ -234,9 +237,20 @@ def _check_applied(cfg: Configuration, plan: OutputPlan, ticks: int, n: int, whe
         if (int(d.output_settings) ^ plan.settings) & SETTINGS_CHECK_MASK:
             raise BringUpError(f"{where}: bus id {bid} kept output settings 0x{int(d.output_settings):08X} "
                                f"instead of 0x{plan.settings:08X}")
-        if int(d.data_length) != want_len:
+        # The block length follows from mode and settings (checked above); real legacy-mode
+        # devices report 0 here, so a reported length only cross-checks when it is non-zero.
+        if int(d.data_length) and int(d.data_length) != want_len:
             raise BringUpError(f"{where}: bus id {bid} reports a {int(d.data_length)}-byte data block, "
                                f"expected {want_len} for {plan.describe()}")
+
+
+def _block_length(d: DeviceSetup) -> int:
+    """The device's MTData block length: computed from mode and settings; the reported one only
+    for a layout limbd cannot decode (``limbd probe`` of an MTi-G, say), where it is all we have."""
+    try:
+        return int(d.block_length)
+    except UnsupportedLayout:
+        return int(d.data_length)
 
 
 def _optional(session: DeviceSession, message: bytes, parse: Any, what: str) -> Any:

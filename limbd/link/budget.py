@@ -31,6 +31,7 @@ from typing import Any
 
 from limbd.link.errors import LinkBudgetError
 from limbd.link.plan import OutputPlan
+from limbd.xbus.config import UnsupportedLayout
 
 DEVICE_TX_STOP_BITS = 1
 XM_PAYLOAD_CAP = 254
@@ -131,11 +132,18 @@ def _block_lengths(source: Any, n_devices: int | None) -> list[int]:
             raise ValueError("an OutputPlan needs n_devices >= 1")
         return [source.block_length] * n_devices
     devices = getattr(source, "devices", None)
-    if devices is not None:  # a Configuration
-        return [int(d.data_length) for d in devices]
+    if devices is not None:  # a Configuration: lengths from the modes (devices may report 0)
+        return [_device_block(d) for d in devices]
     if isinstance(source, Sequence) and not isinstance(source, (str, bytes)):
         return [int(x) for x in source]
     raise TypeError(f"cannot compute a link budget from {type(source).__name__}")
+
+
+def _device_block(d: Any) -> int:
+    try:
+        return int(d.block_length)
+    except UnsupportedLayout:  # a layout limbd cannot decode: the reported length is all there is
+        return int(d.data_length)
 
 
 def _refusal(b: Budget, plan: OutputPlan | None) -> str:

@@ -200,7 +200,11 @@ class XbusMasterDevice:
         baudrate: int = 115200,
         faults: FaultInjector | None = None,
         battery_level: int = 87,
+        report_data_length: bool = True,
     ) -> None:
+        """``report_data_length=False``: the Configuration lists a data length of 0 for every
+        device, as real legacy-mode devices do (issue 16; ReqDataLength still answers the
+        real length)."""
         if baudrate not in _CODE_FOR_BAUD:
             raise ValueError(f"baudrate {baudrate} is not one the device supports ({sorted(_CODE_FOR_BAUD)})")
         self.source = source
@@ -208,6 +212,7 @@ class XbusMasterDevice:
         self.stats: Stats = self.faults.stats
         self.master_id = master_id
         self.battery_level = battery_level
+        self.report_data_length = report_data_length
         self.baudrate = baudrate
         self._pending_baudrate = baudrate
         self._replay = isinstance(source, ReplaySource)
@@ -271,7 +276,10 @@ class XbusMasterDevice:
 
     def setups(self) -> tuple[DeviceSetup, ...]:
         """The current per-device setups (what a Configuration lists)."""
-        return tuple(m.setup() for m in self._mts)
+        setups = tuple(m.setup() for m in self._mts)
+        if not self.report_data_length:
+            setups = tuple(DeviceSetup(d.device_id, 0, d.output_mode, d.output_settings) for d in setups)
+        return setups
 
     def configuration(self) -> Configuration:
         """The Configuration the device reports now."""

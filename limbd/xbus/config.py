@@ -149,7 +149,10 @@ CONF_DEVICE_LEN = 20
 class DeviceSetup:
     """One device entry of a Configuration; its bus id is its index + 1.
 
-    ``data_length`` is the device's MTData block length as the device reports it.
+    ``data_length`` is the device's MTData block length *as the device reports it*. Real
+    legacy-mode devices report 0 there (several MTi, the MTw in ``shared/captures``), so the
+    length that counts is ``block_length``, computed from output mode and settings; the reported
+    one only cross-checks it when non-zero (``reported_length_agrees``).
     """
 
     device_id: int
@@ -162,6 +165,20 @@ class DeviceSetup:
     def for_output(cls, device_id: int, output_mode: int, output_settings: int) -> DeviceSetup:
         """A setup whose ``data_length`` is computed from mode and settings (emulator, tests)."""
         return cls(device_id, block_length(output_mode, output_settings), output_mode, output_settings)
+
+    @property
+    def block_length(self) -> int:
+        """Bytes of this device's MTData block, from its mode and settings (``UnsupportedLayout``
+        for a layout that cannot be decoded)."""
+        return block_length(self.output_mode, self.output_settings)
+
+    @property
+    def reported_length_agrees(self) -> bool:
+        """False only when the device reports a non-zero data length other than ``block_length``."""
+        try:
+            return self.data_length == 0 or self.data_length == self.block_length
+        except UnsupportedLayout:
+            return True
 
     @property
     def data_format(self) -> str:

@@ -125,7 +125,11 @@ class XbusStream:
     # -- state ----------------------------------------------------------------------------
     def _set_devices(self, devices: tuple[DeviceSetup, ...], xbus: bool) -> None:
         self._devices = devices
-        self._configured_length = (2 if xbus else 0) + sum(d.data_length for d in devices)
+        # what the devices themselves report; None when any reports 0 (real legacy-mode devices
+        # do): the layout computed from the modes is then all there is to go by
+        self._configured_length = (
+            (2 if xbus else 0) + sum(d.data_length for d in devices) if all(d.data_length for d in devices) else None
+        )
         self._last = None
         self._alt_codec = None
         try:
@@ -141,7 +145,7 @@ class XbusStream:
             stripped = tuple(replace(d, output_settings=d.output_settings & ~SET_TIMESTAMP_MASK)
                              for d in devices)
             alt = codec_for(stripped, xbus)
-            if alt.expected == self._configured_length != self._codec.expected:
+            if self._configured_length is not None and alt.expected == self._configured_length != self._codec.expected:
                 self._alt_codec = alt
 
     def _set_configuration(self, cfg: Configuration) -> None:
