@@ -196,13 +196,13 @@ def test_reader_queue_gets_a_linklost_marker(pty_pair):
 
 
 def test_stop_ends_the_reader_without_a_loss(pty_pair):
+    # read timeout 60 s, join 10 s: only cancel_read can end the reader within the join
     path, _ = pty_pair
-    port = open_port(path, timeout=0.5)
+    port = open_port(path, timeout=60.0)
     losses: list[BaseException] = []
     reader = PortReader(port, lambda b: None, on_lost=losses.append).start()
-    t0 = time.monotonic()
-    reader.stop(timeout=2)
-    assert not reader.alive and time.monotonic() - t0 < 1.0  # cancel_read, not the 0.5 s timeout
+    reader.stop(timeout=10)
+    assert not reader.alive  # cancel_read, not the 60 s read timeout
     assert not losses and not reader.lost.is_set()
     port.close()
 
@@ -234,16 +234,19 @@ def test_writer_never_interleaves_frames_from_several_threads(pty_pair):
 def test_stop_wakes_a_reader_blocked_on_a_long_read_timeout(pty_pair):
     """The POSIX fast path waits on the port *and* pyserial's cancel pipe: stop() is immediate."""
     path, state = pty_pair
-    port = open_port(path, timeout=5.0)
+    port = open_port(path, timeout=60.0)  # read timeout 60 s; the waits below are 10 s hang guards
+    got = threading.Event()
     chunks: list[bytes] = []
-    reader = PortReader(port, chunks.append).start()
+
+    def on_data(b: bytes) -> None:
+        chunks.append(b)
+        got.set()
+
+    reader = PortReader(port, on_data).start()
     os.write(state["master"], b"\xfa\xff\x32")
-    deadline = time.monotonic() + 2
-    while not chunks and time.monotonic() < deadline:
-        time.sleep(0.005)
-    assert b"".join(chunks) == b"\xfa\xff\x32"  # one read returns all there is, well before the timeout
-    t0 = time.monotonic()
-    reader.stop(timeout=3)
-    assert not reader.alive and time.monotonic() - t0 < 1.0
+    assert got.wait(10)
+    assert b"".join(chunks) == b"\xfa\xff\x32"  # one read returns all there is, not at the timeout
+    reader.stop(timeout=10)
+    assert not reader.alive  # woken by the cancel pipe: the 60 s read timeout is far away
     assert not reader.lost.is_set()
     port.close()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import threading
-import time
 
 import pytest
 from scripted_peer import PeerScript, ScriptedPeer
@@ -26,7 +25,6 @@ def test_waits_for_the_port_to_appear_then_brings_it_up(tmp_path):
     retries: list[BaseException] = []
     with ScriptedPeer() as peer:
         threading.Timer(0.25, lambda: os.symlink(peer.path, link)).start()
-        t0 = time.monotonic()
         got = connect(DeviceConfig(port=str(link), timeout_s=0.3), backoff=Backoff(0.1, 0.2),
                       on_retry=lambda exc, delay: retries.append(exc))
         assert got is not None
@@ -36,15 +34,16 @@ def test_waits_for_the_port_to_appear_then_brings_it_up(tmp_path):
         finally:
             session.close()
     assert retries and all(isinstance(e, PortOpenError) for e in retries)
-    assert time.monotonic() - t0 < 3
 
 
 def test_config_errors_are_raised_at_once(tmp_path):
     with ScriptedPeer() as peer:
-        t0 = time.monotonic()
+        retries: list[BaseException] = []
         with pytest.raises(LinkBudgetError):
-            connect(DeviceConfig(port=peer.path, orientation=True), backoff=Backoff(1.0, 1.0))
-        assert time.monotonic() - t0 < 1.0
+            connect(DeviceConfig(port=peer.path, orientation=True), backoff=Backoff(1.0, 1.0),
+                    on_retry=lambda exc, delay: retries.append(exc))
+        assert retries == []  # not retried: a config error is raised on the first attempt
+        assert len(peer.frames_with(0x30)) == 1 and not peer.frames_with(0x04)  # one bring-up, refused early
     f = tmp_path / "plain-file"
     f.write_text("")
     with pytest.raises(PortOpenError, match="regular file"):

@@ -108,21 +108,32 @@ def test_over_budget_plan_is_refused_before_the_device_is_touched(make):
     assert not peer.frames_with(0x04) and not peer.frames_with(0xD0) and not peer.frames_with(0x10)
 
 
+# The GoToConfig tries wait CMT's 100 ms each, not the session's timeout. The session timeout is
+# set to 10 s here so that the two cannot be confused on a loaded machine: a try that waited for
+# the session timeout would take >= 10 s, the 100 ms tries take ~0.3 s even under load. The lower
+# bounds (the ignored tries did wait) cannot fail because a machine is slow.
+SESSION_TIMEOUT = 10.0
+
+
 def test_goto_config_is_retried_when_the_first_ones_are_ignored(make):
-    peer, s = make(PeerScript(ignore_goto_config=2))
+    peer, s = make(PeerScript(ignore_goto_config=2), timeout=SESSION_TIMEOUT)
     t0 = time.monotonic()
     s.go_to_config()
+    elapsed = time.monotonic() - t0
     assert len(peer.frames_with(0x30)) == 3
-    assert time.monotonic() - t0 < 0.5  # 2 x 100 ms + the answer
+    assert elapsed >= 0.19  # the two ignored tries waited their 100 ms each
+    assert elapsed < SESSION_TIMEOUT  # ... and not the session's timeout
     assert s.stats.flushes == 3
 
 
 def test_goto_config_gives_up_after_three_tries(make):
-    peer, s = make(PeerScript(silent=True))
+    peer, s = make(PeerScript(silent=True), timeout=SESSION_TIMEOUT)
     t0 = time.monotonic()
     with pytest.raises(DeviceTimeout, match="no answer to GoToConfig after 3 tries") as exc:
         s.bring_up(100.0)
-    assert 0.29 < time.monotonic() - t0 < 1.0
+    elapsed = time.monotonic() - t0
+    assert elapsed >= 0.29  # three tries of 100 ms
+    assert elapsed < SESSION_TIMEOUT  # none waited for the session's timeout
     assert len(peer.frames_with(0x30)) == 3
     assert peer.path in str(exc.value) and exc.value.exit_code == 1
     assert "not a byte arrived" in str(exc.value)
