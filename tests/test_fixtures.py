@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import struct
 
 import numpy as np
 
@@ -39,17 +40,103 @@ def test_sizes_and_contents() -> None:
     assert (fx.ROOT / "README.md").read_text(encoding="utf-8").startswith("# limbd test fixtures")
 
 
-def test_golden_vectors_decode() -> None:
-    g = json.loads((fx.ROOT / "golden" / "xbus.json").read_text(encoding="utf-8"))
-    for name, (expected, _build) in fx.WORKED.items():
-        assert g["worked_frames"][name] == expected
+# --- golden vectors, checked from outside the codec ----------------------------------------
+# The expected bytes are packed here with ``struct`` straight from the spec (xbus-protocol.md
+# §1.2 frame, §3 Configuration, §4.3 field order and value encodings), not with limbd's MTData
+# codec or message builders, so a bug shared by encoder and decoder cannot cancel out.
+
+_SETTINGS_FORMAT = {0x000: "float", 0x100: "fp1220", 0x200: "fp1632", 0x300: "double"}
+_ORIENT_FIELD = {0x0: "quat", 0x4: "euler", 0x8: "matrix"}
+
+
+def _value(v: float, fmt: str) -> bytes:
+    """§4.3: float = IEEE single; 12.20 = i32 / 2^20; 16.32 = u32 fraction then i16 integer part."""
+    if fmt == "float":
+        return struct.pack(">f", v)
+    if fmt == "double":
+        return struct.pack(">d", v)
+    if fmt == "fp1220":
+        return struct.pack(">i", round(v * (1 << 20)))
+    x = round(v * (1 << 32))
+    return struct.pack(">Ih", x & 0xFFFFFFFF, x >> 32)
+
+
+def _block(mode: int, settings: int, sample: dict) -> bytes:
+    """One device's block in the manual's order: raw | temp, calibrated, orientation."""
+    if mode & 0x4000:
+        return struct.pack(">10H", *sample["raw"])
+    fmt = _SETTINGS_FORMAT[settings & 0x300]
+    vals: list[float] = []
+    if mode & 0x0001:
+        vals.append(sample["temp"])
+    if mode & 0x0002:
+        vals += [*sample["acc"], *sample["gyr"], *sample["mag"]]
+    if mode & 0x0004:
+        vals += list(sample[_ORIENT_FIELD[settings & 0xC]])
+    return b"".join(_value(v, fmt) for v in vals)
+
+
+def _frame(mid: int, payload: bytes) -> bytes:
+    """§1.2: FA BID MID LEN [LENH LENL] DATA CS, CS = -(sum BID..DATA) & 0xFF."""
+    n = len(payload)
+    head = bytes([0xFF, mid, n]) if n < 0xFF else bytes([0xFF, mid, 0xFF, n >> 8, n & 0xFF])
+    return b"\xfa" + head + payload + bytes([-sum(head + payload) & 0xFF])
+
+
+def _golden() -> dict:
+    return json.loads((fx.ROOT / "golden" / "xbus.json").read_text(encoding="utf-8"))
+
+
+def test_golden_worked_frames_are_the_spec_text() -> None:
+    """The worked frames as printed in xbus-protocol.md §1.2 (typed in here again), each
+    checksum-valid by the manual's rule (all bytes after the preamble sum to 0 mod 256)."""
+    spec = {
+        "ReqDID": "FA FF 00 00 01", "GoToConfig": "FA FF 30 00 D1", "GoToMeasurement": "FA FF 10 00 F1",
+        "SetPeriod_100Hz": "FA FF 04 02 04 80 77", "ReqOutputMode": "FA FF D0 00 31",
+        "InitBus": "FA FF 02 00 FF", "ReqConfiguration": "FA FF 0C 00 F5", "Reset": "FA FF 40 00 C1",
+        "WakeUpAck": "FA FF 3F 00 C2", "SetOutputMode_BID1_calib_orient": "FA 01 D0 02 00 06 27",
+        "SetOutputSettings_BID1_quat_nocounter": "FA 01 D2 04 00 00 00 00 29",
+        "ReqBatLevel": "FA FF 88 00 79", "XMPowerOff": "FA FF 44 00 BD",
+    }
+    assert _golden()["worked_frames"] == spec
+    for text in spec.values():
+        assert sum(bytes.fromhex(text)[1:]) % 256 == 0
+
+
+def test_golden_mtdata_bytes_match_the_spec_packed_independently() -> None:
+    g = _golden()
+    assert set(g["mtdata"]) == set(fx._MODES)
+    for name, mode in g["mtdata"].items():
+        m, st_ = mode["output_mode"], mode["output_settings"]
+        blocks = [_block(m, st_, s) for s in fx._SAMPLE]
+        payload = struct.pack(">H", mode["counter"]) + b"".join(blocks)
+        assert bytes.fromhex(mode["mtdata"]) == _frame(0x32, payload), name
+        assert mode["data_length"] == len(blocks[0]), name
+        # the Configuration: §3 offsets, read with struct
+        conf = bytes.fromhex(mode["configuration"])
+        data = conf[6:-1] if conf[3] == 0xFF else conf[4:-1]
+        assert conf[:3] == b"\xfa\xff\x0d" and sum(conf[1:]) % 256 == 0 and len(data) == 98 + 20 * 3
+        master, period, skip = struct.unpack_from(">IHH", data, 0)
+        assert period == 1152 and skip == 0 and (master & 0x00F00000) == 0x00100000
+        assert struct.unpack_from(">H", data, 96) == (3,)
+        for k in range(3):
+            _did, dl, dmode, dset = struct.unpack_from(">IHHI", data, 98 + 20 * k)
+            assert (dl, dmode, dset) == (len(blocks[k]), m, st_), (name, k)
+
+
+def test_golden_vectors_decode_to_the_sample_values() -> None:
+    """limbd's decoder on the independently checked bytes gives the values they were packed from."""
+    g = _golden()
     for name, mode in g["mtdata"].items():
         frames = FrameReader().feed(bytes.fromhex(mode["configuration"]) + bytes.fromhex(mode["mtdata"]))
         assert all(isinstance(f, Frame) for f in frames) and len(frames) == 2, name
         cfg = parse_configuration(frames[0])
         out = decode_mtdata(frames[1].data, cfg.devices, xbus=True)
         assert out.counter == mode["counter"]
-        for bid, want in enumerate(mode["sensors"], start=1):
+        for bid, sample in enumerate(fx._SAMPLE, start=1):
             got = out.sensors[bid]._asdict()
-            for field, value in want.items():
-                assert np.allclose(got[field], value, atol=1e-6), (name, field)
+            for field in mode["sensors"][bid - 1]:
+                want = sample[field]
+                if field == "temp" and mode["output_mode"] & 0x4000:
+                    continue
+                assert np.allclose(got[field], want, atol=1e-9), (name, field)
