@@ -75,8 +75,9 @@ def test_limbd_link_brings_the_emulator_up(emulator, plan: OutputPlan) -> None:
         assert session.stats.inbox_dropped == 0
     assert len(samples) >= 500
     # nothing is lost unless the emulator had to drop for a reader stalled > 0.5 s (busy machine):
-    # then both sides count the same samples
-    assert stream.stats.missing == dropped
+    # every sample the stream misses is one the emulator dropped. (Not "==": on a loaded machine
+    # the emulator goes on dropping after the last sample read here, which the stream never sees.)
+    assert stream.stats.missing <= dropped
     assert stream.stats.length_mismatches == 0
     assert samples[-1].counter - samples[0].counter == len(samples) - 1 + stream.stats.missing
     tol = TOL[plan.data_format]
