@@ -7,10 +7,14 @@ mangles bytes, and logs are cut anywhere. ``FrameReader`` therefore
   up to 65535 (real MTw logs carry 15410-byte messages);
 * after a bad checksum rescans from the byte *after* the bad preamble, never from the claimed
   end, so a garbage ``0xFA`` whose length covers real frames cannot swallow them;
-* does not wait for a huge bogus length when the buffer already holds a chain of valid frames
-  after the pending header (look-ahead), so one bad byte cannot stall a live stream for 64 KiB;
+* does not wait for a huge bogus length when the buffer already holds a chain of plausible
+  frames after the pending header (look-ahead), so one bad byte cannot stall a live stream for
+  64 KiB;
 * rejects a checksum-valid candidate (1 in 256 for garbage) whose span is evidently cut
-  through real frames (see ``FrameReader._judge``);
+  through real frames (see ``FrameReader._judge``) — but never a frame of a clean stream:
+  evidence against a frame must be plausible on this bus (``limbd.xbus.plausible``), and a
+  frame where the stream says one starts (anchored) loses only where the bytes after it break;
+  so a stream of valid frames decodes completely for any chunking (issue 16);
 * counts every anomaly in ``stats`` (plain ints) and reports it in-band, in stream order.
 
 Hot path: ``bytearray.find`` for the preamble, one C-level pass over the frame for the checksum
