@@ -53,6 +53,9 @@ def _cs_bad(body: bytes | bytearray) -> int:
 
 # A recovering reader waits at most this many bytes past a candidate's end for the evidence.
 MAX_DEFER = 2048
+# Frames walked past a candidate's end before two consistent readings count as a tie (bounds the
+# work on crafted input; random bytes break a plausible chain within a frame or two).
+MAX_WALK = 32
 ACCEPT, REJECT, WAIT = 0, 1, 2
 _DEAD, _FOUND, _OPEN = 0, 1, 2
 
@@ -263,7 +266,8 @@ class FrameReader:
           boundary, A explains more bytes with frames: ACCEPT. If A breaks (no preamble, or a
           complete frame with a bad checksum) at a byte that a complete frame of B covers:
           REJECT — the signature of a frame truncated by a Bluetooth drop whose span took in
-          the head of the next real frame, or of a garbage header. If B breaks first: ACCEPT.
+          the head of the next real frame, or of a garbage header. If B breaks first, or both
+          hold up for ``MAX_WALK`` frames (crafted input only): ACCEPT.
         * Bytes run out first: ``patient`` readers WAIT (at most ``MAX_DEFER`` bytes past
           ``end``), others ACCEPT.
 
@@ -293,7 +297,11 @@ class FrameReader:
                 break
             p = fe
         a, b = end, fe
+        steps = 0
         while a != b:
+            steps += 1
+            if steps > MAX_WALK:  # both readings hold up for this long: keep the frame we have
+                return ACCEPT
             x = a if a < b else b
             if x >= n:
                 return WAIT if patient and n - end <= MAX_DEFER else ACCEPT
