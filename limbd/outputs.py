@@ -18,15 +18,16 @@ IMU_TOPIC = "/limb/imu"
 class RecorderSink(Sink):
     """Everything into one MCAP session: raw frames, poses (+ /tf, /leg/scene), strides, IMU, events.
 
-    ``clock_ns`` gives the log time; ``None`` = the message's own ``stamp_ns`` (offline
-    re-processing, where host time means nothing).
+    Live, the log time is host time; offline (``live=False``, re-processing) it is the message's
+    own ``stamp_ns``, a raw frame keeps the log time it had in the source (``recv_ns``), and
+    anything before the first stamped message gets ``start_ns`` (the source's time base).
     """
 
-    def __init__(self, recorder: Any, *, live: bool = True, imu: bool = True) -> None:
+    def __init__(self, recorder: Any, *, live: bool = True, imu: bool = True, start_ns: int = 0) -> None:
         self.recorder = recorder
         self.live = live
         self.imu_enabled = imu
-        self._last_stamp_ns = 0
+        self._last_stamp_ns = start_ns
 
     def _log_time(self, stamp_ns: int | None = None) -> int:
         if self.live:
@@ -34,7 +35,7 @@ class RecorderSink(Sink):
         return stamp_ns if stamp_ns is not None else self._last_stamp_ns
 
     def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
-        t = recv_ns if (self.live and recv_ns) else self._log_time()
+        t = recv_ns or self._log_time()
         self.recorder.write_encoded(RAW_TOPIC, frame, t, self._last_stamp_ns or t, seq)
 
     def pose(self, msg: dict[str, Any], payload: bytes) -> None:

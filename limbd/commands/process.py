@@ -10,8 +10,11 @@ or, without it, to stdout.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -44,9 +47,23 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{src}: is a directory") from None
     except OSError as exc:
         raise UsageError(f"{src}: cannot read: {exc.strerror}") from None
+    if size == 0:
+        raise UsageError(f"{src}: empty file, nothing to process")
     is_mcap = head == MCAP_MAGIC
+    if args.out:
+        check_out(Path(args.out), src, "--out")
+    if args.summary:
+        check_out(Path(args.summary), src, "--summary")
     config = _config(args.config, src if is_mcap else None)
     result = process_file(src, config, out=args.out, imu=not args.no_imu, is_mcap=is_mcap, size=size)
+    if result["samples"] == 0:
+        # Nothing in the file was an MTData sample: text, random bytes, a recording with no
+        # /xbus/raw. A summary of zeros would look like a successful empty session.
+        what = "no /xbus/raw frames" if is_mcap else "no XBus data"
+        raise UsageError(f"{src}: {what} found ({result['frames']} frames, 0 samples in {size} bytes), "
+                         f"not a recording or an Xsens log")
+    if result["truncated"]:
+        print(f"limbd process: warning: {src}: {result['truncated']}", file=sys.stderr)
     text = json.dumps(result, indent=2)
     if args.summary:
         _write_atomically(Path(args.summary), text + "\n")
@@ -72,6 +89,27 @@ def _config(path: str | None, mcap: Path | None) -> Config:
     return Config()
 
 
+def check_out(out: Path, src: Path, flag: str) -> None:
+    """Refuse an output path that cannot be written, or that is the input itself (one line, exit 2).
+
+    Why before processing: a 10-minute session takes seconds to process, and an answer "cannot
+    write" after that, or a traceback, or a source overwritten by its own re-processing (which is
+    what ``process X.mcap --out X.mcap`` did), is worse than a refusal at once.
+    """
+    if out.is_dir():
+        raise UsageError(f"{flag} {out}: is a directory (give a file name)")
+    parent = out.parent
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {out}: no such directory {parent}")
+    same = False
+    with contextlib.suppress(OSError):
+        same = out.exists() and os.path.samefile(out, src)
+    if same or os.path.realpath(out) == os.path.realpath(src):
+        raise UsageError(f"{flag} {out}: is the input file itself (it would be overwritten); choose another name")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {out}: cannot write in {parent}")
+
+
 def _lists(data: Any) -> Any:
     """Drop the ``None`` values ``asdict()`` leaves: TOML (and so ``config_from_dict``) has no null."""
     if isinstance(data, dict):
@@ -90,25 +128,37 @@ def process_file(
             is_mcap = f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
     sinks: list[Sink] = []
     recorder = None
+    # A recording's own clock: the output's times continue the source's, so that `limbd info`
+    # of the output shows when the session happened (an .mtb log carries no clock: times from 0).
+    start_ns = session_start_ns(src) if is_mcap else 0
     if out:
         from limbd.outputs import RecorderSink
 
         out_path = Path(out)
         recorder = _OneFileRecorder(out_path, config, src)
-        sinks.append(RecorderSink(recorder.recorder, live=False, imu=imu))
-    pipeline = Pipeline(config, Fanout(sinks) if sinks else None, publish_imu=imu and out is not None)
+        sinks.append(RecorderSink(recorder.recorder, live=False, imu=imu, start_ns=start_ns))
+    pipeline = Pipeline(config, Fanout(sinks) if sinks else None, publish_imu=imu and out is not None,
+                        session_start_ns=start_ns)
     progress = Progress(size or src.stat().st_size, f"processing {src.name}")
     t0 = time.perf_counter()
+    truncated: str | None = None
+    ok = False
     try:
         if is_mcap:
-            from limbd.sinks.mcap_reader import iter_raw_frames
+            from limbd.sinks.mcap_reader import RAW_TOPIC, ScanState, iter_messages
 
             done = 0
-            for i, frame in enumerate(iter_raw_frames(src)):
-                pipeline.feed(frame)
-                done += len(frame)
+            state = ScanState()
+            for i, msg in enumerate(iter_messages(src, (RAW_TOPIC,), state)):
+                pipeline.feed(msg.data, msg.log_time_ns)
+                done += len(msg.data)
                 if i % 1024 == 0:
                     progress.update(done * 3)  # raw frames are about a third of a recording
+            if state.truncated and not state.complete:
+                where = f"at byte {state.offset}" if state.offset is not None else "before its end"
+                why = state.error or "no footer (a recording still being written, or its writer was killed)"
+                truncated = (f"truncated {where} of {size or src.stat().st_size} ({why}); "
+                             f"processed the {pipeline.stats.frames} frames before it")
         else:
             with open(src, "rb") as f:
                 done = 0
@@ -117,10 +167,14 @@ def process_file(
                     done += len(chunk)
                     progress.update(done)
         pipeline.finish()
+        ok = pipeline.stats.samples > 0
     finally:
         progress.close()
         if recorder is not None:
-            recorder.close()
+            if ok:
+                recorder.close()
+            else:  # nothing worth writing (or a failure): leave no output and no temp folder
+                recorder.discard()
     elapsed = time.perf_counter() - t0
     st = pipeline.stats
     last = pipeline.last_pose
@@ -132,6 +186,7 @@ def process_file(
         "distance_3d_m": round(st.distance_3d_m, 4),
         "final_position": (last.get("foot") or {}).get("position") if last else None,
         "duration_s": round(duration, 3),
+        "frames": st.frames,
         "samples": st.samples,
         "poses": st.poses,
         "lost_samples": st.lost_samples,
@@ -140,7 +195,24 @@ def process_file(
         "realtime_factor": round(duration / elapsed, 1) if elapsed > 0 and duration else None,
         "strides": pipeline.strides,
         **({"out": str(out)} if out else {}),
+        "truncated": truncated,  # None, or what was cut and where (also said on stderr)
     }
+
+
+def session_start_ns(src: Path) -> int:
+    """The source session's time base: its first pose's ``stamp_ns`` minus its ``t`` (what the
+    daemon used), else the log time of its first raw frame; 0 if it has neither."""
+    from limbd.sinks.mcap_reader import RAW_TOPIC, iter_messages
+
+    for msg in iter_messages(src, ("/limb/pose", RAW_TOPIC)):
+        if msg.topic == RAW_TOPIC:
+            return msg.log_time_ns
+        try:
+            pose = msg.json()
+            return int(pose["stamp_ns"]) - round(float(pose["t"]) * 1e9)
+        except (ValueError, KeyError, TypeError):
+            return msg.log_time_ns
+    return 0
 
 
 class _OneFileRecorder:
@@ -151,7 +223,10 @@ class _OneFileRecorder:
 
         self.path = path
         tmpdir = path.parent / f".{path.name}.tmp"
-        tmpdir.mkdir(parents=True, exist_ok=True)
+        try:
+            tmpdir.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise UsageError(f"--out {path}: cannot write: {exc.strerror}") from None
         self._tmpdir = tmpdir
         self.recorder = McapRecorder(
             tmpdir,
@@ -162,23 +237,35 @@ class _OneFileRecorder:
             fsync_s=3600.0,
         )
         if not self.recorder.ok:
-            raise UsageError(f"{path}: cannot write: {self.recorder.error}")
+            error = self.recorder.error
+            self.discard()
+            raise UsageError(f"--out {path}: cannot write: {error}")
 
     def close(self) -> None:
         self.recorder.close()
         files = list(self.recorder.files)
-        if not files:
-            raise UsageError(f"{self.path}: recording failed: {self.recorder.error}")
-        os.replace(files[-1], self.path)
-        for leftover in self._tmpdir.iterdir():
-            leftover.unlink()
-        self._tmpdir.rmdir()
+        try:
+            if not files:
+                raise UsageError(f"--out {self.path}: recording failed: {self.recorder.error}")
+            try:
+                os.replace(files[-1], self.path)
+            except OSError as exc:
+                raise UsageError(f"--out {self.path}: cannot write: {exc.strerror}") from None
+        finally:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+
+    def discard(self) -> None:
+        """Stop and remove everything written so far (the output is not made)."""
+        self.recorder.close()
+        shutil.rmtree(self._tmpdir, ignore_errors=True)
 
 
 def _write_atomically(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = path.with_name(f".{path.name}.tmp")
     try:
         tmp.write_text(text)
         os.replace(tmp, path)
     except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
         raise UsageError(f"{path}: cannot write summary: {exc.strerror}") from None

@@ -53,6 +53,7 @@ class ScanState:
     complete: bool = False  # the footer was reached: a finished file
     truncated: bool = False  # stopped at damaged or missing data
     error: str | None = None
+    offset: int | None = None  # where a truncation was met: the end of the last complete record/chunk
     library: str = ""
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
 
@@ -87,14 +88,17 @@ def iter_messages(
     with open(p, "rb") as f:
         reader = StreamReader(f, skip_magic=False)
         it = iter(reader.records)
+        stream = getattr(reader, "_stream", None)  # its byte count says where a truncation is
         while True:
+            good = getattr(stream, "count", None)
             try:
                 r = next(it)
             except StopIteration:
                 break
             except Exception as exc:  # EndOfFile, torn chunk, bad CRC: the end of the good data
                 st.truncated = True
-                st.error = f"{type(exc).__name__}: {exc}".strip()
+                st.error = f"{type(exc).__name__}: {exc}".strip().rstrip(":")
+                st.offset = good
                 break
             if isinstance(r, Message):
                 ch = channels.get(r.channel_id)
