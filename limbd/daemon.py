@@ -84,6 +84,9 @@ class Daemon:
         self._ready_sent = False
         self._session: Any = None
         self._host_dropped = 0  # inbox overflows of sessions already closed
+        self.listen_fallback = False  # the demo sets it: a taken listen port is replaced by a free one
+        self.listen: list[str] = []  # where the publisher listens (the real port when the OS picked it)
+        self.on_sinks_open: Callable[[], None] | None = None  # called once Zenoh and the recording are open
 
     # -- control ---------------------------------------------------------------------------
     def stop(self) -> None:
@@ -144,18 +147,8 @@ class Daemon:
         sinks: list[Sink] = []
         # Zenoh first: a listen endpoint that is malformed or taken must not leave a recording behind.
         if cfg.zenoh.enabled:
-            from limbd.sinks.zenoh_publisher import ZenohPublisher
-
-            try:
-                self.publisher = ZenohPublisher(
-                    cfg.zenoh, cfg.zenoh.prefix(cfg.body.side), self._device_info(), on_command=self._on_command
-                )
-            except RuntimeFailure as exc:
-                # A peer session fails to open only for what the config says: an endpoint that
-                # does not parse or cannot be bound (already in use, not an address of this host).
-                reason = str(exc).split(": ", 2)[-1]
-                raise UsageError(f"config {cfg.source}: [zenoh] listen {', '.join(cfg.zenoh.listen) or '[]'}: "
-                                 f"{reason}") from None
+            self._open_publisher()
+            cfg = self.config  # its listen may now be the port the OS picked (listen_fallback)
         if cfg.recording.enabled:
             from dataclasses import replace
 
@@ -178,10 +171,60 @@ class Daemon:
                 log.info("recording to %s", self.recorder.path)
             sinks.append(RecorderSink(self.recorder, live=True, imu=cfg.recording.imu))
         if self.publisher is not None:
-            log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(cfg.zenoh.listen) or "-")
+            log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(self.listen) or "-")
             sinks.insert(0, PublisherSink(self.publisher))  # live first: the recording can wait 100 µs
         sinks.extend(self.extra_sinks)
         self.pipeline = Pipeline(cfg, Fanout(sinks), session_start_ns=time.time_ns(), keep_strides=False)
+        if self.on_sinks_open is not None:
+            self.on_sinks_open()
+
+    def _open_publisher(self) -> None:
+        """The Zenoh publisher on ``[zenoh] listen``; what its failure means decides the exit code.
+
+        A taken port is a run-time failure (exit 1: another limbd, or a replay, holds it; it
+        frees itself), said with what to do. An endpoint that does not parse, or an address that
+        is not this host's, is the config's (exit 2). With ``listen_fallback`` (the demo: it is
+        self-contained and must run on a shared machine) a taken port is replaced by one the OS
+        picks, and ``listen`` tells which.
+        """
+        from limbd.sinks.zenoh_publisher import ZenohPublisher
+        from limbd.sinks.zenoh_session import in_use, listening_tcp_ports
+
+        cfg = self.config
+        zc = cfg.zenoh
+        endpoints = ", ".join(zc.listen) or "[]"
+        before = listening_tcp_ports()
+        try:
+            self.publisher = ZenohPublisher(zc, zc.prefix(cfg.body.side), self._device_info(),
+                                            on_command=self._on_command)
+        except RuntimeFailure as exc:
+            reason = str(exc).split(": ", 2)[-1]
+            if not in_use(exc):
+                # A peer session fails to open only for what the config says: an endpoint that
+                # does not parse or cannot be bound (not an address of this host).
+                raise UsageError(f"config {cfg.source}: [zenoh] listen {endpoints}: {reason}") from None
+            if not self.listen_fallback:
+                raise RuntimeFailure(
+                    f"[zenoh] listen {endpoints}: address already in use (is another limbd or a replay "
+                    f"running? stop it, or give this one a free port: --listen tcp/127.0.0.1:PORT or "
+                    f"[zenoh] listen in {cfg.source})") from None
+            from dataclasses import replace
+
+            taken = endpoints
+            zc = replace(zc, listen=("tcp/127.0.0.1:0",))
+            self.config = cfg = replace(cfg, zenoh=zc)
+            self.publisher = ZenohPublisher(zc, zc.prefix(cfg.body.side), self._device_info(),
+                                            on_command=self._on_command)
+            new = sorted(listening_tcp_ports() - before)
+            self.listen = [f"tcp/127.0.0.1:{new[0]}"] if new else list(zc.listen)
+            log.warning("[zenoh] listen %s is taken: listening on %s instead", taken, self.listen[0])
+            return
+        self.listen = list(zc.listen)
+        if any(ep.endswith(":0") for ep in zc.listen):  # the OS picked: say which port it is
+            new = sorted(listening_tcp_ports() - before)
+            if len(new) == len([ep for ep in zc.listen if ep.endswith(":0")]):
+                ports = iter(new)
+                self.listen = [ep[:-1] + str(next(ports)) if ep.endswith(":0") else ep for ep in zc.listen]
 
     def _on_command(self, name: str, args: dict[str, Any]) -> Any:
         if name == "realign":

@@ -184,6 +184,26 @@ def test_echo_sigterm_exits_cleanly(publisher: ZenohPublisher, endpoint: str) ->
     assert proc.returncode == 0
 
 
+def test_echo_says_what_it_waits_for(endpoint: str) -> None:
+    """Was: silent forever with nothing reachable. Now one stderr line: which keys, on which endpoint."""
+    proc = subprocess.Popen([*LIMBD, "echo", "--connect", endpoint], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    guard = threading.Timer(60, proc.kill)  # a hang guard only: an echo that never speaks fails
+    guard.start()
+    try:
+        line = proc.stderr.readline()  # returns when echo says something (or is killed: "")
+    finally:
+        guard.cancel()
+        proc.send_signal(signal.SIGTERM)
+        try:
+            out, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+    assert line.startswith("limbd echo: waiting for limbd/** on " + endpoint), line
+    assert proc.returncode == 0 and out == "" and err.strip() == "", (proc.returncode, out, err)
+
+
 def test_echo_count_not_reached_and_bad_keyexpr(endpoint: str) -> None:
     r = run(["echo", "--connect", endpoint, "--count", "1", "--timeout", "0.5"])
     assert r.returncode == 1 and "received 0 of 1" in r.stderr

@@ -133,3 +133,12 @@ def test_decode_real_capture() -> None:
     assert s["anomalies"] == {} and s["reader"]["checksum_errors"] == 0
     assert s["frames"] == 5688 and s["undecoded"] == s["messages"]["MTData2"] > 5000
     assert s["devices"] == 8 and s["messages"]["EMTSData"] == 16
+
+
+def test_jsonl_and_summary_together_is_a_usage_error(stream) -> None:
+    """Was: --summary won and --jsonl was dropped without a word. One output or the other."""
+    path, _ = stream
+    r = _decode(str(path), "--jsonl", "--summary")
+    assert r.returncode == 2 and r.stdout == b""
+    err = r.stderr.decode().strip().splitlines()
+    assert len(err) == 1 and "--jsonl" in err[0] and "--summary" in err[0], err

@@ -153,7 +153,14 @@ def test_listen_endpoint_already_in_use(tmp_path: Path, tty: str) -> None:
         taken.listen()
         port = taken.getsockname()[1]
         r, rec = _run(tmp_path, tty, listen=f"tcp/127.0.0.1:{port}")
-    _one_line(r, "[zenoh] listen", f"127.0.0.1:{port}", "in use")
+    # A taken port is not the config's fault (another limbd or a replay holds it, and frees it):
+    # a run-time failure, exit 1, with what to do; still one line, still nothing created.
+    assert r.returncode == 1, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and "config" not in r.stderr.split(":")[1], r.stderr
+    lines = stderr_lines(r.stderr)
+    assert len(lines) == 1, r.stderr
+    for needle in ("[zenoh] listen", f"127.0.0.1:{port}", "already in use", "--listen"):
+        assert needle in lines[0], (needle, lines[0])
     assert not rec.exists()
 
 

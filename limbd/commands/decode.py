@@ -5,7 +5,8 @@ Configuration before the data); "-" reads stdin. MTData lines carry "counter" (a
 and "sensors" keyed by bus id ("1", "2", ...) with acc, gyr, mag, quat, euler, matrix, temp,
 raw as the devices send them. Other messages: "mid", "bid", "name" and their decoded fields.
 Anomalies: {"anomaly": garbage|checksum|truncated|length_mismatch|gap|device_error, "offset":
-byte offset, ...details}. --summary prints counts instead. Exit 0 once the file was read,
+byte offset, ...details}. --summary prints counts instead (one or the other: both is a usage
+error). Exit 0 once the file was read,
 whatever it held; 2 if it cannot be opened.
 """
 
@@ -29,8 +30,12 @@ _FIELDS = SensorData._fields
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", metavar="FILE", help='raw XBus stream or .mtb log; "-" for stdin')
-    parser.add_argument("--jsonl", action="store_true", help="one JSON object per line (the default)")
-    parser.add_argument("--summary", action="store_true", help="print counts instead of every message")
+    # one output or the other: --summary replaces the lines, so asking for both is a usage error
+    # (exit 2) rather than one of them silently dropped
+    what = parser.add_mutually_exclusive_group()
+    what.add_argument("--jsonl", action="store_true", help="one JSON object per line (the default)")
+    what.add_argument("--summary", action="store_true", help="print counts instead of every message "
+                                                                "(not with --jsonl)")
 
 
 def sensor_json(sd: SensorData) -> dict[str, Any]:

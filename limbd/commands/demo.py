@@ -9,6 +9,8 @@ Ctrl-C or --duration, then prints where the recording is.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
 import tempfile
 import threading
@@ -24,14 +26,18 @@ DEMO_BAUDRATE = 460800
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="mixed", help="synthetic walk (default mixed; see `limbd sim --help`)")
+    from limbd.sim.scenarios import SCENARIOS
+
+    p.add_argument("--scenario", default="mixed", metavar="NAME",
+                   help=f"synthetic walk (default mixed): {', '.join(SCENARIOS)}")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     p.add_argument("--speed", type=float, default=1.0, metavar="X", help="real-time factor of the emulator")
     p.add_argument("--faults", default="", metavar="SPEC", help="fault injection, e.g. drop_after=10,drop_for=1")
     p.add_argument("--config", metavar="FILE", help="limbd.toml ([device] port is ignored)")
     p.add_argument("--record-dir", metavar="DIR", help="where to record (default: a new temporary folder)")
     p.add_argument("--no-record", action="store_true", help="do not record")
-    p.add_argument("--listen", metavar="ENDPOINT", action="append", help="Zenoh listen endpoint (repeatable)")
+    p.add_argument("--listen", metavar="ENDPOINT", action="append",
+                   help="Zenoh listen endpoint (repeatable; default tcp/127.0.0.1:7447, or a free port if it is taken)")
 
 
 class SummaryLine(Sink):
@@ -70,18 +76,33 @@ class SummaryLine(Sink):
 
 
 def run(args: argparse.Namespace) -> int:
-    from limbd.sim.emulator import XbusMasterEmulator
     from limbd.sim.faults import FaultSpec, FaultSpecError
-    from limbd.sim.sources import scenario_source
 
     if args.speed <= 0:
         raise UsageError("--speed must be > 0")
+    if args.duration is not None and args.duration < 0:
+        raise UsageError("--duration must be >= 0")
     try:
         faults = FaultSpec.parse(args.faults)
     except FaultSpecError as exc:
         raise UsageError(f"--faults: {exc}") from None
     args.port = None
-    record_dir = args.record_dir or (None if args.no_record else tempfile.mkdtemp(prefix="limbd-demo-"))
+    listen_given = bool(args.listen)
+    made_dir = None if (args.record_dir or args.no_record) else tempfile.mkdtemp(prefix="limbd-demo-")
+    try:
+        rc = _run(args, made_dir or args.record_dir, listen_given, faults)
+    finally:
+        if made_dir is not None:  # a demo that recorded nothing leaves no empty folder behind
+            with contextlib.suppress(OSError):
+                os.rmdir(made_dir)
+    exit_now(rc)  # as `limbd run` does, and for the same reason (see there)
+    return rc  # not reached
+
+
+def _run(args: argparse.Namespace, record_dir: str | None, listen_given: bool, faults: Any) -> int:
+    from limbd.sim.emulator import XbusMasterEmulator
+    from limbd.sim.sources import scenario_source
+
     args.record_dir = record_dir
     config = build_config(args)
     if args.config is None:
@@ -98,11 +119,23 @@ def run(args: argparse.Namespace) -> int:
     with XbusMasterEmulator(source, 3, link=link, realtime=True, faults=faults, speed=args.speed,
                             baudrate=config.device.baudrate) as emulator:
         daemon = Daemon(config, port=link, extra_sinks=[summary], on_status=status_box.update)
+        # Self-contained: on a shared machine where 7447 is taken the demo takes a free port
+        # (an explicit --listen is honoured as given, and a taken one is an error as for `run`).
+        daemon.listen_fallback = not listen_given
         daemon.install_signal_handlers()
-        print(f"emulated Xbus Master on {emulator.path} (scenario {args.scenario}); "
-              f"poses on Zenoh under {config.zenoh.prefix(config.body.side)}/pose", file=out, flush=True)
-        if record_dir:
-            print(f"recording to {record_dir}", file=out, flush=True)
+
+        def announce() -> None:
+            print(f"emulated Xbus Master on {emulator.path} (scenario {args.scenario}); "
+                  f"poses on Zenoh under {config.zenoh.prefix(config.body.side)}/pose", file=out, flush=True)
+            if config.zenoh.enabled and daemon.listen:
+                watch = "limbd echo" if daemon.listen == ["tcp/127.0.0.1:7447"] else \
+                    f"limbd echo --connect {daemon.listen[0]}"
+                print(f"listening on {', '.join(daemon.listen)}; watch it live from another terminal: {watch}",
+                      file=out, flush=True)
+            if record_dir:
+                print(f"recording to {record_dir}", file=out, flush=True)
+
+        daemon.on_sinks_open = announce
         printer = threading.Thread(target=_print_loop, args=(daemon, summary, status_box, out, tty), daemon=True)
         timer = None
         if args.duration is not None:
@@ -128,8 +161,7 @@ def run(args: argparse.Namespace) -> int:
     if daemon.recorder is not None:
         for f in daemon.recorder.files:
             print(f"recorded {f}  (try: limbd info {f})", file=out)
-    exit_now(rc)  # as `limbd run` does, and for the same reason (see there)
-    return rc  # not reached
+    return rc
 
 
 def _print_loop(daemon: Daemon, summary: SummaryLine, status: dict[str, Any], out: TextIO, tty: bool) -> None:

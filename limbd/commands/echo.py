@@ -11,6 +11,7 @@ import argparse
 import json
 import signal
 import sys
+import threading
 from typing import Any
 
 from limbd.errors import RuntimeFailure, UsageError
@@ -32,6 +33,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds without a message")
     p.add_argument("--raw", action="store_true", help="print only the payload")
     p.add_argument("--liveliness", action="store_true", help="watch liveliness tokens instead (e.g. limbd/**/alive)")
+
+
+#: how long echo stays silent before it says what it waits for
+WAIT_NOTICE_S = 1.0
+
+
+def _say_waiting(keyexpr: str, endpoints: list[str], received: Any) -> None:
+    if received() == 0:
+        print(f"limbd echo: waiting for {keyexpr} on {', '.join(endpoints)} (nothing yet: is limbd running "
+              f"there? `limbd demo` prints where it listens)", file=sys.stderr, flush=True)
 
 
 def _line(r: Any, raw: bool) -> str:
@@ -75,8 +86,13 @@ def run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, on_term)
     n = 0
     client = None
+    endpoints = args.connect or [DEFAULT_ENDPOINT]
+    # Nothing for a while (no daemon, a wrong port): say once on stderr what is awaited, where.
+    waiting = threading.Timer(WAIT_NOTICE_S, _say_waiting, (args.keyexpr, endpoints, lambda: n))
+    waiting.daemon = True
     try:
-        client = Client(args.connect or [DEFAULT_ENDPOINT])
+        client = Client(endpoints)
+        waiting.start()
         for r in client.subscribe(args.keyexpr, timeout=args.timeout, count=args.count, liveliness=args.liveliness):
             sys.stdout.write(_line(r, args.raw) + "\n")
             sys.stdout.flush()
@@ -84,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     except (KeyboardInterrupt, _Terminated):
         return 0
     finally:
+        waiting.cancel()
         if client is not None:
             client.close()
         signal.signal(signal.SIGTERM, previous)

@@ -23,9 +23,11 @@ HELP = "only the emulated Xbus Master on a pty"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``limbd sim`` options."""
+    from limbd.sim.scenarios import SCENARIOS
+
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--scenario", metavar="NAME",
-                     help="synthetic walk (e.g. straight, rectangle, stairs_up)")
+                     help=f"synthetic walk: {', '.join(SCENARIOS)}")
     src.add_argument("--replay", metavar="FILE",
                      help="a .mtb or limbd .mcap recording, at its recorded period")
     parser.add_argument("--link", metavar="PATH", help="stable symlink to the pty (survives link drops)")

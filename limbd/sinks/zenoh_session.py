@@ -13,6 +13,7 @@ import atexit
 import contextlib
 import json
 import logging
+import os
 import threading
 from collections.abc import Sequence
 from typing import Any
@@ -122,3 +123,42 @@ def _first_line(exc: BaseException) -> str:
     cut = line.find(" at /")
     line = line[:cut] if cut > 0 else line
     return line.replace("[", "").replace("]", "")
+
+
+def in_use(exc: BaseException) -> bool:
+    """True if a session failed to open because its listen address is taken (EADDRINUSE)."""
+    return "in use" in str(exc).lower()
+
+
+def listening_tcp_ports(pid: int | str = "self") -> set[int]:
+    """The TCP ports process ``pid`` listens on, read from ``/proc`` (Linux; empty elsewhere).
+
+    Why: zenoh-python does not tell which port ``tcp/127.0.0.1:0`` got. The OS does: a
+    listening socket of this process is one of its fds (``socket:[INODE]``) whose inode is in
+    ``/proc/<pid>/net/tcp{,6}`` in state 0A (LISTEN). So a listener can take a port the OS picks,
+    free by construction, instead of guessing one (bind-then-close races with anyone else).
+    """
+    inodes: set[str] = set()
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return set()
+    for fd in fds:
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    ports: set[int] = set()
+    for table in ("tcp", "tcp6"):
+        try:
+            with open(f"/proc/{pid}/net/{table}") as f:
+                rows = f.read().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            cols = row.split()
+            if len(cols) > 9 and cols[3] == "0A" and cols[9] in inodes:
+                ports.add(int(cols[1].rsplit(":", 1)[1], 16))
+    return ports
