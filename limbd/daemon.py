@@ -13,8 +13,10 @@ Why it is shaped like this:
   brings the device up again and continues the *same* session recording with the gap marked;
   ``Restart=on-failure`` in systemd is only the backstop. A link that delivers nothing for
   ``stale_after_s`` is treated as lost too: an out-of-range rfcomm link often raises nothing.
-- What the user can fix stops the daemon at once with exit 2 and one line: a port path that
-  does not exist at start, a link budget that cannot fit, a config the bus contradicts.
+- What the user can fix stops the daemon at once with exit 2 and one line: a port path that is
+  not a serial device, a link budget that cannot fit, a config the bus contradicts. A port path
+  that does not exist (yet) is waited for, with one log line per back-off step: after a reboot
+  the rfcomm binding may come after the daemon.
 - The watchdog is pinged only while frames arrive, so a wedged read trips it.
 """
 
@@ -44,6 +46,7 @@ BACKOFF_START_S = 0.5
 BACKOFF_MAX_S = 5.0
 FIRST_CONNECT_TRIES = 3
 STALE_RECONNECT_FACTOR = 4  # reconnect after this many stale_after_s without a frame
+MISSING_PORT_BACKOFF_MAX_S = 60.0  # a missing port path is logged at most once a minute
 
 
 class Daemon:
@@ -137,10 +140,11 @@ class Daemon:
         cfg = self.config
         from limbd.link.port import is_url
 
-        if not is_url(self.port_url) and not os.path.exists(self.port_url):
-            # before any file is created: a wrong path at start is the user's to fix (exit 2)
-            raise UsageError(f"port {self.port_url}: no such device (check [device] port / --port)")
-        if not is_url(self.port_url) and not stat.S_ISCHR(os.stat(self.port_url).st_mode):
+        # A port that is missing at start is waited for (see _wait_for_port): after a reboot the
+        # rfcomm binding or the USB converter can come after us. One that is there but is not a
+        # serial device is a wrong path: the user's to fix (exit 2), before any file is created.
+        if not is_url(self.port_url) and os.path.exists(self.port_url) and \
+                not stat.S_ISCHR(os.stat(self.port_url).st_mode):
             kind = "a directory" if os.path.isdir(self.port_url) else "not a character device"
             raise UsageError(f"port {self.port_url}: {kind}, not a serial device (check [device] port / --port)")
         _check_budget(cfg)  # before anything is created: a plan that cannot fit is the user's to fix
@@ -233,7 +237,10 @@ class Daemon:
         return {"accepted": False, "error": f"unknown command {name!r}"}
 
     def _loop(self) -> None:
+        from limbd.link.reconnect import Backoff
+
         backoff = BACKOFF_START_S
+        missing_backoff = Backoff(BACKOFF_START_S, MISSING_PORT_BACKOFF_MAX_S)
         attempts = 0
         lost_at: float | None = None
         while not self._stop.is_set():
@@ -241,6 +248,9 @@ class Daemon:
             try:
                 session = self._connect()
             except UsageError as exc:
+                if _missing_port(exc):
+                    self._wait_for_port(missing_backoff)
+                    continue
                 if self.bus is None and _user_must_fix(exc):
                     raise  # wrong from the start (path, permission, link budget): exit 2
                 attempts += 1
@@ -263,6 +273,7 @@ class Daemon:
                 continue
             attempts = 0
             backoff = BACKOFF_START_S
+            missing_backoff.reset()
             if lost_at is not None:
                 self.reconnects += 1
                 outage = time.monotonic() - lost_at
@@ -281,6 +292,24 @@ class Daemon:
             self._tick(force=True)
             log.warning("port %s: link lost; reconnecting", self.port_url)
             self._sleep(BACKOFF_START_S)
+
+    def _wait_for_port(self, backoff: Any) -> None:
+        """The port path is not there (yet): wait for it, however long, one log line per step.
+
+        Why not exit: after a reboot ``/dev/xsens-bt`` exists only once the rfcomm binding is made
+        (``limbd-rfcomm@.service``) and udev has named it; a USB converter may be plugged in later.
+        Exiting made systemd restart the unit every few seconds until StartLimitBurst failed it.
+        The path is watched every 0.1 s meanwhile, so the back-off (0.5 s doubling to 60 s) only
+        spaces the log lines, never delays the start. Before READY, systemd's start timeout is
+        extended at each step, and STATUS says what is awaited.
+        """
+        delay = backoff.next()
+        log.warning("port %s: no such device yet; waiting for it (next look in %.1f s, watched meanwhile; "
+                    "check [device] port if it should be there)", self.port_url, delay)
+        if not self._ready_sent:
+            self.notifier.notify(f"EXTEND_TIMEOUT_USEC={int((delay + 30.0) * 1e6)}")
+        self.notifier.status(f"waiting for {self.port_url}")
+        self._sleep(delay, wake=self._port_exists)
 
     def _connect(self) -> Any:
         from limbd.link.plan import OutputPlan
@@ -561,6 +590,13 @@ class Daemon:
             self._emulator.stop(drain_s=0)  # the session is closed: nobody reads what is left
             with contextlib.suppress(OSError):
                 os.rmdir(os.path.dirname(self.port_url))
+
+
+def _missing_port(exc: BaseException) -> bool:
+    """The port path does not exist (an rfcomm binding not made yet, a converter unplugged)."""
+    from limbd.link.errors import PortOpenError
+
+    return isinstance(exc, PortOpenError) and exc.reason.startswith("no such device")
 
 
 def _user_must_fix(exc: UsageError) -> bool:

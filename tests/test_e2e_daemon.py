@@ -8,14 +8,17 @@ below is therefore the emulator's effective rate, 100 Hz x speed.
 from __future__ import annotations
 
 import collections
+import contextlib
 import itertools
 import json
 import os
+import re
 import select
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -213,14 +216,51 @@ def test_link_drops_are_survived_and_marked(session_factory):
     assert poses and poses[-1]["payload"]["t"] > 0
 
 
-def test_missing_port_is_one_line_and_exit_2(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "limbd", "run", "--port", str(tmp_path / "nope"), "--record-dir",
-                        str(tmp_path / "rec"), "--listen", f"tcp/127.0.0.1:{_free_port()}"],
-                       capture_output=True, text=True, timeout=30)
-    assert r.returncode == 2
-    lines = [line for line in r.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and "nope" in lines[0] and "no such device" in lines[0], r.stderr
-    assert not (tmp_path / "rec").exists(), "nothing is created for a run that cannot start"
+def test_missing_port_at_start_is_waited_for_with_back_off(tmp_path):
+    """Was: exit 2 at once, so after a reboot (no rfcomm binding yet) systemd restarted the unit
+    every few seconds until it failed. Now the daemon waits for the path: one log line per
+    back-off step (0.5 s doubling), systemd's start timeout extended, and it comes up the
+    moment the port appears. Real daemon, real emulator, a real notify socket."""
+    from _e2e import Daemon, Sim
+
+    notify_path = tmp_path / "notify.sock"
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(notify_path))
+    states: list[str] = []
+
+    def drain() -> None:  # as systemd does: a full datagram queue would block the daemon's sends
+        with contextlib.suppress(OSError):
+            while True:
+                states.append(notify.recv(4096).decode())
+
+    threading.Thread(target=drain, daemon=True).start()
+    link = tmp_path / "xbus"  # where the emulator will put its link, later
+    os.environ["NOTIFY_SOCKET"] = str(notify_path)
+    try:
+        daemon = Daemon(tmp_path, link, record_dir=tmp_path / "rec")
+    finally:
+        del os.environ["NOTIFY_SOCKET"]
+    sim = None
+    try:
+        assert daemon.wait_log("next look in 2.0 s", timeout=60), daemon.log()  # three steps: 0.5, 1, 2
+        assert daemon.alive(), daemon.log()
+        assert any(s.startswith("EXTEND_TIMEOUT_USEC=") for s in states), states
+        assert any(s == f"STATUS=waiting for {link}" for s in states), states
+        sim = Sim(tmp_path)  # the port appears
+        assert daemon.wait_log("device up", timeout=60), daemon.log()
+        code, _ = daemon.stop()
+        assert code == 0, daemon.log()
+    finally:
+        daemon.kill()
+        if sim is not None:
+            sim.kill()
+        notify.shutdown(socket.SHUT_RDWR)
+        notify.close()
+    waits = [line for line in daemon.log().splitlines() if "no such device yet" in line]
+    delays = [float(re.search(r"next look in ([\d.]+) s", line).group(1)) for line in waits]
+    assert delays[:3] == [0.5, 1.0, 2.0], delays  # a back-off, never a fast loop
+    assert all(b >= a for a, b in itertools.pairwise(delays)), delays
+    assert "Traceback" not in daemon.log()
 
 
 @pytest.mark.parametrize(
