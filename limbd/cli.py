@@ -30,6 +30,9 @@ VERBS: dict[str, str] = {
 
 #: verbs that run for hours, whose heap must not creep (see ``limbd.malloc_tuning``)
 LONG_RUNNING = frozenset({"run", "demo"})
+#: verbs that open Zenoh sessions: they end with ``exit_now`` (no interpreter finalisation, which
+#: races zenoh's native threads and can abort a clean exit: see ``limbd.commands.run.exit_now``)
+ZENOH_VERBS = frozenset({"run", "demo", "echo", "replay"})
 
 
 class _Parser(argparse.ArgumentParser):
@@ -77,6 +80,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )
+    code = _dispatch(args)
+    if args.verb in ZENOH_VERBS:
+        from limbd.commands.run import exit_now
+
+        exit_now(code)
+    return code
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    """Run the verb; its errors become one stderr line and an exit code."""
     try:
         return int(args._module.run(args) or 0)
     except LimbdError as exc:

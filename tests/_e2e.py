@@ -40,7 +40,8 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
 def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    """A TCP port on 127.0.0.1 that nothing listens on right now (racy: only where nothing is to
+    listen on it, e.g. a port that must refuse; a listener takes port 0, see conftest)."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
@@ -165,10 +166,13 @@ class Daemon:
                  listen: str | None = None, config: str | Path | None = None,
                  extra: tuple[str, ...] = (), name: str = "daemon",
                  preexec_fn: Callable[[], None] | None = None) -> None:
-        # listen="default": no --listen at all (the built-in default, tcp/127.0.0.1:7447)
-        self.listen = DEFAULT_LISTEN if listen == "default" else listen or f"tcp/127.0.0.1:{free_port()}"
+        # listen="default": no --listen at all (the built-in default, tcp/127.0.0.1:7447). Without
+        # listen the daemon takes a port the OS picks (tcp/127.0.0.1:0), read back from /proc when
+        # a test needs it (``listen``/``port``): never a guessed "free" port that another process
+        # on this shared machine can take in between.
+        self._listen = DEFAULT_LISTEN if listen == "default" else listen or "tcp/127.0.0.1:0"
         self.log_path = tmp / f"{name}.log"
-        args = ["run", "--port", str(port)] + ([] if listen == "default" else ["--listen", self.listen])
+        args = ["run", "--port", str(port)] + ([] if listen == "default" else ["--listen", self._listen])
         if record_dir is not None:
             args += ["--record-dir", str(record_dir)]
         if config is not None:
@@ -178,6 +182,15 @@ class Daemon:
         self.proc = subprocess.Popen(limbd_cmd(*args), stdout=subprocess.DEVNULL, stderr=self._log, text=True,
                                      preexec_fn=preexec_fn)
         self.returncode: int | None = None
+
+    @property
+    def listen(self) -> str:
+        """The endpoint the daemon listens on (once it does, if the OS picked the port)."""
+        if self._listen.endswith(":0"):
+            from conftest import listening_port
+
+            self._listen = f"{self._listen[:-2]}:{listening_port(self.proc.pid)}"
+        return self._listen
 
     @property
     def port(self) -> int:

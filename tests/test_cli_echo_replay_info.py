@@ -7,8 +7,8 @@ exit are properties of the process, not of a function.
 from __future__ import annotations
 
 import json
+import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import open_listening, unused_endpoint
 
 from limbd.client import Client
 from limbd.config import ZenohConfig
@@ -24,25 +25,28 @@ from limbd.sinks import messages as m
 from limbd.sinks.mcap_recorder import McapRecorder
 from limbd.sinks.zenoh_publisher import ZenohPublisher
 
-sys.path.insert(0, str(Path(__file__).parent))  # the sample messages live in test_schemas
-from test_schemas import sample_imu, sample_pose, sample_status, sample_stride
+sys.path.insert(0, str(Path(__file__).parent))  # the sample messages live in _samples
+from _samples import sample_imu, sample_pose, sample_status, sample_stride
 
 PREFIX = "limbd/clitest/right_leg"
 LIMBD = [sys.executable, "-m", "limbd"]
 
 
 @pytest.fixture
-def endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+def publisher() -> Iterator[ZenohPublisher]:
+    """A publisher listening on a port the OS picked (``endpoint`` is where)."""
+    pub, ep = open_listening(lambda ep: ZenohPublisher(ZenohConfig(listen=(ep,)), PREFIX, {}))
+    pub.test_endpoint = ep  # type: ignore[attr-defined]
+    yield pub
+    pub.close()
 
 
 @pytest.fixture
-def publisher(endpoint: str) -> Iterator[ZenohPublisher]:
-    pub = ZenohPublisher(ZenohConfig(listen=(endpoint,)), PREFIX, {})
-    yield pub
-    pub.close()
+def endpoint(request: pytest.FixtureRequest) -> str:
+    """The publisher's endpoint when the test has one; else one nobody listens on (yet)."""
+    if "publisher" in request.fixturenames:
+        return request.getfixturevalue("publisher").test_endpoint
+    return unused_endpoint()
 
 
 def keep_publishing(pub: ZenohPublisher, proc: subprocess.Popen, limit_s: float = 10) -> None:
@@ -271,3 +275,31 @@ def test_replay_prefix_from_either_config_metadata_shape() -> None:
     assert _recorded_prefix({"config": tables}) == "limbd/a/left_leg"
     assert _recorded_prefix({"config": {"json": "not json"}}) is None
     assert _recorded_prefix({}) is None
+
+
+def test_replay_loop_ends_on_sigterm_while_a_subscriber_listens(recording: Path) -> None:
+    """Was: ``replay --loop`` with a subscriber attached did not exit after SIGTERM (interpreter
+    finalisation racing zenoh's native threads; reproduced 6 of 6 times). Every zenoh verb now
+    ends with ``exit_now``. The replay listens on a port the OS picks, read back from /proc."""
+    from conftest import listening_port
+
+    for _ in range(3):
+        proc = subprocess.Popen([*LIMBD, "replay", str(recording), "--loop", "--speed", "5", "--listen",
+                                 "tcp/127.0.0.1:0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            ep = f"tcp/127.0.0.1:{listening_port(proc.pid)}"
+            echo = subprocess.Popen([*LIMBD, "echo", "--connect", ep, "--count", "1000"], stdout=subprocess.PIPE,
+                                    stderr=subprocess.DEVNULL, text=True)
+            try:
+                assert echo.stdout.readline(), "the subscriber got nothing"  # subscribed and receiving
+                proc.send_signal(signal.SIGTERM)
+                _, err = proc.communicate(timeout=60)  # a hang guard; the exit itself is the event
+            finally:
+                echo.kill()
+                echo.wait()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 0, (proc.returncode, err)
+        assert re.search(r"limbd replay: [1-9]\d* messages on ", err), err

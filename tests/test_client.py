@@ -6,7 +6,6 @@ typed values, and never leave a session (or a hang at exit) behind.
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import textwrap
@@ -16,30 +15,34 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import open_listening, unused_endpoint
 
 import limbd.client
 from limbd.client import Client, Pose, Status, Stride
 from limbd.config import ZenohConfig
 from limbd.sinks.zenoh_publisher import ZenohPublisher
 
-sys.path.insert(0, str(Path(__file__).parent))  # the sample messages live in test_schemas
-from test_schemas import sample_pose, sample_status, sample_stride
+sys.path.insert(0, str(Path(__file__).parent))  # the sample messages live in _samples
+from _samples import sample_pose, sample_status, sample_stride
 
 PREFIX = "limbd/clienttest/left_leg"
 
 
 @pytest.fixture
-def endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+def publisher() -> Iterator[ZenohPublisher]:
+    """A publisher listening on a port the OS picked (``endpoint`` is where)."""
+    pub, ep = open_listening(lambda ep: ZenohPublisher(ZenohConfig(listen=(ep,)), PREFIX, {"devices": []}))
+    pub.test_endpoint = ep  # type: ignore[attr-defined]
+    yield pub
+    pub.close()
 
 
 @pytest.fixture
-def publisher(endpoint: str) -> Iterator[ZenohPublisher]:
-    pub = ZenohPublisher(ZenohConfig(listen=(endpoint,)), PREFIX, {"devices": []})
-    yield pub
-    pub.close()
+def endpoint(request: pytest.FixtureRequest) -> str:
+    """The publisher's endpoint when the test has one; else one nobody listens on (yet)."""
+    if "publisher" in request.fixturenames:
+        return request.getfixturevalue("publisher").test_endpoint
+    return unused_endpoint()
 
 
 def feed(pub: ZenohPublisher, stop: threading.Event, kind: str = "pose") -> threading.Thread:

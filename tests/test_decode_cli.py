@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import require_data, shared_path
 
 from limbd.xbus import config as c
 from limbd.xbus import messages as m
@@ -15,7 +16,7 @@ from limbd.xbus.frame import encode_frame
 from limbd.xbus.mid import MID
 from limbd.xbus.mtdata import SensorData, encode_mtdata
 
-CAPTURE = Path(__file__).resolve().parents[2] / "shared" / "captures" / "MT_01200627-000_mtw_awinda.mtb"
+CAPTURE = shared_path("captures", "MT_01200627-000_mtw_awinda.mtb")
 
 DEVS = (
     c.DeviceSetup.for_output(0x00321F01, c.MODE_CALIB, c.SET_FORMAT_FLOAT),
@@ -125,8 +126,8 @@ def test_empty_and_garbage_only(tmp_path: Path) -> None:
     assert all("anomaly" in json.loads(x) for x in r.stdout.splitlines())
 
 
-@pytest.mark.skipif(not CAPTURE.exists(), reason=f"capture not found: {CAPTURE}")
 def test_decode_real_capture() -> None:
+    require_data(CAPTURE, "the real MTw Awinda log")
     r = _decode("--summary", str(CAPTURE))
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)

@@ -9,12 +9,11 @@ import select
 import struct
 import threading
 import time
-from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
 import serial
-from test_emulator_device import fake_recording
+from _emulator import Client, bring_up, fake_recording
 
 from limbd.sim.device import DeviceState
 from limbd.sim.emulator import XbusMasterEmulator
@@ -22,100 +21,9 @@ from limbd.sim.faults import FaultSpec
 from limbd.sim.sources import SyntheticSource
 from limbd.xbus.calibration import DEFAULT_ACC_GAIN, DEFAULT_GYR_GAIN, DEFAULT_MAG_GAIN, raw_to_si
 from limbd.xbus.config import DeviceSetup, block_length
-from limbd.xbus.frame import Frame, FrameReader, encode_frame
+from limbd.xbus.frame import Frame, encode_frame
 from limbd.xbus.mid import MID
 from limbd.xbus.mtdata import decode_mtdata
-
-
-@pytest.fixture
-def make(request: pytest.FixtureRequest) -> Iterator[Callable[..., XbusMasterEmulator]]:
-    """Start emulators; every one is stopped (thread joined, fds closed) at teardown."""
-    started: list[XbusMasterEmulator] = []
-
-    def factory(*args, **kwargs) -> XbusMasterEmulator:
-        kwargs.setdefault("realtime", False)
-        if not args:
-            args = (SyntheticSource(fake_recording()),)
-        emu = XbusMasterEmulator(*args, **kwargs).start()
-        started.append(emu)
-        return emu
-
-    yield factory
-    for emu in started:
-        emu.stop()
-        assert emu.error is None, emu.error
-
-
-@pytest.fixture
-def ports() -> Iterator[Callable[[str], serial.Serial]]:
-    """Open serial ports by path; all closed at teardown."""
-    opened: list[serial.Serial] = []
-
-    def open_port(path: str) -> serial.Serial:
-        s = serial.Serial(path, 460800, timeout=0.05)
-        opened.append(s)
-        return s
-
-    yield open_port
-    for s in opened:
-        s.close()
-
-
-class Client:
-    """A minimal host: FrameReader over a pyserial port, request/ack by MID."""
-
-    def __init__(self, port: serial.Serial) -> None:
-        self.port = port
-        self.reader = FrameReader()
-        self.frames: list[Frame] = []
-        self.anomalies: list = []
-
-    def pump(self, seconds: float = 0.05) -> None:
-        end = time.monotonic() + seconds
-        while True:
-            data = self.port.read(self.port.in_waiting or 1)
-            for item in self.reader.feed(data):
-                (self.frames if isinstance(item, Frame) else self.anomalies).append(item)
-            if time.monotonic() >= end:
-                return
-
-    def wait(self, pred: Callable[[Frame], bool], timeout: float = 5.0) -> Frame:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for i, f in enumerate(self.frames):
-                if pred(f):
-                    del self.frames[: i + 1]
-                    return f
-            self.pump(0.01)
-        raise AssertionError(f"no matching frame within {timeout} s; have {self.frames[-5:]}")
-
-    def request(self, mid: int, data: bytes = b"", bid: int = 0xFF) -> Frame:
-        self.frames = [f for f in self.frames if f.mid != MID.MTData]
-        self.port.write(encode_frame(bid, mid, data))
-        return self.wait(lambda f: f.mid in (mid + 1, MID.Error))
-
-    def mtdata(self, n: int, timeout: float = 5.0) -> list[Frame]:
-        out: list[Frame] = []
-        end = time.monotonic() + timeout
-        while len(out) < n and time.monotonic() < end:
-            self.pump(0.01)
-            out += [f for f in self.frames if f.mid == MID.MTData]
-            self.frames = [f for f in self.frames if f.mid != MID.MTData]
-        assert len(out) >= n, f"only {len(out)} MTData of {n}"
-        return out
-
-
-def bring_up(c: Client, n: int, setups: list[tuple[int, int]], period: int = 1152) -> None:
-    """GoToConfig, InitBus, period, per-BID mode/settings, GoToMeasurement."""
-    assert c.request(MID.GoToConfig).mid == MID.GoToConfigAck
-    assert len(c.request(MID.InitBus).data) == 4 * n
-    assert c.request(MID.SetPeriod, struct.pack(">H", period)).mid == MID.SetPeriodAck
-    for bid, (mode, settings) in enumerate(setups, 1):
-        assert c.request(MID.SetOutputMode, struct.pack(">H", mode), bid).mid == MID.SetOutputModeAck
-        ack = c.request(MID.SetOutputSettings, struct.pack(">I", settings), bid)
-        assert ack.mid == MID.SetOutputSettingsAck
-    f = c.request(MID.GoToMeasurement)
-    assert f.mid == MID.GoToMeasurementAck, f
 
 
 def test_pyserial_opens_pty_and_wakeup_handshake(make, ports) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import serial
-from test_emulator import Client, bring_up
+from _emulator import Client, bring_up
 
 
 def _start(*args: str) -> subprocess.Popen[str]:

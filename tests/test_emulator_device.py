@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 import struct
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from _emulator import fake_recording
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -24,21 +24,6 @@ from limbd.sim.sources import SyntheticSource
 from limbd.xbus.config import block_length
 from limbd.xbus.frame import Frame, FrameReader, encode_frame
 from limbd.xbus.mid import MID
-
-
-def fake_recording(n: int = 400, rate_hz: float = 100.0) -> SimpleNamespace:
-    """A tiny deterministic 'walk': smooth signals that differ per segment and per axis."""
-    t = np.arange(n) / rate_hz
-    segs = ("thigh", "shank", "foot")
-    acc, gyr, mag, q = {}, {}, {}, {}
-    for k, seg in enumerate(segs):
-        ph = 2 * math.pi * t * (1 + 0.3 * k)
-        acc[seg] = np.stack([np.sin(ph), np.cos(ph) * 2, 9.81 + 0.5 * np.sin(2 * ph)], axis=1)
-        gyr[seg] = np.stack([0.5 * np.cos(ph), -0.3 * np.sin(ph), 0.1 * k + 0 * ph], axis=1)
-        mag[seg] = np.stack([0.4 + 0 * ph, 0.1 * np.sin(ph), -0.8 + 0 * ph], axis=1)
-        half = 0.3 * np.sin(ph) / 2
-        q[seg] = np.stack([np.cos(half), 0 * ph, np.sin(half) * 0.6, np.sin(half) * 0.8], axis=1)
-    return SimpleNamespace(rate_hz=rate_hz, t=t, segments=segs, acc=acc, gyr=gyr, mag=mag, q_sensor=q)
 
 
 def frames(data: bytes) -> list[Frame]:

@@ -11,7 +11,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
-from test_emulator_device import fake_recording
+from _emulator import fake_recording
 
 from limbd.link.plan import OutputPlan
 from limbd.link.session import DeviceSession
@@ -75,8 +75,9 @@ def test_limbd_link_brings_the_emulator_up(emulator, plan: OutputPlan) -> None:
         assert session.stats.inbox_dropped == 0
     assert len(samples) >= 500
     # nothing is lost unless the emulator had to drop for a reader stalled > 0.5 s (busy machine):
-    # then both sides count the same samples
-    assert stream.stats.missing == dropped
+    # every sample the stream misses is one the emulator counted as dropped (it may drop more
+    # after the last read, while the session closes: on a loaded machine that was 1756, not 0)
+    assert stream.stats.missing <= dropped
     assert stream.stats.length_mismatches == 0
     assert samples[-1].counter - samples[0].counter == len(samples) - 1 + stream.stats.missing
     tol = TOL[plan.data_format]

@@ -7,8 +7,8 @@ import time
 from pathlib import Path
 
 import pytest
-from test_emulator import Client, make, ports  # noqa: F401  (fixtures)
-from test_emulator_device import fake_recording
+from _emulator import Client, fake_recording
+from conftest import require_data, shared_path
 
 from limbd.errors import UsageError
 from limbd.sim.device import XbusMasterDevice
@@ -18,7 +18,7 @@ from limbd.xbus.frame import Frame, FrameReader, encode_frame
 from limbd.xbus.messages import configuration_payload
 from limbd.xbus.mid import MID
 
-CAPTURE = Path("/work/shared/captures/MT_01200627-000_mtw_awinda.mtb")
+CAPTURE = shared_path("captures", "MT_01200627-000_mtw_awinda.mtb")
 
 
 def recorded_frames(n: int = 300, period: int = 2304) -> tuple[bytes, list[Frame]]:
@@ -52,7 +52,7 @@ def test_load_mtb(mtb) -> None:
     assert [d.output_mode for d in src.configuration.devices] == [0x0004, 0x0002, 0x0004]
 
 
-def test_replay_answers_with_the_recorded_configuration_and_data(make, ports, mtb) -> None:  # noqa: F811
+def test_replay_answers_with_the_recorded_configuration_and_data(make, ports, mtb) -> None:
     path, frames = mtb
     src = load_replay(path)
     emu = make(src, baudrate=921600)
@@ -74,7 +74,7 @@ def test_replay_answers_with_the_recorded_configuration_and_data(make, ports, mt
     assert emu.device.ended
 
 
-def test_replay_keeps_the_recorded_period(make, ports, mtb) -> None:  # noqa: F811
+def test_replay_keeps_the_recorded_period(make, ports, mtb) -> None:
     path, _ = mtb
     emu = make(load_replay(path), baudrate=921600, realtime=True)
     c = Client(ports(emu.path))
@@ -103,8 +103,7 @@ def test_replay_from_mcap(tmp_path: Path, mtb) -> None:
 
 
 def test_real_mtw_log_without_legacy_mtdata_is_refused() -> None:
-    if not CAPTURE.exists():
-        pytest.skip("shared capture not present")
+    require_data(CAPTURE, "the real MTw Awinda log")
     with pytest.raises(UsageError, match="no MTData"):
         load_replay(CAPTURE)
 
@@ -161,7 +160,7 @@ def test_limbd_sim_replays_a_file(tmp_path: Path, mtb) -> None:
     assert p.returncode == 0, err
 
 
-def test_replay_of_a_limbd_sim_mtb_log(make, ports, tmp_path: Path) -> None:  # noqa: F811
+def test_replay_of_a_limbd_sim_mtb_log(make, ports, tmp_path: Path) -> None:
     from limbd import sim
     from limbd.sim.mtb import write_mtb
 

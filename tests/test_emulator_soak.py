@@ -12,7 +12,7 @@ import time
 
 import pytest
 import serial
-from test_emulator import Client, bring_up, make, ports  # noqa: F401  (fixtures)
+from _emulator import Client, bring_up
 
 from limbd.sim.faults import FaultSpec
 from limbd.sim.sources import scenario_source
@@ -26,7 +26,7 @@ pytestmark = pytest.mark.soak
 SOAK_S = float(os.environ.get("LIMBD_SOAK_S", "60"))
 
 
-def test_soak_all_stream_faults_counted_exactly(make, ports) -> None:  # noqa: F811
+def test_soak_all_stream_faults_counted_exactly(make, ports) -> None:
     spec = "garbage=0.01,bad_checksum=0.005,skip=0.005,bus_error=0.002,burst=4,wrap_at=60000,seed=5"
     emu = make(scenario_source("mixed"), faults=FaultSpec.parse(spec), realtime=True, speed=10.0,
                baudrate=921600)
@@ -64,7 +64,7 @@ def test_soak_all_stream_faults_counted_exactly(make, ports) -> None:  # noqa: F
     assert emu.error is None
 
 
-def test_soak_link_drops_survived(make, tmp_path) -> None:  # noqa: F811
+def test_soak_link_drops_survived(make, tmp_path) -> None:
     link = tmp_path / "rfcomm0"
     drops = max(2, int(SOAK_S // 6))
     emu = make(scenario_source("mixed"), link=link, realtime=True, speed=5.0, baudrate=921600,

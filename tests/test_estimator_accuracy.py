@@ -12,16 +12,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_data, shared_path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
 
-GAITMAP = ROOT / ".." / "shared" / "datasets" / "gaitmap_example"
+GAITMAP = shared_path("datasets", "gaitmap_example")
 
 
-@pytest.mark.skipif(not (GAITMAP / "imu_sample.csv").exists(), reason="gaitmap example data not available")
 def test_gaitmap_left_foot_strides() -> None:
     """Real NilsPod data, 204.8 Hz, no magnetometer, gyro converted from deg/s."""
+    require_data(GAITMAP / "imu_sample.csv", "the gaitmap example data set")
     from bench_accuracy import GAITMAP_ACC_RANGE, gaitmap_score
     from gaitmap_data import load_gaitmap
 
@@ -37,7 +38,7 @@ def test_gaitmap_left_foot_strides() -> None:
     assert mae < float(np.mean(p["abs_errs"]))  # better than the paper's bare velocity reset
 
 
-sim = pytest.importorskip("limbd.sim.gait")
+import limbd.sim.gait as sim  # noqa: E402  (plainly: a broken import must fail, not skip)
 
 
 @pytest.fixture(scope="module")
@@ -285,10 +286,10 @@ def test_without_magnetometers_the_chain_still_works(bench) -> None:
     assert s["foot_rmse_m"] < 0.08
 
 
-@pytest.mark.skipif(not (GAITMAP / "imu_sample.csv").exists(), reason="gaitmap example data not available")
 def test_gaitmap_real_stair_descent_finds_every_stance() -> None:
     """No truth here, but both feet walk the same staircase: same stride count, ~same height,
     and no merged strides (a missed stance would show as a double step down)."""
+    require_data(GAITMAP / "imu_sample.csv", "the gaitmap example data set")
     from bench_accuracy import GAITMAP_ACC_RANGE, gaitmap_stairs
 
     from limbd.estimator import EstimatorConfig

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 import pytest
-from test_estimator_synthetic import FIELD, G, walk
-from test_estimator_synthetic import run as run_walk
+from _walks import FIELD, G, walk
+from _walks import run as run_walk
 
 from limbd.estimator import EstimatorConfig, ImuReading, LimbEstimator
 from limbd.estimator.quat import from_euler_zyx, qmul, qrot_inv

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from test_estimator_synthetic import run as run_walk
-from test_estimator_synthetic import walk
+from _walks import run as run_walk
+from _walks import walk
 
 from limbd.estimator import EstimatorConfig
 from limbd.estimator.trajectory import ZuptKalman

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import pytest
 import serial
-from test_emulator import Client, bring_up, make, ports  # noqa: F401  (fixtures)
+from _emulator import Client, bring_up
 
 from limbd.sim.device import DeviceState, XbusMasterDevice
 from limbd.sim.faults import FaultInjector, FaultSpec, FaultSpecError
@@ -61,7 +61,7 @@ def test_parse_errors_are_one_line(spec: str) -> None:
 
 
 def _measuring_device(spec: str, n: int = 3) -> XbusMasterDevice:
-    from test_emulator_device import fake_recording
+    from _emulator import fake_recording
 
     d = XbusMasterDevice(SyntheticSource(fake_recording()), n, faults=FaultInjector(FaultSpec.parse(spec)))
     d.power_up(0.0)
@@ -130,7 +130,7 @@ def _collect(c: Client, stream: XbusStream, n: int, timeout: float = 10.0) -> Se
     return Seen(samples, stream.stats.missing, errors, last, c.reader.stats.as_dict())
 
 
-def _faulty_run(make, ports, spec: str, n: int = 1500, **kw):  # noqa: F811
+def _faulty_run(make, ports, spec: str, n: int = 1500, **kw):
     emu = make(faults=FaultSpec.parse(spec), baudrate=921600, **kw)
     c = Client(ports(emu.path))
     assert c.request(MID.GoToConfig).mid == MID.GoToConfigAck  # within 500 ms: no samples yet
@@ -146,7 +146,7 @@ def _faulty_run(make, ports, spec: str, n: int = 1500, **kw):  # noqa: F811
     return emu, delta, seen, trailing
 
 
-def test_garbage_counted_exactly(make, ports) -> None:  # noqa: F811
+def test_garbage_counted_exactly(make, ports) -> None:
     _emu, d, seen, trailing = _faulty_run(make, ports, "garbage=0.05,seed=3")
     assert d["garbage_bytes"] > 100
     assert seen.reader["garbage_bytes"] == d["garbage_bytes"]
@@ -155,7 +155,7 @@ def test_garbage_counted_exactly(make, ports) -> None:  # noqa: F811
 
 
 @pytest.mark.parametrize("spec", ["skip=0.02,seed=1", "bad_checksum=0.02,seed=2", "bus_error=0.02,seed=4"])
-def test_lost_samples_match_reader_gaps(make, ports, spec: str) -> None:  # noqa: F811
+def test_lost_samples_match_reader_gaps(make, ports, spec: str) -> None:
     _emu, d, seen, trailing = _faulty_run(make, ports, spec)
     lost = d["samples_skipped"] + d["bad_checksums"] + d["bus_errors"]
     assert lost > 10
@@ -165,7 +165,7 @@ def test_lost_samples_match_reader_gaps(make, ports, spec: str) -> None:  # noqa
     assert all(code == 0x1D for code in seen.device_errors)
 
 
-def test_all_faults_at_once_survived(make, ports) -> None:  # noqa: F811
+def test_all_faults_at_once_survived(make, ports) -> None:
     spec = "garbage=0.02,bad_checksum=0.01,skip=0.01,bus_error=0.005,wrap_at=65000,seed=9"
     emu, d, seen, trailing = _faulty_run(make, ports, spec, n=2500)
     assert seen.samples >= 2500
@@ -176,7 +176,7 @@ def test_all_faults_at_once_survived(make, ports) -> None:  # noqa: F811
     assert seen.last_counter < 65000
 
 
-def test_burst_writes_several_frames_at_once(make, ports) -> None:  # noqa: F811
+def test_burst_writes_several_frames_at_once(make, ports) -> None:
     emu = make(faults=FaultSpec.parse("burst=5"), realtime=True, baudrate=921600)
     c = Client(ports(emu.path))
     bring_up(c, 3, [(0x0002, 0)] * 3)
@@ -194,7 +194,7 @@ def test_burst_writes_several_frames_at_once(make, ports) -> None:  # noqa: F811
     assert emu.stats.bursts >= total // 5 - 1
 
 
-def test_overflow_error_29_in_stream(make, ports) -> None:  # noqa: F811
+def test_overflow_error_29_in_stream(make, ports) -> None:
     emu = make(faults=FaultSpec.parse("overflow=0.2"), realtime=True, baudrate=921600)
     c = Client(ports(emu.path))
     bring_up(c, 3, [(0x0002, 0)] * 3)
@@ -216,7 +216,7 @@ def _open_when_back(path: str, timeout: float = 5.0) -> serial.Serial:
     raise AssertionError(f"{path} did not come back")
 
 
-def test_link_drop_and_reappearance_at_the_same_symlink(make, tmp_path) -> None:  # noqa: F811
+def test_link_drop_and_reappearance_at_the_same_symlink(make, tmp_path) -> None:
     link = tmp_path / "rfcomm0"
     faults = FaultSpec.parse("drop_after=1.2,drop_for=0.4")  # bring-up well before the drop
     emu = make(link=link, faults=faults, realtime=True, baudrate=921600)
@@ -255,14 +255,14 @@ def test_link_drop_and_reappearance_at_the_same_symlink(make, tmp_path) -> None:
         port2.close()
 
 
-def test_several_drops(make) -> None:  # noqa: F811
+def test_several_drops(make) -> None:
     emu = make(faults=FaultSpec.parse("drop_after=0.15,drop_for=0.1,drops=3"), realtime=True)
     assert emu.wait_for(lambda: emu.stats.reconnects >= 3, 5.0)
     time.sleep(0.3)
     assert emu.stats.drops == 3 and emu.link_up.is_set()  # no fourth drop
 
 
-def test_hang_up_on_demand(make, tmp_path) -> None:  # noqa: F811
+def test_hang_up_on_demand(make, tmp_path) -> None:
     link = tmp_path / "rfcomm0"
     emu = make(link=link, realtime=True)
     with serial.Serial(str(link), 460800, timeout=0.05) as port:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
-from test_emulator_device import fake_recording
+from _emulator import fake_recording
 
 from limbd.link.errors import LinkBudgetError, LinkLost
 from limbd.link.plan import OutputPlan

@@ -38,7 +38,7 @@ from limbd.sinks.mcap_recorder import (
 )
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_schemas import sample_imu, sample_pose, sample_status, sample_stride
+from _samples import sample_imu, sample_pose, sample_status, sample_stride
 
 T0 = 1_765_000_000_000_000_000
 
@@ -184,7 +184,7 @@ def test_recover_killed_writer_loses_at_most_the_last_flush_interval(tmp_path: P
         import sys, time
         sys.path.insert(0, {str(Path(__file__).parent)!r})
         from test_sinks_mcap import frame
-        from test_schemas import sample_pose
+        from _samples import sample_pose
         from limbd.sinks.mcap_recorder import McapRecorder
         rec = McapRecorder({str(tmp_path)!r}, flush_s=1.0, fsync_s=2.0)
         i = 0

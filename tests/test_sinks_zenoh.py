@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 from _e2e import wait_until
+from conftest import open_listening, unused_endpoint
 
 from limbd.client import Client
 from limbd.config import ZenohConfig
@@ -54,15 +55,20 @@ def pose(i: int) -> dict:
 
 
 @pytest.fixture
-def endpoint() -> str:
-    return f"tcp/127.0.0.1:{free_port()}"
+def publisher() -> Iterator[ZenohPublisher]:
+    """A publisher listening on a port the OS picked (``endpoint`` is where)."""
+    pub, ep = open_listening(lambda ep: ZenohPublisher(ZenohConfig(listen=(ep,)), PREFIX, {"devices": [{"bid": 1}]}))
+    pub.test_endpoint = ep  # type: ignore[attr-defined]
+    yield pub
+    pub.close()
 
 
 @pytest.fixture
-def publisher(endpoint: str) -> Iterator[ZenohPublisher]:
-    pub = ZenohPublisher(ZenohConfig(listen=(endpoint,)), PREFIX, {"devices": [{"bid": 1}]})
-    yield pub
-    pub.close()
+def endpoint(request: pytest.FixtureRequest) -> str:
+    """The publisher's endpoint when the test has one; else one nobody listens on (yet)."""
+    if "publisher" in request.fixturenames:
+        return request.getfixturevalue("publisher").test_endpoint
+    return unused_endpoint()
 
 
 @pytest.fixture

@@ -4,20 +4,21 @@
 from __future__ import annotations
 
 import collections
-import os
-from pathlib import Path
 
 import pytest
+from conftest import require_data, shared_path
 
 from limbd.xbus import messages as m
 from limbd.xbus.frame import Anomaly, Frame, FrameReader
 from limbd.xbus.mid import MID
 from limbd.xbus.stream import Message, XbusStream
 
-SHARED = Path(os.environ.get("LIMBD_SHARED", Path(__file__).resolve().parents[2] / "shared"))
-CAPTURE = Path(os.environ.get("LIMBD_MTB_CAPTURE", SHARED / "captures" / "MT_01200627-000_mtw_awinda.mtb"))
+CAPTURE = shared_path("captures", "MT_01200627-000_mtw_awinda.mtb")
 
-pytestmark = pytest.mark.skipif(not CAPTURE.exists(), reason=f"capture not found: {CAPTURE}")
+
+@pytest.fixture(autouse=True)
+def _capture_present() -> None:
+    require_data(CAPTURE, "the real MTw Awinda log")
 
 
 def _frames(chunk: int, patient: bool = False) -> tuple[list, FrameReader]:

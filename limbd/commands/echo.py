@@ -17,8 +17,12 @@ from typing import Any
 from limbd.errors import RuntimeFailure, UsageError
 
 
-class _Terminated(Exception):
-    """Raised from the SIGTERM handler: a blocked wait must end, not just see a flag."""
+class _Terminated(BaseException):
+    """Raised from the SIGTERM handler: a blocked wait must end, not just see a flag.
+
+    A BaseException, as KeyboardInterrupt: an ``except Exception`` on the way (the MCAP
+    reader takes any Exception for the end of the good data) must not swallow it, which made
+    ``replay --loop`` start the next pass instead of stopping."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

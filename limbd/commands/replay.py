@@ -25,8 +25,12 @@ log = logging.getLogger(__name__)
 TOPICS = ("/limb/pose", "/limb/stride", "/limb/imu", "/limb/status")
 
 
-class _Terminated(Exception):
-    """Raised from the SIGTERM handler so a sleep ends at once."""
+class _Terminated(BaseException):
+    """Raised from the SIGTERM handler so a sleep ends at once.
+
+    A BaseException, as KeyboardInterrupt: an ``except Exception`` on the way (the MCAP
+    reader takes any Exception for the end of the good data) must not swallow it, which made
+    ``replay --loop`` start the next pass instead of stopping."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -114,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, on_term)
     pub = None
-    sent = 0
+    sent = [0]  # counted as they go: a SIGTERM mid-pass still reports what was sent
     started = time.monotonic()
     try:
         try:
@@ -130,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
             while not pub.matching_pose_subscribers and time.monotonic() < deadline:
                 time.sleep(0.05)
         while True:
-            sent += _play(pub, path, args.speed, iter_messages)
+            _play(pub, path, args.speed, iter_messages, sent)
             if not args.loop:
                 break
     except (KeyboardInterrupt, _Terminated):
@@ -139,12 +143,13 @@ def run(args: argparse.Namespace) -> int:
         if pub is not None:
             pub.close()
         signal.signal(signal.SIGTERM, previous)
-    print(f"limbd replay: {sent} messages on {prefix} in {time.monotonic() - started:.1f} s", file=sys.stderr)
+    print(f"limbd replay: {sent[0]} messages on {prefix} in {time.monotonic() - started:.1f} s", file=sys.stderr)
     return 0
 
 
-def _play(pub: Any, path: Any, speed: float, iter_messages: Any) -> int:
-    """One pass over the file, paced by the recorded log times."""
+def _play(pub: Any, path: Any, speed: float, iter_messages: Any, sent: list[int] | None = None) -> int:
+    """One pass over the file, paced by the recorded log times; ``sent[0]`` counts the messages."""
+    sent = sent if sent is not None else [0]
     t0_rec = None
     t0 = time.monotonic()
     n = 0
@@ -172,4 +177,5 @@ def _play(pub: Any, path: Any, speed: float, iter_messages: Any) -> int:
         else:
             pub.publish_status(msg)
         n += 1
+        sent[0] += 1
     return n
