@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _e2e import free_port, wait_until
+from _e2e import wait_until
 
 from limbd.config import load_config
 from limbd.daemon import Daemon
@@ -67,7 +67,7 @@ def test_reader_thread_feeds_the_pipeline_and_a_wakeup_brings_the_device_up_agai
     emu.start()
     config = load_config(None, {"device": {"port": str(link), "baudrate": BAUD},
                                 "recording": {"dir": str(rec)},
-                                "zenoh": {"listen": [f"tcp/127.0.0.1:{free_port()}"]}})
+                                "zenoh": {"listen": ["tcp/127.0.0.1:0"]}})
     watch = ThreadWatch()
     daemon = Daemon(config, extra_sinks=[watch])
     result: dict[str, Any] = {}

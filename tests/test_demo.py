@@ -14,16 +14,10 @@ from pathlib import Path
 from limbd.sinks.mcap_reader import read_summary
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_demo_walks_records_and_stops(tmp_path):
     r = subprocess.run(
         [sys.executable, "-m", "limbd", "demo", "--duration", "12", "--speed", "3", "--record-dir", str(tmp_path),
-         "--listen", f"tcp/127.0.0.1:{_free_port()}"],
+         "--listen", "tcp/127.0.0.1:0"],
         capture_output=True, text=True, timeout=90,
     )
     assert r.returncode == 0, r.stderr[-2000:]

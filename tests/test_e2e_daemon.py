@@ -23,18 +23,13 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import listening_port
 
 from limbd.sinks.mcap_reader import iter_messages, read_summary
 from limbd.sinks.messages import validator
 
 HERE = Path(__file__).resolve().parent
 SPEED = 2.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _readline(proc: subprocess.Popen, timeout: float) -> str:
@@ -56,11 +51,14 @@ class Session:
         self.tmp = tmp
         self.link = tmp / "xbus"
         self.rec = tmp / "rec"
-        self.port = _free_port()
+        # The daemon first, on a port the OS picks (read back from /proc: never a guessed free
+        # port): its port does not exist yet, so it waits for it. Then the subscriber (under load
+        # it takes seconds to start), then the emulator, whose fault clock (drop_after) starts with it.
+        self.daemon = _limbd("run", "--port", str(self.link), "--record-dir", str(self.rec), "--listen",
+                             "tcp/127.0.0.1:0", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self.port = listening_port(self.daemon.pid)
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.sub_out = tmp / "sub.jsonl"
-        # the subscriber first: under load it takes seconds to start, and the emulator's
-        # fault clock (drop_after) starts with the emulator
         self.sub = subprocess.Popen([sys.executable, str(HERE / "e2e_subscriber.py"), self.endpoint,
                                      str(seconds), str(self.sub_out)], stdout=subprocess.PIPE, text=True)
         assert _readline(self.sub, 30) == "ready"
@@ -69,11 +67,6 @@ class Session:
             args += ["--faults", faults]
         self.sim = _limbd(*args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         assert _readline(self.sim, 20).startswith("/dev/pts/")
-        deadline = time.monotonic() + 10
-        while not self.link.exists() and time.monotonic() < deadline:  # the symlink follows the path line
-            time.sleep(0.02)
-        self.daemon = _limbd("run", "--port", str(self.link), "--record-dir", str(self.rec), "--listen",
-                             self.endpoint, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
     def finish(self) -> None:
         assert self.sub.wait(timeout=120) == 0
@@ -292,7 +285,7 @@ def test_contradicting_the_bus_is_exit_2(tmp_path):
         _readline(sim, 20)
         r = subprocess.run([sys.executable, "-m", "limbd", "run", "--config", str(cfg), "--port",
                             str(tmp_path / "xbus"), "--record-dir", str(tmp_path / "rec"), "--listen",
-                            f"tcp/127.0.0.1:{_free_port()}"], capture_output=True, text=True, timeout=30)
+                            "tcp/127.0.0.1:0"], capture_output=True, text=True, timeout=30)
     finally:
         sim.kill()
         sim.wait()
@@ -303,10 +296,10 @@ def test_contradicting_the_bus_is_exit_2(tmp_path):
 
 def test_builtin_emulator_url_and_echo(tmp_path):
     """``--port sim:SCENARIO`` runs the emulator in-process; ``limbd echo`` sees the daemon's poses."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    daemon = _limbd("run", "--port", "sim:straight", "--no-record", "--listen", endpoint,
+    daemon = _limbd("run", "--port", "sim:straight", "--no-record", "--listen", "tcp/127.0.0.1:0",
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
+        endpoint = f"tcp/127.0.0.1:{listening_port(daemon.pid)}"  # the port the OS gave it
         echo = subprocess.run([sys.executable, "-m", "limbd", "echo", "limbd/**/status", "--connect", endpoint,
                                "--count", "3", "--timeout", "20"], capture_output=True, text=True, timeout=60)
         assert echo.returncode == 0, echo.stderr

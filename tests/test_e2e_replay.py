@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import json
 import select
-import socket
 import subprocess
 import sys
 from pathlib import Path
+
+from conftest import listening_port
 
 from limbd.sinks.mcap_reader import iter_messages
 from limbd.sinks.messages import validator
@@ -21,12 +22,6 @@ HERE = Path(__file__).resolve().parent
 SCHEMAS = {"pose": "limbd.LimbPose", "stride": "limbd.Stride", "status": "limbd.Status", "imu": "limbd.ImuSample"}
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_replayed_messages_validate_and_are_marked(tmp_path):
     rec = tmp_path / "stops.mcap"
     r = subprocess.run([sys.executable, "-m", "limbd", "process", str(REPO / "fixtures" / "stops.mtb"), "--out",
@@ -34,19 +29,26 @@ def test_replayed_messages_validate_and_are_marked(tmp_path):
     assert r.returncode == 0, r.stderr
     recorded_strides = [m.json() for m in iter_messages(rec, ["/limb/stride"])]
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    # The replay listens on a port the OS picks (read back from /proc) and waits for a pose
+    # subscriber before it starts, so the subscriber can come second.
+    replay = subprocess.Popen([sys.executable, "-m", "limbd", "replay", str(rec), "--speed", "8", "--listen",
+                               "tcp/127.0.0.1:0", "--wait", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
     out = tmp_path / "sub.jsonl"
-    sub = subprocess.Popen([sys.executable, str(HERE / "e2e_subscriber.py"), endpoint, "9", str(out)],
-                           stdout=subprocess.PIPE, text=True)
+    sub = None
     try:
+        endpoint = f"tcp/127.0.0.1:{listening_port(replay.pid)}"
+        sub = subprocess.Popen([sys.executable, str(HERE / "e2e_subscriber.py"), endpoint, "9", str(out)],
+                               stdout=subprocess.PIPE, text=True)
         assert select.select([sub.stdout], [], [], 20)[0] and sub.stdout.readline().strip() == "ready"
-        replay = subprocess.run([sys.executable, "-m", "limbd", "replay", str(rec), "--speed", "8", "--listen",
-                                 endpoint], capture_output=True, text=True, timeout=60)
-        assert replay.returncode == 0, replay.stderr
+        _, err = replay.communicate(timeout=120)
+        assert replay.returncode == 0, err
         assert sub.wait(timeout=30) == 0
     finally:
-        if sub.poll() is None:
-            sub.kill()
+        for proc in (replay, sub):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
     rows = [json.loads(line) for line in out.read_text().splitlines()]
     kinds: dict[str, list[dict]] = {}
     for row in rows:

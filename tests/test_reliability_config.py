@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from _e2e import free_port, limbd_cmd, stderr_lines
+from _e2e import limbd_cmd, stderr_lines
 
 
 @pytest.fixture
@@ -47,7 +47,7 @@ def _drop_dac_caps() -> None:
 def _run(tmp: Path, tty: str, *args: str, config: str | None = None, listen: str | None = None,
          preexec_fn=None) -> tuple[subprocess.CompletedProcess[str], Path]:
     rec = tmp / "rec"
-    cmd = ["run", "--port", tty, "--listen", listen or f"tcp/127.0.0.1:{free_port()}"]
+    cmd = ["run", "--port", tty, "--listen", listen or "tcp/127.0.0.1:0"]
     if config is not None:
         cmd += ["--config", config]
     if "--record-dir" not in args:

@@ -37,7 +37,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from _e2e import Daemon, Subscriber, free_port, ipv4_addresses
+from _e2e import Daemon, Subscriber, ipv4_addresses
 
 from limbd.sim.emulator import XbusMasterEmulator
 from limbd.sim.sources import scenario_source
@@ -95,7 +95,7 @@ def default_daemon(tmp_path: Path) -> Iterator[Daemon]:
         try:
             probe.bind(("127.0.0.1", 7447))
         except OSError:
-            listen = f"tcp/127.0.0.1:{free_port()}"
+            listen = "tcp/127.0.0.1:0"
             print(f"7447 is taken here: the default daemon listens on {listen} instead")
     emu = XbusMasterEmulator(scenario_source("standstill"), 3, link=tmp_path / "xbus").start()
     d = Daemon(tmp_path, tmp_path / "xbus", record_dir=tmp_path / "rec", listen=listen)

@@ -33,12 +33,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PREFIX = "limbd/testhost/right_leg"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def pose(i: int) -> dict:
     return {
         "t": i / 100,
@@ -195,13 +189,12 @@ def test_commands_absent_by_default_and_only_documented_when_enabled(
     s = client._require()
     assert [r for r in s.get(f"{PREFIX}/command?command=realign", timeout=1)] == []  # no queryable
     got: list[str] = []
-    port2 = f"tcp/127.0.0.1:{free_port()}"
-    pub2 = ZenohPublisher(
-        ZenohConfig(listen=(port2,), accept_commands=True),
+    pub2, port2 = open_listening(lambda ep: ZenohPublisher(
+        ZenohConfig(listen=(ep,), accept_commands=True),
         "limbd/other/left_leg",
         {},
         on_command=lambda name, args: got.append(name),
-    )
+    ))
     c2 = Client(port2)
     try:
         c2.wait_alive(5)
