@@ -50,6 +50,11 @@ def test_limbd_messages_validate() -> None:
             v.validate(json.loads(m.encode(msg)))
 
 
+def test_status_before_the_device_is_up_validates() -> None:
+    """A daemon waiting for its port (or still connecting) has no device yet: ``device`` null."""
+    m.validator(m.STATUS).validate({**sample_status(), "device": None})
+
+
 def test_schemas_reject_wrong_shapes() -> None:
     bad_pose = {**sample_pose(), "phase": "running"}
     assert list(m.validator(m.LIMB_POSE).iter_errors(bad_pose))
