@@ -13,8 +13,10 @@ Why it is shaped like this:
   brings the device up again and continues the *same* session recording with the gap marked;
   ``Restart=on-failure`` in systemd is only the backstop. A link that delivers nothing for
   ``stale_after_s`` is treated as lost too: an out-of-range rfcomm link often raises nothing.
-- What the user can fix stops the daemon at once with exit 2 and one line: a port path that
-  does not exist at start, a link budget that cannot fit, a config the bus contradicts.
+- What the user can fix stops the daemon at once with exit 2 and one line: a port path that is
+  not a serial device, a link budget that cannot fit, a config the bus contradicts. A port path
+  that does not exist (yet) is waited for, with one log line per back-off step: after a reboot
+  the rfcomm binding may come after the daemon.
 - The watchdog is pinged only while frames arrive, so a wedged read trips it.
 """
 
@@ -44,6 +46,7 @@ BACKOFF_START_S = 0.5
 BACKOFF_MAX_S = 5.0
 FIRST_CONNECT_TRIES = 3
 STALE_RECONNECT_FACTOR = 4  # reconnect after this many stale_after_s without a frame
+MISSING_PORT_BACKOFF_MAX_S = 60.0  # a missing port path is logged at most once a minute
 
 
 class Daemon:
@@ -84,6 +87,9 @@ class Daemon:
         self._ready_sent = False
         self._session: Any = None
         self._host_dropped = 0  # inbox overflows of sessions already closed
+        self.listen_fallback = False  # the demo sets it: a taken listen port is replaced by a free one
+        self.listen: list[str] = []  # where the publisher listens (the real port when the OS picked it)
+        self.on_sinks_open: Callable[[], None] | None = None  # called once Zenoh and the recording are open
 
     # -- control ---------------------------------------------------------------------------
     def stop(self) -> None:
@@ -134,28 +140,19 @@ class Daemon:
         cfg = self.config
         from limbd.link.port import is_url
 
-        if not is_url(self.port_url) and not os.path.exists(self.port_url):
-            # before any file is created: a wrong path at start is the user's to fix (exit 2)
-            raise UsageError(f"port {self.port_url}: no such device (check [device] port / --port)")
-        if not is_url(self.port_url) and not stat.S_ISCHR(os.stat(self.port_url).st_mode):
+        # A port that is missing at start is waited for (see _wait_for_port): after a reboot the
+        # rfcomm binding or the USB converter can come after us. One that is there but is not a
+        # serial device is a wrong path: the user's to fix (exit 2), before any file is created.
+        if not is_url(self.port_url) and os.path.exists(self.port_url) and \
+                not stat.S_ISCHR(os.stat(self.port_url).st_mode):
             kind = "a directory" if os.path.isdir(self.port_url) else "not a character device"
             raise UsageError(f"port {self.port_url}: {kind}, not a serial device (check [device] port / --port)")
         _check_budget(cfg)  # before anything is created: a plan that cannot fit is the user's to fix
         sinks: list[Sink] = []
         # Zenoh first: a listen endpoint that is malformed or taken must not leave a recording behind.
         if cfg.zenoh.enabled:
-            from limbd.sinks.zenoh_publisher import ZenohPublisher
-
-            try:
-                self.publisher = ZenohPublisher(
-                    cfg.zenoh, cfg.zenoh.prefix(cfg.body.side), self._device_info(), on_command=self._on_command
-                )
-            except RuntimeFailure as exc:
-                # A peer session fails to open only for what the config says: an endpoint that
-                # does not parse or cannot be bound (already in use, not an address of this host).
-                reason = str(exc).split(": ", 2)[-1]
-                raise UsageError(f"config {cfg.source}: [zenoh] listen {', '.join(cfg.zenoh.listen) or '[]'}: "
-                                 f"{reason}") from None
+            self._open_publisher()
+            cfg = self.config  # its listen may now be the port the OS picked (listen_fallback)
         if cfg.recording.enabled:
             from dataclasses import replace
 
@@ -178,10 +175,60 @@ class Daemon:
                 log.info("recording to %s", self.recorder.path)
             sinks.append(RecorderSink(self.recorder, live=True, imu=cfg.recording.imu))
         if self.publisher is not None:
-            log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(cfg.zenoh.listen) or "-")
+            log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(self.listen) or "-")
             sinks.insert(0, PublisherSink(self.publisher))  # live first: the recording can wait 100 µs
         sinks.extend(self.extra_sinks)
         self.pipeline = Pipeline(cfg, Fanout(sinks), session_start_ns=time.time_ns(), keep_strides=False)
+        if self.on_sinks_open is not None:
+            self.on_sinks_open()
+
+    def _open_publisher(self) -> None:
+        """The Zenoh publisher on ``[zenoh] listen``; what its failure means decides the exit code.
+
+        A taken port is a run-time failure (exit 1: another limbd, or a replay, holds it; it
+        frees itself), said with what to do. An endpoint that does not parse, or an address that
+        is not this host's, is the config's (exit 2). With ``listen_fallback`` (the demo: it is
+        self-contained and must run on a shared machine) a taken port is replaced by one the OS
+        picks, and ``listen`` tells which.
+        """
+        from limbd.sinks.zenoh_publisher import ZenohPublisher
+        from limbd.sinks.zenoh_session import in_use, listening_tcp_ports
+
+        cfg = self.config
+        zc = cfg.zenoh
+        endpoints = ", ".join(zc.listen) or "[]"
+        before = listening_tcp_ports()
+        try:
+            self.publisher = ZenohPublisher(zc, zc.prefix(cfg.body.side), self._device_info(),
+                                            on_command=self._on_command)
+        except RuntimeFailure as exc:
+            reason = str(exc).split(": ", 2)[-1]
+            if not in_use(exc):
+                # A peer session fails to open only for what the config says: an endpoint that
+                # does not parse or cannot be bound (not an address of this host).
+                raise UsageError(f"config {cfg.source}: [zenoh] listen {endpoints}: {reason}") from None
+            if not self.listen_fallback:
+                raise RuntimeFailure(
+                    f"[zenoh] listen {endpoints}: address already in use (is another limbd or a replay "
+                    f"running? stop it, or give this one a free port: --listen tcp/127.0.0.1:PORT or "
+                    f"[zenoh] listen in {cfg.source})") from None
+            from dataclasses import replace
+
+            taken = endpoints
+            zc = replace(zc, listen=("tcp/127.0.0.1:0",))
+            self.config = cfg = replace(cfg, zenoh=zc)
+            self.publisher = ZenohPublisher(zc, zc.prefix(cfg.body.side), self._device_info(),
+                                            on_command=self._on_command)
+            new = sorted(listening_tcp_ports() - before)
+            self.listen = [f"tcp/127.0.0.1:{new[0]}"] if new else list(zc.listen)
+            log.warning("[zenoh] listen %s is taken: listening on %s instead", taken, self.listen[0])
+            return
+        self.listen = list(zc.listen)
+        if any(ep.endswith(":0") for ep in zc.listen):  # the OS picked: say which port it is
+            new = sorted(listening_tcp_ports() - before)
+            if len(new) == len([ep for ep in zc.listen if ep.endswith(":0")]):
+                ports = iter(new)
+                self.listen = [ep[:-1] + str(next(ports)) if ep.endswith(":0") else ep for ep in zc.listen]
 
     def _on_command(self, name: str, args: dict[str, Any]) -> Any:
         if name == "realign":
@@ -190,7 +237,10 @@ class Daemon:
         return {"accepted": False, "error": f"unknown command {name!r}"}
 
     def _loop(self) -> None:
+        from limbd.link.reconnect import Backoff
+
         backoff = BACKOFF_START_S
+        missing_backoff = Backoff(BACKOFF_START_S, MISSING_PORT_BACKOFF_MAX_S)
         attempts = 0
         lost_at: float | None = None
         while not self._stop.is_set():
@@ -198,6 +248,9 @@ class Daemon:
             try:
                 session = self._connect()
             except UsageError as exc:
+                if _missing_port(exc):
+                    self._wait_for_port(missing_backoff)
+                    continue
                 if self.bus is None and _user_must_fix(exc):
                     raise  # wrong from the start (path, permission, link budget): exit 2
                 attempts += 1
@@ -220,6 +273,7 @@ class Daemon:
                 continue
             attempts = 0
             backoff = BACKOFF_START_S
+            missing_backoff.reset()
             if lost_at is not None:
                 self.reconnects += 1
                 outage = time.monotonic() - lost_at
@@ -238,6 +292,24 @@ class Daemon:
             self._tick(force=True)
             log.warning("port %s: link lost; reconnecting", self.port_url)
             self._sleep(BACKOFF_START_S)
+
+    def _wait_for_port(self, backoff: Any) -> None:
+        """The port path is not there (yet): wait for it, however long, one log line per step.
+
+        Why not exit: after a reboot ``/dev/xsens-bt`` exists only once the rfcomm binding is made
+        (``limbd-rfcomm@.service``) and udev has named it; a USB converter may be plugged in later.
+        Exiting made systemd restart the unit every few seconds until StartLimitBurst failed it.
+        The path is watched every 0.1 s meanwhile, so the back-off (0.5 s doubling to 60 s) only
+        spaces the log lines, never delays the start. Before READY, systemd's start timeout is
+        extended at each step, and STATUS says what is awaited.
+        """
+        delay = backoff.next()
+        log.warning("port %s: no such device yet; waiting for it (next look in %.1f s, watched meanwhile; "
+                    "check [device] port if it should be there)", self.port_url, delay)
+        if not self._ready_sent:
+            self.notifier.notify(f"EXTEND_TIMEOUT_USEC={int((delay + 30.0) * 1e6)}")
+        self.notifier.status(f"waiting for {self.port_url}")
+        self._sleep(delay, wake=self._port_exists)
 
     def _connect(self) -> Any:
         from limbd.link.plan import OutputPlan
@@ -518,6 +590,13 @@ class Daemon:
             self._emulator.stop(drain_s=0)  # the session is closed: nobody reads what is left
             with contextlib.suppress(OSError):
                 os.rmdir(os.path.dirname(self.port_url))
+
+
+def _missing_port(exc: BaseException) -> bool:
+    """The port path does not exist (an rfcomm binding not made yet, a converter unplugged)."""
+    from limbd.link.errors import PortOpenError
+
+    return isinstance(exc, PortOpenError) and exc.reason.startswith("no such device")
 
 
 def _user_must_fix(exc: UsageError) -> bool:

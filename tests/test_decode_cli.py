@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import require_data, shared_path
 
 from limbd.xbus import config as c
 from limbd.xbus import messages as m
@@ -15,7 +16,7 @@ from limbd.xbus.frame import encode_frame
 from limbd.xbus.mid import MID
 from limbd.xbus.mtdata import SensorData, encode_mtdata
 
-CAPTURE = Path(__file__).resolve().parents[2] / "shared" / "captures" / "MT_01200627-000_mtw_awinda.mtb"
+CAPTURE = shared_path("captures", "MT_01200627-000_mtw_awinda.mtb")
 
 DEVS = (
     c.DeviceSetup.for_output(0x00321F01, c.MODE_CALIB, c.SET_FORMAT_FLOAT),
@@ -125,11 +126,20 @@ def test_empty_and_garbage_only(tmp_path: Path) -> None:
     assert all("anomaly" in json.loads(x) for x in r.stdout.splitlines())
 
 
-@pytest.mark.skipif(not CAPTURE.exists(), reason=f"capture not found: {CAPTURE}")
 def test_decode_real_capture() -> None:
+    require_data(CAPTURE, "the real MTw Awinda log")
     r = _decode("--summary", str(CAPTURE))
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     assert s["anomalies"] == {} and s["reader"]["checksum_errors"] == 0
     assert s["frames"] == 5688 and s["undecoded"] == s["messages"]["MTData2"] > 5000
     assert s["devices"] == 8 and s["messages"]["EMTSData"] == 16
+
+
+def test_jsonl_and_summary_together_is_a_usage_error(stream) -> None:
+    """Was: --summary won and --jsonl was dropped without a word. One output or the other."""
+    path, _ = stream
+    r = _decode(str(path), "--jsonl", "--summary")
+    assert r.returncode == 2 and r.stdout == b""
+    err = r.stderr.decode().strip().splitlines()
+    assert len(err) == 1 and "--jsonl" in err[0] and "--summary" in err[0], err

@@ -11,7 +11,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
-from test_emulator_device import fake_recording
+from _emulator import fake_recording
 
 from limbd.link.plan import OutputPlan
 from limbd.link.session import DeviceSession

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 from _e2e import wait_until
+from conftest import open_listening, unused_endpoint
 
 from limbd.client import Client
 from limbd.config import ZenohConfig
@@ -30,12 +31,6 @@ from limbd.sinks.zenoh_session import build_config, close_session, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
 PREFIX = "limbd/testhost/right_leg"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def pose(i: int) -> dict:
@@ -54,15 +49,20 @@ def pose(i: int) -> dict:
 
 
 @pytest.fixture
-def endpoint() -> str:
-    return f"tcp/127.0.0.1:{free_port()}"
+def publisher() -> Iterator[ZenohPublisher]:
+    """A publisher listening on a port the OS picked (``endpoint`` is where)."""
+    pub, ep = open_listening(lambda ep: ZenohPublisher(ZenohConfig(listen=(ep,)), PREFIX, {"devices": [{"bid": 1}]}))
+    pub.test_endpoint = ep  # type: ignore[attr-defined]
+    yield pub
+    pub.close()
 
 
 @pytest.fixture
-def publisher(endpoint: str) -> Iterator[ZenohPublisher]:
-    pub = ZenohPublisher(ZenohConfig(listen=(endpoint,)), PREFIX, {"devices": [{"bid": 1}]})
-    yield pub
-    pub.close()
+def endpoint(request: pytest.FixtureRequest) -> str:
+    """The publisher's endpoint when the test has one; else one nobody listens on (yet)."""
+    if "publisher" in request.fixturenames:
+        return request.getfixturevalue("publisher").test_endpoint
+    return unused_endpoint()
 
 
 @pytest.fixture
@@ -189,13 +189,12 @@ def test_commands_absent_by_default_and_only_documented_when_enabled(
     s = client._require()
     assert [r for r in s.get(f"{PREFIX}/command?command=realign", timeout=1)] == []  # no queryable
     got: list[str] = []
-    port2 = f"tcp/127.0.0.1:{free_port()}"
-    pub2 = ZenohPublisher(
-        ZenohConfig(listen=(port2,), accept_commands=True),
+    pub2, port2 = open_listening(lambda ep: ZenohPublisher(
+        ZenohConfig(listen=(ep,), accept_commands=True),
         "limbd/other/left_leg",
         {},
         on_command=lambda name, args: got.append(name),
-    )
+    ))
     c2 = Client(port2)
     try:
         c2.wait_alive(5)
