@@ -26,10 +26,11 @@ VERBS: dict[str, str] = {
     "process": "re-run the estimator over a recording (.mcap or .mtb)",
     "info": "summary of a recording",
     "decode": "raw XBus stream / .mtb -> one JSON object per line",
+    "record": "the lab's central recorder: every daemon reachable on Zenoh, one MCAP per daemon session",
 }
 
 #: verbs that run for hours, whose heap must not creep (see ``limbd.malloc_tuning``)
-LONG_RUNNING = frozenset({"run", "demo"})
+LONG_RUNNING = frozenset({"run", "demo", "record"})
 
 
 class _Parser(argparse.ArgumentParser):

@@ -10,6 +10,9 @@ the exit hang of callback subscribers left open) nor our JSON shapes. Three line
 
 The session is a *peer* that listens nowhere and connects to the daemon's endpoint, so it opens
 at once even when the daemon is not up yet and reconnects within ~0.5 s when it restarts.
+Through a Zenoh router (a lab: ``docs/lab.md``) it must be a *client* instead (``mode="client"``):
+a Zenoh 1.x router does not forward between two peers that only it connects, so a peer subscriber
+of the router would see nothing. ``discover()`` lists the daemons reachable there, with their info.
 Subscriptions hand samples from Zenoh's thread to a bounded queue (the oldest is dropped when a
 consumer is slow: a pose stream is only worth its latest values), so no Zenoh call ever happens
 inside a callback.
@@ -35,7 +38,10 @@ from limbd.sinks.zenoh_session import (
     open_session,
 )
 
-__all__ = ["DEFAULT_ENDPOINT", "Client", "Pose", "Received", "Status", "Stride", "connect"]
+__all__ = ["DEFAULT_ENDPOINT", "Client", "Daemon", "Pose", "Received", "Status", "Stride", "connect", "discover"]
+
+#: ``peer``: connect to daemons directly (one or several endpoints); ``client``: through a router
+MODES = ("peer", "client")
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -162,6 +168,17 @@ class Stride:
 
 
 @dataclass(frozen=True)
+class Daemon:
+    """A daemon found by :func:`discover`: its key prefix and its ``limbd.DeviceInfo`` (or ``None``)."""
+
+    prefix: str
+    info: dict[str, Any] | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"prefix": self.prefix, "info": self.info}
+
+
+@dataclass(frozen=True)
 class Status:
     """A ``limbd.Status`` (the commonly used fields; everything else in ``raw``)."""
 
@@ -215,12 +232,16 @@ class Client:
         queue_size: int = 256,
         multicast_scouting: bool = False,
         config_file: str = "",
+        mode: str = "peer",
     ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, not {mode!r}")
         endpoints = [endpoint] if isinstance(endpoint, str) else list(endpoint)
         self.prefix = prefix.rstrip("/")
         self.queue_size = queue_size
+        self.mode = mode
         cfg = build_config(
-            mode="peer",
+            mode=mode,
             listen=(),
             connect=endpoints,
             multicast_scouting=multicast_scouting,
@@ -334,6 +355,25 @@ class Client:
                 keys.append(str(reply.ok.key_expr).removesuffix("/alive"))
         return keys
 
+    def discover(self, timeout: float = 2.0) -> list[Daemon]:
+        """The daemons whose liveliness token is present now, each with its ``limbd.DeviceInfo``.
+
+        Why by liveliness: it lists exactly who is up, through a router too, without scanning a
+        LAN (no multicast, no gossip); the info is then asked of each prefix found (``None`` if
+        that daemon did not answer within ``timeout``).
+        """
+        prefixes = sorted(set(self.alive(timeout=timeout)))
+        infos: dict[str, dict[str, Any]] = {}
+        if prefixes:
+            for r in self._get(f"{self.prefix}/info", timeout):
+                try:
+                    msg = m.decode(r.payload)
+                except ValueError:
+                    continue
+                if isinstance(msg, dict):
+                    infos[r.key.removesuffix("/info")] = msg
+        return [Daemon(p, infos.get(p)) for p in prefixes]
+
     def wait_alive(self, timeout: float = 5.0) -> list[str]:
         """Poll :meth:`alive` until a daemon is there (or ``timeout``); returns what was found."""
         deadline = time.monotonic() + timeout
@@ -369,3 +409,24 @@ class Client:
 def connect(endpoint: str | Sequence[str] = DEFAULT_ENDPOINT, prefix: str = "limbd/**", **kwargs: Any) -> Client:
     """Open a :class:`Client` (use it as a context manager so the session is always closed)."""
     return Client(endpoint, prefix, **kwargs)
+
+
+def discover(
+    endpoint: str | Sequence[str] = DEFAULT_ENDPOINT,
+    prefix: str = "limbd/**",
+    *,
+    timeout: float = 2.0,
+    wait: float = 0.0,
+    **kwargs: Any,
+) -> list[Daemon]:
+    """The daemons reachable at ``endpoint`` (a daemon, or a router with ``mode="client"``).
+
+    ``wait`` > 0: keep looking that long for a first daemon (a session needs a moment to connect).
+    """
+    with Client(endpoint, prefix, **kwargs) as c:
+        deadline = time.monotonic() + wait
+        while True:
+            found = c.discover(timeout=timeout)
+            if found or time.monotonic() >= deadline:
+                return found
+            time.sleep(0.1)

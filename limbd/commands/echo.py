@@ -32,6 +32,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds without a message")
     p.add_argument("--raw", action="store_true", help="print only the payload")
     p.add_argument("--liveliness", action="store_true", help="watch liveliness tokens instead (e.g. limbd/**/alive)")
+    p.add_argument("--router", action="store_true",
+                   help="--connect is a Zenoh router (a lab): connect as a Zenoh client (docs/lab.md)")
+    p.add_argument("--list", action="store_true",
+                   help="print the daemons reachable now, with their info (one JSON line each), and exit")
 
 
 def _line(r: Any, raw: bool) -> str:
@@ -72,11 +76,14 @@ def run(args: argparse.Namespace) -> int:
     def on_term(signum: int, frame: Any) -> None:
         raise _Terminated()
 
+    mode = "client" if args.router else "peer"
+    if args.list:
+        return _list(args.connect or [DEFAULT_ENDPOINT], args.keyexpr, mode)
     previous = signal.signal(signal.SIGTERM, on_term)
     n = 0
     client = None
     try:
-        client = Client(args.connect or [DEFAULT_ENDPOINT])
+        client = Client(args.connect or [DEFAULT_ENDPOINT], mode=mode)
         for r in client.subscribe(args.keyexpr, timeout=args.timeout, count=args.count, liveliness=args.liveliness):
             sys.stdout.write(_line(r, args.raw) + "\n")
             sys.stdout.flush()
@@ -89,4 +96,14 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
     if args.count is not None and n < args.count:
         raise RuntimeFailure(f"received {n} of {args.count} messages before the timeout")
+    return 0
+
+
+def _list(endpoints: list[str], keyexpr: str, mode: str) -> int:
+    """``--list``: the daemons whose liveliness token is reachable, by liveliness (no LAN scan)."""
+    from limbd.client import discover
+
+    for d in discover(endpoints, keyexpr, mode=mode, wait=1.0):
+        sys.stdout.write(json.dumps(d.to_dict(), sort_keys=True) + "\n")
+    sys.stdout.flush()
     return 0

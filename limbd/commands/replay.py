@@ -55,6 +55,9 @@ def _recorded_prefix(meta: dict[str, dict[str, str]]) -> str | None:
     (``config.zenoh``, ``config.body``) are read too. ``{hostname}`` expands to this host's name:
     the replay is what publishes now.
     """
+    central = meta.get("central", {}).get("prefix")  # a `limbd record` file: the prefix it heard
+    if central:
+        return central
     rec = meta.get("config", {})
     try:
         if "json" in rec:
