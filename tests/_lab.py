@@ -95,12 +95,12 @@ class Tap:
     liveliness tokens. IMU samples are only counted (the daemons put 3 per pose).
     """
 
-    def __init__(self, endpoint: str, keyexpr: str = "limbd/**", mode: str = "client",
+    def __init__(self, endpoint: str | list[str], keyexpr: str = "limbd/**", mode: str = "client",
                  config_file: str | None = None) -> None:
         import zenoh
 
         conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
-        for key, value in (("mode", mode), ("connect/endpoints", [endpoint]), ("listen/endpoints", []),
+        for key, value in (("mode", mode), ("connect/endpoints", [endpoint] if isinstance(endpoint, str) else endpoint), ("listen/endpoints", []),
                            ("scouting/multicast/enabled", False),
                            ("connect/retry", {"period_init_ms": 200, "period_max_ms": 500})):
             conf.insert_json5(key, json.dumps(value))
