@@ -103,7 +103,7 @@ def _holes(seqs):
 
 
 def test_every_pose_and_stride_of_all_eight_arrives_in_order(lab):
-    print({i: _holes([p["seq"] for p in lab["before"][i][0]]) for i in range(N)})
+    print("poses lost before any disturbance:", {i: _holes([p["seq"] for p in lab["before"][i][0]]) for i in range(N)})
     for i in range(KILLED):
         poses, strides = lab["before"][i]
         seqs = [p["seq"] for p in poses]
