@@ -100,7 +100,8 @@ class Tap:
         import zenoh
 
         conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
-        for key, value in (("mode", mode), ("connect/endpoints", [endpoint] if isinstance(endpoint, str) else endpoint), ("listen/endpoints", []),
+        endpoints = [endpoint] if isinstance(endpoint, str) else endpoint
+        for key, value in (("mode", mode), ("connect/endpoints", endpoints), ("listen/endpoints", []),
                            ("scouting/multicast/enabled", False),
                            ("connect/retry", {"period_init_ms": 200, "period_max_ms": 500})):
             conf.insert_json5(key, json.dumps(value))

@@ -99,6 +99,9 @@ def lab(tmp_path_factory):
         start(2)
         assert wait_until(lambda: list(_dir(out, 2).glob("*.mcap.part")), 120), r1.log()[-2000:]
         assert tap.wait_for(lambda: tap.count(_prefix(2), "pose") >= 100, 120)
+        # who is there, by liveliness through the router: both verbs list the three, with their info
+        res["lists"] = [run_limbd("echo", "--connect", endpoint, "--router", "--list", timeout=120),
+                        run_limbd("record", "--connect", endpoint, "--list", timeout=120)]
         # one that stops has its file finished, while the recorder goes on
         rc, _ = daemons[0].stop()
         assert rc == 0
@@ -182,3 +185,11 @@ def test_limbd_replay_republishes_a_central_file_under_its_prefix(lab):
     r = run_limbd("replay", "--speed", "0", "--listen", ep, str(f), timeout=120)
     assert r.returncode == 0, r.stderr
     assert f"messages on {_prefix(0)}" in r.stderr, r.stderr
+
+
+def test_echo_and_record_list_the_daemons_reachable_through_the_router(lab):
+    for r in lab["lists"]:
+        assert r.returncode == 0, r.stderr
+        found = [json.loads(line) for line in r.stdout.splitlines()]
+        assert sorted(d["prefix"] for d in found) == [_prefix(i) for i in (0, 1, 2)], r.stdout
+        assert all(d["info"]["body"]["side"] == "right" and d["info"]["prefix"] == d["prefix"] for d in found)
