@@ -5,12 +5,13 @@
 What runs (all on loopback, one clock: ``time.monotonic_ns()`` is system-wide):
 
 - **emulated daemons** (``--role pub``): processes of 8 daemons each, every daemon a zenoh
-  session of its own with the daemon's streams and QoS at 100 Hz — ``pose`` (express,
-  REAL_TIME, DROP, 1000 B), three ``imu/<segment>`` (DATA_HIGH, 280 B), ``status`` at 1 Hz and
-  a liveliness token ``alive``. The attachment carries (seq, monotonic_ns just before ``put``).
-  Real ``limbd run`` daemons cost ~5 % of a core each (README), so 32 of them cannot run on
-  these 2 cores beside a router and a subscriber: the message streams are what the router
-  sees, and that is what is emulated. (tests/test_lab_router.py runs 8 real daemons.)
+  session of its own with the daemon's streams and QoS at 100 Hz — ``pose`` (REAL_TIME, DROP,
+  not express, like the daemon; ``--express``: as it was before; 1000 B), three
+  ``imu/<segment>`` (DATA_HIGH, 280 B), ``status`` at 1 Hz and a liveliness token ``alive``. The
+  attachment carries (seq, monotonic_ns just before ``put``). Real ``limbd run`` daemons cost ~5
+  % of a core each (README), so 32 of them cannot run on these 2 cores beside a router and a
+  subscriber: the message streams are what the router sees, and that is what is emulated.
+  (tests/test_lab_router.py runs 8 real daemons.)
 - **the router**: ``tests/zenoh_router.py`` (a zenoh router-mode session, the same Rust routing
   as ``zenohd``) with ``systemd/lab/zenohd.json5``; its CPU time is read from /proc.
 - **one subscriber** (``--role sub``) on ``limbd/**``: through the router as a zenoh *client*
@@ -20,7 +21,8 @@ What runs (all on loopback, one clock: ``time.monotonic_ns()`` is system-wide):
 Figures: pose latency p50/p99 (put → callback) with 1 and with 8 daemons; received messages/s,
 poses lost and router CPU with 8 and 32 daemons; the delay from ``kill -9`` of a daemon process
 to the liveliness DELETE at the subscriber. Each "router" figure is printed beside its "peer"
-figure from the same run.
+figure from the same run; "router+x" is 8 daemons with express poses (the daemon's QoS before
+this bench found the burst drops, see limbd/sinks/zenoh_publisher.py).
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ def role_pub(args: argparse.Namespace) -> int:
         s = _session("peer", listen, [args.router] if args.router else [])
         prefix = f"limbd/bench{i}/right_leg"
         pose = s.declare_publisher(f"{prefix}/pose", congestion_control=zenoh.CongestionControl.DROP,
-                                   priority=zenoh.Priority.REAL_TIME, express=True)
+                                   priority=zenoh.Priority.REAL_TIME, express=args.express)
         imu = [s.declare_publisher(f"{prefix}/imu/{seg}", congestion_control=zenoh.CongestionControl.DROP,
                                    priority=zenoh.Priority.DATA_HIGH) for seg in ("thigh", "shank", "foot")]
         status = s.declare_publisher(f"{prefix}/status", congestion_control=zenoh.CongestionControl.DROP)
@@ -171,7 +173,7 @@ def _finish(sub: subprocess.Popen[str]) -> dict[str, Any]:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def run_streams(n: int, seconds: float, via_router: bool) -> dict[str, Any]:
+def run_streams(n: int, seconds: float, via_router: bool, express: bool = False) -> dict[str, Any]:
     """n emulated daemons for ``seconds``; the subscriber's figures (+ router CPU)."""
     router = None
     ports = [free_port() for _ in range(n)]
@@ -186,7 +188,7 @@ def run_streams(n: int, seconds: float, via_router: bool) -> dict[str, Any]:
             k = min(PER_PROCESS, n - first)
             extra = ["--router", ep] if via_router else ["--ports", *map(str, ports[first:first + k])]
             pubs.append(_spawn("--role", "pub", "--first", str(first), "--n", str(k), "--seconds", str(seconds),
-                               *extra))
+                               *extra, *(["--express"] if express else [])))
         procs += pubs
         if not via_router:
             sub = _spawn("--role", "sub", "--ports", *map(str, ports))
@@ -206,7 +208,7 @@ def run_streams(n: int, seconds: float, via_router: bool) -> dict[str, Any]:
     lat = sorted(x / 1e6 for x in res["lat_ns"])
     total = sum(res["counts"].values())
     return {
-        "daemons": n, "via_router": via_router, "seconds": round(t1 - t0, 2),
+        "daemons": n, "via_router": via_router, "express": express, "seconds": round(t1 - t0, 2),
         "p50_ms": round(percentile(lat, 50), 3), "p99_ms": round(percentile(lat, 99), 3),
         "received_per_s": round(total / max(t1 - t0, 1e-9)), "poses": res["counts"]["pose"],
         "poses_lost": res["lost"], "daemons_heard": res["daemons_heard"],
@@ -255,6 +257,7 @@ def main() -> int:
     p.add_argument("--n", type=int, default=1)
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--hold", action="store_true")
+    p.add_argument("--express", action="store_true", help="(pub) express poses, as the daemon had them")
     p.add_argument("--repeats", type=int, default=5, help="liveliness measurements per mode")
     p.add_argument("--json", metavar="OUT")
     args = p.parse_args()
@@ -267,13 +270,14 @@ def main() -> int:
     result: dict[str, Any] = {"machine": machine_info(), "streams": [], "liveliness_ms": {}}
     print(f"{'daemons':>7} {'path':>6} {'p50 ms':>8} {'p99 ms':>8} {'msg/s':>8} {'poses':>7} {'lost':>5} "
           f"{'router CPU':>10}")
-    for n in (1, 8, 32):
-        for via in (True, False):
-            r = run_streams(n, args.seconds, via)
-            result["streams"].append(r)
-            cpu = f"{r['router_cpu_pct']:.1f} %" if r["router_cpu_pct"] is not None else "-"
-            print(f"{n:>7} {'router' if via else 'peer':>6} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} "
-                  f"{r['received_per_s']:>8} {r['poses']:>7} {r['poses_lost']:>5} {cpu:>10}", flush=True)
+    for n, via, express in ((1, True, False), (1, False, False), (8, True, False), (8, False, False),
+                            (8, True, True), (32, True, False), (32, False, False)):
+        r = run_streams(n, args.seconds, via, express)
+        result["streams"].append(r)
+        cpu = f"{r['router_cpu_pct']:.1f} %" if r["router_cpu_pct"] is not None else "-"
+        path = ("router" if via else "peer") + ("+x" if express else "")
+        print(f"{n:>7} {path:>6} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} "
+              f"{r['received_per_s']:>8} {r['poses']:>7} {r['poses_lost']:>5} {cpu:>10}", flush=True)
     for via in (True, False):
         d = run_liveliness(args.repeats, via)
         result["liveliness_ms"]["router" if via else "peer"] = d

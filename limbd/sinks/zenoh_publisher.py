@@ -4,9 +4,14 @@ Why it looks like this (ecosystem.md §1):
 - an in-process *peer* session, loopback only and no multicast by default: no router to install,
   nothing announced or reachable beyond the host unless the config says so;
 - declared publishers with the schema name in the encoding, so a generic Zenoh tool can tell a
-  ``limbd.LimbPose`` from a ``limbd.Status``; poses use DROP / REAL_TIME / express because a late
-  pose is worthless and the 100 Hz loop must never block on a slow subscriber (every other key
-  uses DROP too, for the same reason);
+  ``limbd.LimbPose`` from a ``limbd.Status``; poses use DROP / REAL_TIME because a late pose is
+  worthless and the 100 Hz loop must never block on a slow subscriber (every other key uses DROP
+  too, for the same reason). Not *express*: an express pose takes a transmission batch of its own,
+  so the burst of poses a starved host puts after a stall (10 frames waiting in the tty after
+  100 ms) overflowed the queue and was dropped — with 8 daemons through a router on a loaded
+  2-core host, 2-8 % of all poses (tests/test_lab_router.py). Batched, the burst shares a batch;
+  Zenoh holds a message back for batching only while the link is busy, so an idle link sends
+  each pose at once as before;
 - the attachment starts like rmw_zenoh's (8 B seq, 8 B source stamp) so a bridge can reuse it;
 - queryables are served from worker threads through channels, never from callbacks: calling
   Zenoh from a callback can deadlock (zenoh-python docs/concepts.rst), and callback entities
@@ -94,8 +99,8 @@ class ZenohPublisher:
             config_file=zenoh_config.config_file,
         )
         if not zenoh_config.config_file:  # a user's own file tunes the transport itself
-            # Express poses take one batch each, and the REAL_TIME queue holds 2 by default: a
-            # 2 ms CPU hiccup on a busy 2-core host dropped ~2 % of poses. 8 batches = 80 ms.
+            # The REAL_TIME queue holds 2 batches by default: a 2 ms CPU hiccup on a busy 2-core
+            # host dropped ~2 % of poses (then express: a batch each). 8 batches of poses now.
             cfg.insert_json5("transport/link/tx/queue/size/real_time", "8")
         self._session = open_session(cfg, f"publishing on {self.prefix}")
         try:
@@ -105,7 +110,7 @@ class ZenohPublisher:
                 encoding=self._encoding(m.LIMB_POSE),
                 congestion_control=zenoh.CongestionControl.DROP,
                 priority=zenoh.Priority.REAL_TIME,
-                express=True,
+                express=False,  # bursts after a stall must share batches (see the module docstring)
             )
             self._stride_pub = s.declare_publisher(
                 self.keys["stride"],
