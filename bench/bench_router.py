@@ -100,8 +100,8 @@ def role_pub(args: argparse.Namespace) -> int:
             time.sleep(delay)
     if args.hold:  # keep the tokens until killed (the liveliness measurement)
         signal.pause()
-    for s, *_ in daemons:
-        s.close()
+    # no session.close(): with 32 links under load it can time out (a ZError); the process ends
+    # here anyway, and the links close with it
     os._exit(0)
 
 
