@@ -47,6 +47,8 @@ _SUFFIXES = ("/pose", "/stride", "/status", "/info", "/alive")
 POLL_S = 0.2
 #: how long a daemon's token may be away before its file is finished (a router restart: ~1 s)
 GRACE_S = 3.0
+#: messages waiting for the writer; beyond it (a disk that stalls for ~20 s) new ones are dropped
+MAX_QUEUED = 200_000
 
 
 def prefix_dir(out: Path, prefix: str) -> Path:
@@ -111,7 +113,8 @@ class CentralRecorder:
         self.on_event = on_event
         self.files: dict[str, DaemonFile] = {}
         self.finished: list[Path] = []
-        self._q: queue.Queue[tuple[str, str, bytes, int]] = queue.Queue()
+        self._q: queue.Queue[tuple[str, str, bytes, int]] = queue.Queue(MAX_QUEUED)
+        self.dropped = 0  # messages not queued: the writer did not keep up (counted, never blocking Zenoh)
         self._stop = threading.Event()
         self._subs: list[Any] = []
         self._thread: threading.Thread | None = None
@@ -126,12 +129,18 @@ class CentralRecorder:
             recover(d)
         q = self._q
 
-        def on_token(sample: Any) -> None:  # Zenoh's thread: queue only
+        def put(item: tuple[str, str, bytes, int]) -> None:  # Zenoh's thread: queue only, never wait
+            try:
+                q.put_nowait(item)
+            except queue.Full:
+                self.dropped += 1
+
+        def on_token(sample: Any) -> None:
             kind = "gone" if str(sample.kind).endswith("DELETE") else "alive"
-            q.put((kind, str(sample.key_expr), b"", time.time_ns()))
+            put((kind, str(sample.key_expr), b"", time.time_ns()))
 
         def on_data(sample: Any) -> None:
-            q.put(("data", str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+            put(("data", str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
 
         self._subs.append(self.session.liveliness().declare_subscriber(self.select, on_token, history=True))
         self._subs.append(self.session.declare_subscriber(self.select, on_data))
