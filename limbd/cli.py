@@ -26,13 +26,14 @@ VERBS: dict[str, str] = {
     "process": "re-run the estimator over a recording (.mcap or .mtb)",
     "info": "summary of a recording",
     "decode": "raw XBus stream / .mtb -> one JSON object per line",
+    "record": "the lab's central recorder: every daemon reachable on Zenoh, one MCAP per daemon session",
 }
 
 #: verbs that run for hours, whose heap must not creep (see ``limbd.malloc_tuning``)
-LONG_RUNNING = frozenset({"run", "demo"})
+LONG_RUNNING = frozenset({"run", "demo", "record"})
 #: verbs that open Zenoh sessions: they end with ``exit_now`` (no interpreter finalisation, which
 #: races zenoh's native threads and can abort a clean exit: see ``limbd.commands.run.exit_now``)
-ZENOH_VERBS = frozenset({"run", "demo", "echo", "replay"})
+ZENOH_VERBS = frozenset({"run", "demo", "echo", "replay", "record"})
 
 
 class _Parser(argparse.ArgumentParser):
