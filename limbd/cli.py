@@ -25,6 +25,7 @@ VERBS: dict[str, str] = {
     "replay": "republish a recording on Zenoh at its recorded pace",
     "process": "re-run the estimator over a recording (.mcap or .mtb)",
     "info": "summary of a recording",
+    "report": "the gait report of a session: HTML (+ CSV, JSON); two files: left/right symmetry",
     "decode": "raw XBus stream / .mtb -> one JSON object per line",
 }
 

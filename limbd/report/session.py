@@ -1,0 +1,322 @@
+"""A session as the report needs it: the strides, per-sample arrays, devices and data-quality events.
+
+Why compact arrays: a report covers hours (360 000 poses an hour at 100 Hz); a list of pose
+dicts would take gigabytes, so each pose is reduced on arrival to the dozen numbers the report
+uses (time, foot position and yaw, three joint angles, phase, stance, missing samples,
+magnetometer use, joint calibration). The same ``Collector`` is fed either from a recording's
+``/limb/*`` messages (fast scan, no re-processing) or, for an ``.mtb`` (or an ``.mcap`` with
+``--config``), from ``limbd.pipeline.Pipeline`` exactly as ``limbd process`` runs it.
+
+Fields another limbd may omit or not have yet are read with ``.get``: a missing ``valid`` is a
+valid stride, a missing ``joints_calibrated`` a calibrated pose, a missing value is null.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from limbd.config import Config
+from limbd.errors import UsageError
+from limbd.pipeline import Pipeline, Sink
+
+PHASE_CODES = {"heel_strike": 0, "foot_flat": 1, "heel_off": 2, "swing": 3}
+ANGLES = ("hip_flexion", "knee_flexion", "ankle_dorsiflexion")
+GAP_LOG = b"limbd.gap"
+_SEG_BIT = {"thigh": 1, "shank": 2, "foot": 4}
+WALL_CLOCK_NS = 10**17  # stamps above this are host (Unix) time; below: offline round(t * 1e9)
+
+
+@dataclass
+class Recording:
+    """One leg's session. ``poses`` holds equal-length numpy arrays (see ``Collector.arrays``)."""
+
+    path: str
+    kind: str  # "mcap" (recorded results), "mcap+process" or "mtb" (estimator re-run here)
+    config: Config
+    strides: list[dict[str, Any]]
+    poses: dict[str, np.ndarray]
+    devices: list[dict[str, Any]] = field(default_factory=list)
+    master: dict[str, Any] = field(default_factory=dict)
+    rate_hz: float | None = None
+    start_ns: int | None = None  # wall clock of t = 0, if the recording has host time
+    duration_s: float = 0.0
+    samples: int | None = None
+    lost_samples: int = 0
+    link_drops: list[dict[str, Any]] = field(default_factory=list)  # {"t_s", "outage_s", "reason"}
+    complete: bool = True
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def side(self) -> str:
+        return self.config.body.side
+
+    @property
+    def segments(self) -> list[str]:
+        """The worn segments, from the poses (what was really on the bus) or else the config."""
+        seen = [s for s in ("thigh", "shank", "foot") if self.poses.get(f"has_{s}", np.zeros(0)).any()]
+        return seen or list(self.config.segments.worn())
+
+    @property
+    def t_aligned_s(self) -> float | None:
+        t = self.poses["t"]
+        return float(t[0]) if len(t) else None
+
+    @property
+    def t_joints_calibrated_s(self) -> float | None:
+        jc = self.poses["joints_calibrated"]
+        idx = np.flatnonzero(jc)
+        if not {"shank", "thigh"} & set(self.segments) or not len(idx):
+            return None
+        return float(self.poses["t"][idx[0]])
+
+
+def mag_rejected(poses: dict[str, np.ndarray], window: int) -> np.ndarray:
+    """Per sample: the magnetometer went unused for ``window`` samples up to it (the foot's, or
+    every worn segment's when there is no foot sensor).
+
+    The estimator tries the magnetometer only every ``mag_every`` samples and only while the
+    segment is not accelerating, so single samples without it mean nothing. The foot stands
+    still in every stance, so a foot magnetometer unused over a whole window (2 s) means the
+    disturbance test (norm, dip, heading) rejected it; thigh and shank, which never stand still
+    while walking, are judged only when no foot is worn.
+    """
+    used = poses["mag_used"]
+    out = np.zeros(len(used), dtype=bool)
+    segs = ("foot",) if poses["has_foot"].any() else ("thigh", "shank")
+    for seg in segs:
+        bit = _SEG_BIT[seg]
+        worn = poses[f"has_{seg}"]
+        if not worn.any():
+            continue
+        u = ((used & bit) > 0).astype(np.int64)
+        c = np.cumsum(np.r_[0, u])
+        lo = np.maximum(np.arange(len(u)) + 1 - window, 0)
+        recent = c[1:] - c[lo]
+        out |= worn & (recent == 0) & (np.arange(len(u)) + 1 >= window)
+    return out
+
+
+class Collector:
+    """Reduces pose/stride messages to what the report uses; ``arrays()`` hands them over."""
+
+    def __init__(self) -> None:
+        self.cols: dict[str, list[Any]] = {
+            k: []
+            for k in (
+                "t", "x", "y", "z", "qw", "qx", "qy", "qz", "hip", "knee", "ankle", "phase", "stance",
+                "missing", "mag_used", "joints_calibrated", "has_thigh", "has_shank", "has_foot",
+            )
+        }
+        self.strides: list[dict[str, Any]] = []
+        self.first_stamp: tuple[float, int] | None = None
+
+    def pose(self, p: dict[str, Any]) -> None:
+        c = self.cols
+        t = float(p["t"])
+        if self.first_stamp is None:
+            self.first_stamp = (t, int(p.get("stamp_ns") or 0))
+        c["t"].append(t)
+        foot = p.get("foot") or {}
+        pos = foot.get("position") or (math.nan, math.nan, math.nan)
+        c["x"].append(pos[0])
+        c["y"].append(pos[1])
+        c["z"].append(pos[2])
+        segs = p.get("segments") or {}
+        q = (segs.get("foot") or {}).get("q") or (math.nan, math.nan, math.nan, math.nan)
+        c["qw"].append(q[0])
+        c["qx"].append(q[1])
+        c["qy"].append(q[2])
+        c["qz"].append(q[3])
+        ang = p.get("angles_deg") or {}
+        for key, col in zip(ANGLES, ("hip", "knee", "ankle"), strict=True):
+            v = ang.get(key)
+            c[col].append(math.nan if v is None else v)
+        c["phase"].append(PHASE_CODES.get(p.get("phase"), -1))  # type: ignore[arg-type]
+        c["stance"].append(bool(p.get("stance")))
+        c["missing"].append(int(p.get("missing") or 0))
+        mag = p.get("mag_used") or {}
+        c["mag_used"].append(sum(_SEG_BIT.get(k, 0) for k, v in mag.items() if v))
+        c["joints_calibrated"].append(bool(p.get("joints_calibrated", True)))
+        c["has_thigh"].append("thigh" in segs)
+        c["has_shank"].append("shank" in segs)
+        c["has_foot"].append("foot" in segs)
+
+    def stride(self, s: dict[str, Any]) -> None:
+        self.strides.append(s)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        for k, v in self.cols.items():
+            if k in ("phase", "missing", "mag_used"):
+                out[k] = np.asarray(v, dtype=np.int32)
+            elif k in ("stance", "joints_calibrated") or k.startswith("has_"):
+                out[k] = np.asarray(v, dtype=bool)
+            else:
+                out[k] = np.asarray(v, dtype=np.float64)
+        return out
+
+
+class _PipelineSink(Sink):
+    """The pipeline's output straight into a ``Collector`` (no JSON, no raw frames kept)."""
+
+    wants_payload = False
+    wants_raw = False
+
+    def __init__(self, collector: Collector) -> None:
+        self.c = collector
+        self.configuration: dict[str, Any] | None = None
+        self.gaps: list[dict[str, Any]] = []
+
+    def pose(self, msg: dict[str, Any], payload: bytes) -> None:
+        self.c.pose(msg)
+
+    def stride(self, msg: dict[str, Any], payload: bytes) -> None:
+        self.c.stride(msg)
+
+    def imu_wanted(self, segment: str) -> bool:
+        return False
+
+    def event(self, kind: str, detail: dict[str, Any]) -> None:
+        if kind == "configuration" and self.configuration is None:
+            self.configuration = detail
+
+
+def load(path: str | Path, config_path: str | None = None) -> Recording:
+    """The session in ``path``: a limbd ``.mcap`` (or ``.part``) or an ``.mtb`` / raw XBus log."""
+    from limbd.commands.process import MCAP_MAGIC, _config
+
+    src = Path(path)
+    try:
+        with open(src, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except FileNotFoundError:
+        raise UsageError(f"{src}: no such file") from None
+    except IsADirectoryError:
+        raise UsageError(f"{src}: is a directory") from None
+    except OSError as exc:
+        raise UsageError(f"{src}: cannot read: {exc.strerror}") from None
+    is_mcap = head == MCAP_MAGIC
+    config = _config(config_path, src if is_mcap else None)
+    if is_mcap and config_path is None:
+        rec = _from_recorded(src, config)
+        if rec is not None:
+            return rec
+    return _from_pipeline(src, config, is_mcap)
+
+
+def _from_pipeline(src: Path, config: Config, is_mcap: bool) -> Recording:
+    """Run the estimator over the raw frames (``.mtb`` bytes or an MCAP's ``/xbus/raw``)."""
+    from limbd.commands.process import CHUNK
+
+    col = Collector()
+    sink = _PipelineSink(col)
+    pipeline = Pipeline(config, sink, publish_imu=False)
+    if is_mcap:
+        from limbd.sinks.mcap_reader import iter_raw_frames
+
+        for frame in iter_raw_frames(src):
+            pipeline.feed(frame)
+    else:
+        with open(src, "rb") as f:
+            while chunk := f.read(CHUNK):
+                pipeline.feed(chunk)
+    pipeline.finish()
+    st = pipeline.stats
+    conf = sink.configuration or {}
+    poses = col.arrays()
+    rate = float(conf.get("rate_hz") or 0) or None
+    rec = Recording(
+        path=str(src),
+        kind="mcap+process" if is_mcap else "mtb",
+        config=config,
+        strides=col.strides,
+        poses=poses,
+        devices=list(conf.get("devices") or []),
+        master={"master_id": conf.get("master_id")} if conf else {},
+        rate_hz=rate,
+        duration_s=(st.samples + st.lost_samples) / rate if rate else 0.0,
+        samples=st.samples,
+        lost_samples=st.lost_samples,
+    )
+    if st.samples and not len(poses["t"]):
+        rec.notes.append("the estimator never aligned: no standstill it accepts at the start")
+    if not st.samples:
+        raise UsageError(f"{src}: no samples (not an Xbus log, or no Configuration before the data)")
+    return rec
+
+
+def _from_recorded(src: Path, config: Config) -> Recording | None:
+    """The recorded ``/limb/*`` results; ``None`` if the file has none (raw frames only)."""
+    from limbd.sinks.mcap_reader import ScanState, _devices, _gap, _loads
+    from limbd.sinks.mcap_scan import scan_topics
+
+    st = ScanState()
+    col = Collector()
+    loads = json.loads
+    pose, stride = col.pose, col.stride
+    last_status: dict[str, Any] | None = None
+    gaps: list[dict[str, Any]] = []
+    for topic, log_ns, data in scan_topics(src, ("/limb/pose", "/limb/stride", "/limb/status", "/log"), st):
+        if topic == "/limb/pose":
+            pose(loads(data))
+        elif topic == "/limb/stride":
+            stride(loads(data))
+        elif topic == "/limb/status":
+            last_status = loads(data)
+        elif GAP_LOG in data:
+            entry = loads(data)
+            if entry.get("name") == "limbd.gap":
+                gaps.append(_gap(entry, log_ns))
+    poses = col.arrays()
+    if not len(poses["t"]) and not col.strides:
+        return None
+    meta = {name: {k: _loads(v) for k, v in r.items()} for name, r in st.metadata.items()}
+    devices = _devices(meta, last_status)
+    bus = meta.get("bus") or {}
+    dev_meta = meta.get("device") or {}
+    firmware = {d.get("device_id"): d.get("firmware") for d in bus.get("devices") or [] if isinstance(d, dict)}
+    devices = [{**d, "firmware": d.get("firmware") or firmware.get(d.get("device_id"))} for d in devices]
+    rate = _float(bus.get("rate_hz")) or _float(dev_meta.get("rate_hz"))
+    t0, stamp0 = col.first_stamp or (0.0, 0)
+    start_ns = stamp0 - round(t0 * 1e9) if stamp0 > WALL_CLOCK_NS else None
+    t = poses["t"]
+    duration = float(t[-1]) if len(t) else 0.0
+    lost = int(poses["missing"].sum())
+    if last_status and isinstance(last_status.get("lost_samples"), int):
+        lost = max(lost, last_status["lost_samples"])
+    drops = []
+    for g in gaps:
+        t_s = (g["t_ns"] - start_ns) / 1e9 if start_ns is not None else None
+        drops.append({"t_s": t_s, "outage_s": (g.get("detail") or {}).get("outage_s"), "reason": g["reason"]})
+    rec = Recording(
+        path=str(src),
+        kind="mcap",
+        config=config,
+        strides=col.strides,
+        poses=poses,
+        devices=devices,
+        master={"master_id": bus.get("master_id") or dev_meta.get("master_id"), "firmware": bus.get("firmware")},
+        rate_hz=rate,
+        start_ns=start_ns,
+        duration_s=duration,
+        samples=None,
+        lost_samples=lost,
+        link_drops=drops,
+        complete=st.complete,
+    )
+    if not st.complete:
+        rec.notes.append("unfinished recording (no footer): read up to its last complete chunk")
+    return rec
+
+
+def _float(v: Any) -> float | None:
+    try:
+        return float(v) if v is not None else None
+    except (TypeError, ValueError):
+        return None
