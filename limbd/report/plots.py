@@ -50,7 +50,9 @@ def _svg(fig: Any, name: str) -> str:
         fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": "limbd report"}, bbox_inches="tight")
     _mpl().close(fig)
     text = buf.getvalue()
-    return text[text.index("<svg") :]  # drop the XML prolog and DOCTYPE: inline in HTML
+    text = text[text.index("<svg") :]  # drop the XML prolog and DOCTYPE: inline in HTML
+    a, b = text.find("<metadata>"), text.find("</metadata>")
+    return text[:a] + text[b + len("</metadata>") :] if 0 <= a < b else text  # RDF boilerplate
 
 
 def _style() -> dict[str, Any]:
