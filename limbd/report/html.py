@@ -44,7 +44,7 @@ footer { margin-top: 36px; color: var(--muted); font-size: 12px; }
 @page { size: A4; margin: 14mm 13mm; }
 @media print {
   body { max-width: none; padding: 0; font-size: 10.5pt; }
-  h2 { break-after: avoid; page-break-after: avoid; }
+  h2, h3 { break-after: avoid; page-break-after: avoid; }
   h2.leg { break-before: page; page-break-before: always; }
   h2.leg.first { break-before: auto; page-break-before: auto; }
   figure.plot, table.kv, table.summary, table.sym { break-inside: avoid; page-break-inside: avoid; }

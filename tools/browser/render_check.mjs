@@ -1,7 +1,7 @@
 // Load an HTML file in Debian's headless Chromium and report what a person would see.
 //
 //   node tools/browser/render_check.mjs REPORT.html [--screenshot OUT.png] [--pdf OUT.pdf]
-//        [--print-screenshot OUT.png] [--width 1280]
+//        [--print-screenshot OUT.png] [--width 1280] [--height 900] [--full]
 //
 // Prints one JSON object: console errors and page errors, every request the page tried to make
 // besides its own file (a self-contained report makes none; they are all blocked), the figures
@@ -38,7 +38,9 @@ const browser = await puppeteer.launch({
 const result = { url, console_errors: [], page_errors: [], requests: [] };
 try {
   const page = await browser.newPage();
-  await page.setViewport({ width: Number(opt("--width") || 1280), height: 900, deviceScaleFactor: 1 });
+  await page.setViewport({
+    width: Number(opt("--width") || 1280), height: Number(opt("--height") || 900), deviceScaleFactor: 1,
+  });
   page.on("console", (m) => {
     if (m.type() === "error") result.console_errors.push(m.text());
   });
