@@ -286,3 +286,29 @@ def test_mcap_scan_matches_the_linear_reader(tmp_path):
         assert a_state.complete == b_state.complete == complete
         assert a_state.truncated == (not complete)
         assert a_state.metadata == b_state.metadata
+
+
+def test_rotated_files_of_one_session_are_one_leg(tmp_path):
+    """A daemon rotates its recording (every 10 min by default): all files of a session, given in
+    any order, are joined into one leg; the strides are the ones the linear reader finds in them."""
+    from limbd.sinks.mcap_reader import iter_messages
+
+    cfg = tmp_path / "rotate.toml"
+    cfg.write_text("[recording]\nrotate_mb = 0.25\n")  # by size: the wall clock of a loaded machine varies
+    rec_dir = tmp_path / "rec"
+    r = subprocess.run(
+        [sys.executable, "-m", "limbd", "demo", "--duration", "10", "--speed", "4", "--record-dir", str(rec_dir),
+         "--config", str(cfg), "--listen", f"tcp/127.0.0.1:{_free_port()}"],
+        capture_output=True, text=True, timeout=240,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    files = sorted(rec_dir.glob("*.mcap"))
+    assert len(files) >= 3, files
+    strides = [m.json() for f in files for m in iter_messages(f, ["/limb/stride"])]
+    assert len(strides) >= 10
+    _out, rows, doc = _report(tmp_path, *[str(f) for f in reversed(files)])
+    assert [int(r["stride"]) for r in rows] == [s["index"] for s in strides]
+    assert doc["n_strides"] == len(strides)  # the demo's strides carry no "valid": all valid
+    assert doc["distance_m"] == pytest.approx(sum(s["length_m"] for s in strides), abs=1e-3)
+    assert doc["duration_s"] > 30
+    assert "legs" not in doc  # one leg, not left/right

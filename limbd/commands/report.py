@@ -2,8 +2,9 @@
 
 FILE is a limbd .mcap recording (also a .part still being written; its recorded poses and strides
 are used, or with --config its raw frames are re-processed) or an Xsens .mtb / raw XBus log
-(processed here, as `limbd process` does). Give two files, the left and the right leg of one
-session, and the report adds left/right symmetry. The page has the session header, the
+(processed here, as `limbd process` does). The rotated files of one recorded session may all be
+given (they are joined in order, by the session id in their metadata). Give the left and the right
+leg of one session and the report adds left/right symmetry. The page has the session header, the
 spatio-temporal parameters (mean ± SD, CV, valid strides only), walking bouts, the figures and
 the per-stride table; it fetches nothing and prints on A4. `limbd info` is the one-screen summary.
 """
@@ -24,7 +25,7 @@ from limbd.errors import UsageError
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("files", metavar="FILE", nargs="+",
-                   help=".mcap recording or .mtb log; two files: the left and the right leg")
+                   help=".mcap recording(s) or .mtb log; two sessions: the left and the right leg")
     p.add_argument("--out", metavar="REPORT.html", help="the HTML report (default: FILE's name + .report.html, here)")
     p.add_argument("--csv", metavar="STRIDES.csv", help="one row per stride, valid and invalid")
     p.add_argument("--json", metavar="SUMMARY.json", help="the report's figures as JSON")
@@ -33,17 +34,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from limbd.report.session import group_legs
+
     files = list(args.files)
     configs = list(args.config or [])
-    if len(files) > 2:
-        raise UsageError("give one recording, or two (the left and the right leg of one session)")
-    if len(configs) > len(files):
-        raise UsageError(f"{len(configs)} --config for {len(files)} file(s)")
     out = Path(args.out) if args.out else Path(Path(files[0]).name.split(".")[0] + ".report.html")
     for target in (out, args.csv, args.json):
         if target is not None and Path(target).resolve() in {Path(f).resolve() for f in files}:
             raise UsageError(f"{target}: would overwrite the input")
-    report = build(files, configs + [None] * (len(files) - len(configs)))
+    legs = group_legs(files)
+    if len(legs) > 2:
+        raise UsageError(f"{len(legs)} sessions given: one leg, or two (the left and the right leg of one session)")
+    if len(configs) > len(legs):
+        raise UsageError(f"{len(configs)} --config for {len(legs)} leg(s)")
+    report = build(legs, configs + [None] * (len(legs) - len(configs)))
     _write(out, report["html"])
     if args.csv:
         _write(Path(args.csv), report["csv"])
@@ -54,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def build(files: list[str], configs: list[str | None]) -> dict[str, Any]:
-    """Everything the verb writes: {"html", "csv", "json"} (also used by the benchmark)."""
+def build(files: list[list[Path]], configs: list[str | None]) -> dict[str, Any]:
+    """Everything the verb writes: {"html", "csv", "json"}; ``files``: one list per leg."""
     from limbd.report import gait, html, plots, session
 
     recs = [session.load(f, c) for f, c in zip(files, configs, strict=True)]

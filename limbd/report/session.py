@@ -13,8 +13,10 @@ valid stride, a missing ``joints_calibrated`` a calibrated pose, a missing value
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -106,13 +108,12 @@ class Collector:
     """Reduces pose/stride messages to what the report uses; ``arrays()`` hands them over."""
 
     def __init__(self) -> None:
-        self.cols: dict[str, list[Any]] = {
-            k: []
-            for k in (
-                "t", "x", "y", "z", "qw", "qx", "qy", "qz", "hip", "knee", "ankle", "phase", "stance",
-                "missing", "mag_used", "joints_calibrated", "has_thigh", "has_shank", "has_foot",
-            )
+        # typed arrays, not lists: 8 bytes a value instead of a 24-byte float object + pointer
+        self.cols: dict[str, array[Any]] = {
+            k: array("d") for k in ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "hip", "knee", "ankle")
         }
+        self.cols.update({k: array("i") for k in ("phase", "missing", "mag_used")})
+        self.cols.update({k: array("b") for k in ("stance", "joints_calibrated", "has_thigh", "has_shank", "has_foot")})
         self.strides: list[dict[str, Any]] = []
         self.first_stamp: tuple[float, int] | None = None
 
@@ -151,14 +152,11 @@ class Collector:
         self.strides.append(s)
 
     def arrays(self) -> dict[str, np.ndarray]:
+        kinds = {"d": (np.float64, np.float64), "i": (np.intc, np.int32), "b": (np.int8, bool)}
         out: dict[str, np.ndarray] = {}
         for k, v in self.cols.items():
-            if k in ("phase", "missing", "mag_used"):
-                out[k] = np.asarray(v, dtype=np.int32)
-            elif k in ("stance", "joints_calibrated") or k.startswith("has_"):
-                out[k] = np.asarray(v, dtype=bool)
-            else:
-                out[k] = np.asarray(v, dtype=np.float64)
+            stored, wanted = kinds[v.typecode]
+            out[k] = np.array(np.frombuffer(v, dtype=stored) if len(v) else np.zeros(0, stored), dtype=wanted)
         return out
 
 
@@ -187,27 +185,73 @@ class _PipelineSink(Sink):
             self.configuration = detail
 
 
-def load(path: str | Path, config_path: str | None = None) -> Recording:
-    """The session in ``path``: a limbd ``.mcap`` (or ``.part``) or an ``.mtb`` / raw XBus log."""
-    from limbd.commands.process import MCAP_MAGIC, _config
+def _is_mcap(src: Path) -> bool:
+    from limbd.commands.process import MCAP_MAGIC
 
-    src = Path(path)
     try:
         with open(src, "rb") as f:
-            head = f.read(len(MCAP_MAGIC))
+            return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
     except FileNotFoundError:
         raise UsageError(f"{src}: no such file") from None
     except IsADirectoryError:
         raise UsageError(f"{src}: is a directory") from None
     except OSError as exc:
         raise UsageError(f"{src}: cannot read: {exc.strerror}") from None
-    is_mcap = head == MCAP_MAGIC
-    config = _config(config_path, src if is_mcap else None)
+
+
+def _session_key(src: Path) -> tuple[str, str, int]:
+    """(session, side, file index) of a limbd recording, from its metadata (chunks skipped)."""
+    from limbd.sinks.mcap_reader import ScanState
+    from limbd.sinks.mcap_scan import scan_topics
+
+    st = ScanState()
+    for _ in scan_topics(src, (), st):
+        pass
+    info = st.metadata.get("limbd") or {}
+    side = ""
+    with contextlib.suppress(ValueError, AttributeError):
+        side = str(json.loads((st.metadata.get("config") or {}).get("json", "{}")).get("body", {}).get("side", ""))
+    try:
+        index = int(info.get("file_index", 0))
+    except ValueError:
+        index = 0
+    return str(info.get("session") or src.name), side, index
+
+
+def group_legs(files: list[str]) -> list[list[Path]]:
+    """The input files as legs: the rotated files of one recorded session (same session id and
+    side in their metadata) form one leg, in file order; an ``.mtb`` is a leg of its own."""
+    groups: dict[tuple[str, str], list[tuple[int, Path]]] = {}
+    for f in files:
+        src = Path(f)
+        key: tuple[str, str]
+        if _is_mcap(src):
+            session, side, index = _session_key(src)
+            key = (session, side)
+        else:
+            key, index = (f"mtb:{src}", ""), 0
+        groups.setdefault(key, []).append((index, src))
+    return [[p for _, p in sorted(members, key=lambda m: m[0])] for members in groups.values()]
+
+
+def load(paths: str | Path | list[Path], config_path: str | None = None) -> Recording:
+    """One leg's session: a limbd ``.mcap`` (or ``.part``; several = the rotated files of one
+    session, in order) or an ``.mtb`` / raw XBus log."""
+    from limbd.commands.process import _config
+
+    srcs = [Path(p) for p in paths] if isinstance(paths, list) else [Path(paths)]
+    kinds = {_is_mcap(s) for s in srcs}
+    is_mcap = kinds == {True}
+    if len(srcs) > 1 and not is_mcap:
+        raise UsageError(f"{srcs[0]}: only recordings (.mcap) of one session can be joined, not .mtb logs")
+    config = _config(config_path, srcs[0] if is_mcap else None)
     if is_mcap and config_path is None:
-        rec = _from_recorded(src, config)
+        rec = _from_recorded(srcs, config)
         if rec is not None:
             return rec
-    return _from_pipeline(src, config, is_mcap)
+    if len(srcs) > 1:
+        raise UsageError(f"{srcs[0]}: re-processing (--config) joins no files; give one file per leg")
+    return _from_pipeline(srcs[0], config, is_mcap)
 
 
 def _from_pipeline(src: Path, config: Config, is_mcap: bool) -> Recording:
@@ -251,28 +295,36 @@ def _from_pipeline(src: Path, config: Config, is_mcap: bool) -> Recording:
     return rec
 
 
-def _from_recorded(src: Path, config: Config) -> Recording | None:
-    """The recorded ``/limb/*`` results; ``None`` if the file has none (raw frames only)."""
+def _from_recorded(srcs: list[Path], config: Config) -> Recording | None:
+    """The recorded ``/limb/*`` results of one or more files of a session; ``None`` if they have
+    none (raw frames only)."""
     from limbd.sinks.mcap_reader import ScanState, _devices, _gap, _loads
     from limbd.sinks.mcap_scan import scan_topics
 
-    st = ScanState()
     col = Collector()
     loads = json.loads
     pose, stride = col.pose, col.stride
     last_status: dict[str, Any] | None = None
     gaps: list[dict[str, Any]] = []
-    for topic, log_ns, data in scan_topics(src, ("/limb/pose", "/limb/stride", "/limb/status", "/log"), st):
-        if topic == "/limb/pose":
-            pose(loads(data))
-        elif topic == "/limb/stride":
-            stride(loads(data))
-        elif topic == "/limb/status":
-            last_status = loads(data)
-        elif GAP_LOG in data:
-            entry = loads(data)
-            if entry.get("name") == "limbd.gap":
-                gaps.append(_gap(entry, log_ns))
+    states = []
+    for src in srcs:
+        st = ScanState()
+        states.append(st)
+        for topic, log_ns, data in scan_topics(src, ("/limb/pose", "/limb/stride", "/limb/status", "/log"), st):
+            if topic == "/limb/pose":
+                pose(loads(data))
+            elif topic == "/limb/stride":
+                stride(loads(data))
+            elif topic == "/limb/status":
+                last_status = loads(data)
+            elif GAP_LOG in data:
+                entry = loads(data)
+                if entry.get("name") == "limbd.gap":
+                    gaps.append(_gap(entry, log_ns))
+    st = states[0]
+    for other in states[1:]:
+        for name, rec_meta in other.metadata.items():
+            st.metadata.setdefault(name, rec_meta)
     poses = col.arrays()
     if not len(poses["t"]) and not col.strides:
         return None
@@ -295,7 +347,7 @@ def _from_recorded(src: Path, config: Config) -> Recording | None:
         t_s = (g["t_ns"] - start_ns) / 1e9 if start_ns is not None else None
         drops.append({"t_s": t_s, "outage_s": (g.get("detail") or {}).get("outage_s"), "reason": g["reason"]})
     rec = Recording(
-        path=str(src),
+        path=str(srcs[0]) + (f" + {len(srcs) - 1} more file(s) of the session" if len(srcs) > 1 else ""),
         kind="mcap",
         config=config,
         strides=col.strides,
@@ -308,10 +360,13 @@ def _from_recorded(src: Path, config: Config) -> Recording | None:
         samples=None,
         lost_samples=lost,
         link_drops=drops,
-        complete=st.complete,
+        complete=all(s.complete for s in states),
     )
-    if not st.complete:
-        rec.notes.append("unfinished recording (no footer): read up to its last complete chunk")
+    for src, s in zip(srcs, states, strict=True):
+        if not s.complete:
+            rec.notes.append(f"{src.name}: unfinished recording (no footer): read up to its last complete chunk")
+    if len(srcs) > 1:
+        rec.notes.append(f"{len(srcs)} files of one session: {', '.join(s.name for s in srcs)}")
     return rec
 
 

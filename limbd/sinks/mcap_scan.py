@@ -21,7 +21,7 @@ from collections.abc import Iterable, Iterator
 from limbd.sinks.mcap_reader import MAGIC, ScanState, check_file
 
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-_OP_METADATA, _OP_DATA_END = 0x0C, 0x0F
+_OP_METADATA = 0x0C
 _REC = struct.Struct("<BQ")
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _MSG = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
@@ -90,11 +90,13 @@ def scan_topics(
     path: str | os.PathLike[str], topics: Iterable[str] | None = None, state: ScanState | None = None
 ) -> Iterator[tuple[str, int, bytes]]:
     """``(topic, log_time_ns, data)`` of every message on ``topics`` (all if ``None``), in file
-    order; stops quietly at a truncation (``state.truncated`` / ``state.error`` tell)."""
+    order; stops quietly at a truncation (``state.truncated`` / ``state.error`` tell). With
+    ``topics=()`` only the metadata is read (chunks are skipped, not decompressed)."""
     p = check_file(path)
     st = state if state is not None else ScanState()
     recs = _Records(set(topics) if topics is not None else None, st)
     topic_of = recs.topics
+    skip_chunks = recs.wanted == set()  # metadata records are never inside chunks
     with open(p, "rb") as f:
         f.read(len(MAGIC))
         while True:
@@ -104,6 +106,9 @@ def scan_topics(
                     st.truncated = True
                 break
             op, length = _REC.unpack(head)
+            if op == _OP_CHUNK and skip_chunks:  # metadata only: no need to look inside
+                f.seek(length, os.SEEK_CUR)
+                continue
             body = f.read(length)
             if len(body) < length:
                 st.truncated, st.error = True, f"record 0x{op:02X} cut short"
