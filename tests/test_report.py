@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
 import shutil
 import socket
@@ -21,15 +22,29 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import _vicon_mtb
-
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = REPO / "fixtures"
 RENDER = REPO / "tools" / "browser" / "render_check.mjs"
 FIGURES_3 = ("trajectory", "length-speed", "cycle", "stance-swing", "clearance", "quality")
 FIGURES_FOOT = ("trajectory", "length-speed", "stance-swing", "clearance", "quality")
+#: the real foot-IMU trials: one sensor, no magnetometer, 200 Hz (see their README)
+FOOT_ONLY_TOML = """\
+[device]
+sample_rate_hz = 200.0
+[segments]
+thigh = 0
+shank = 0
+foot = 1
+[body]
+side = "right"
+[estimator]
+use_magnetometer = false
+"""
+
+
+def _shared() -> Path:
+    env = os.environ.get("LIMBD_SHARED")
+    return Path(env) if env else REPO.parent / "shared"
 
 
 def _limbd(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -135,11 +150,14 @@ def test_demo_session_report_agrees_with_process_and_renders(demo_recording, tmp
 
 
 def test_real_foot_only_session_report(tmp_path):
-    trial = _vicon_mtb.vicon_trial(1)  # v01: clean walking with turns, 22 strides by hand
+    # v01: clean Vicon-room walking with turns (22 strides by hand), through the bench's converter
     mtb = tmp_path / "v01.mtb"
-    _vicon_mtb.write_mtb(trial, mtb)
+    conv = subprocess.run([sys.executable, str(REPO / "bench" / "realdata.py"), "convert",
+                           str(_shared() / "datasets" / "real_foot_walks"), "v01", str(mtb)],
+                          capture_output=True, text=True, timeout=300, cwd=str(REPO))
+    assert conv.returncode == 0, conv.stderr[-2000:]
     cfg = tmp_path / "foot.toml"
-    cfg.write_text(_vicon_mtb.FOOT_ONLY_TOML)
+    cfg.write_text(FOOT_ONLY_TOML)
     out, rows, doc = _report(tmp_path, str(mtb), config=[str(cfg)])
     proc = _process(str(mtb), "--config", str(cfg))
     _assert_agrees(rows, doc, out.read_text(), proc)

@@ -39,6 +39,7 @@ figure.plot svg { width: 100%; height: auto; display: block; }
 figcaption { color: var(--muted); font-size: 12.5px; margin-top: 2px; }
 .strides { font-size: 11.5px; }
 .strides td, .strides th { padding: 2px 5px; }
+.strides th { font-weight: 600; line-height: 1.2; }
 .strides-wrap { max-height: 640px; overflow: auto; border: 1px solid var(--line); }
 footer { margin-top: 36px; color: var(--muted); font-size: 12px; }
 @page { size: A4; margin: 14mm 13mm; }
@@ -66,7 +67,8 @@ def _fmt(v: Any, nd: int = 3) -> str:
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
-        return f"{v:.{nd}f}"
+        text = f"{v:.{nd}f}"
+        return text[1:] if text.startswith("-") and not text.strip("-0.") else text  # no "-0.0"
     return _e(v)
 
 
@@ -165,9 +167,20 @@ def _bouts_table(bouts: Sequence[dict[str, Any]]) -> str:
     return f"<table class='bouts'>{head}<tbody>{rows}</tbody></table>"
 
 
+#: short headers for the per-stride table (the CSV column name is the header's tooltip)
+HEADERS = {
+    "stride": "#", "t_start_s": "start<br>s", "t_end_s": "end<br>s", "valid": "valid", "reason": "reason",
+    "stride_length_m": "length<br>m", "stride_length_3d_m": "3D<br>m", "stride_time_s": "time<br>s",
+    "stance_time_s": "stance<br>s", "swing_time_s": "swing<br>s", "stance_pct": "stance<br>%",
+    "speed_m_s": "speed<br>m/s", "cadence_steps_min": "cadence<br>/min", "clearance_m": "clear.<br>m",
+    "turning_deg": "turn<br>°", "knee_flexion_max_deg": "knee max<br>°", "knee_flexion_min_deg": "knee min<br>°",
+    "knee_rom_deg": "knee ROM<br>°", "hip_rom_deg": "hip ROM<br>°", "ankle_rom_deg": "ankle ROM<br>°",
+}
+
+
 def _stride_table(rows: Sequence[dict[str, Any]]) -> str:
-    cols = [c for c in CSV_COLUMNS]
-    head = "".join(f"<th>{_e(c)}</th>" for c in cols)
+    cols = list(CSV_COLUMNS)
+    head = "".join(f"<th title='{_e(c)}'>{HEADERS.get(c, _e(c))}</th>" for c in cols)
     out = []
     for r in rows:
         cells = []
@@ -175,10 +188,11 @@ def _stride_table(rows: Sequence[dict[str, Any]]) -> str:
             v = r[c]
             if c == "valid":
                 cells.append(f"<td>{'yes' if v else 'no'}</td>")
-            elif c == "reason" or c == "stride":
+            elif c in ("reason", "stride"):
                 cells.append(f"<td>{_e(v)}</td>")
             else:
-                nd = 1 if c.endswith("_deg") or c in ("stance_pct", "cadence_steps_min") else 3
+                nd = (1 if c.endswith("_deg") or c in ("stance_pct", "cadence_steps_min")
+                      else 2 if c in ("t_start_s", "t_end_s") else 3)
                 cells.append(f"<td>{_fmt(v, nd)}</td>")
         cls = "" if r["valid"] else " class='invalid'"
         out.append(f"<tr{cls}>{''.join(cells)}</tr>")

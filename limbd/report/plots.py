@@ -106,7 +106,8 @@ def trajectory(rec: Recording, rows: Sequence[dict[str, Any]]) -> str | None:
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x, forward at start (m)")
         ax.set_ylabel("y, left (m)")
-        ax.set_title("Foot trajectory, top view" + (f" (stride numbers every {every})" if every > 1 else ""))
+        ax.set_title("Foot trajectory, top view" + (f" (stride numbers every {every})" if every > 1 else ""),
+                     loc="left")
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
         return _svg(fig, "trajectory")
 
@@ -251,7 +252,7 @@ def quality_timeline(rec: Recording, rows: Sequence[dict[str, Any]]) -> str:
         ax.set_ylim(-0.6, len(lanes) - 0.4)
         ax.set_xlim(0, end / scale)
         ax.set_xlabel(f"session time ({unit})")
-        ax.set_title("Data quality")
+        ax.set_title("Data quality", loc="left")
         ax.grid(axis="y", visible=False)
         return _svg(fig, "quality")
 
