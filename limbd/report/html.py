@@ -245,8 +245,10 @@ def leg_section(leg: dict[str, Any], first: bool) -> str:
 def _symmetry_table(sym: Sequence[dict[str, Any]]) -> str:
     head = ("<thead><tr><th>Parameter</th><th>Left</th><th>Right</th><th>Symmetry index %</th><th>Ratio L/R</th>"
             "</tr></thead>")
+    nd = {key: d for key, _label, _unit, d in PARAMETERS}
     rows = "".join(
-        f"<tr><td>{_e(r['label'])} ({_e(r['unit'])})</td><td>{_fmt(r['left'])}</td><td>{_fmt(r['right'])}</td>"
+        f"<tr><td>{_e(r['label'])} ({_e(r['unit'])})</td><td>{_fmt(r['left'], nd.get(r['parameter'], 3))}</td>"
+        f"<td>{_fmt(r['right'], nd.get(r['parameter'], 3))}</td>"
         f"<td>{_fmt(r['si_pct'], 1)}</td><td>{_fmt(r['ratio'], 3)}</td></tr>"
         for r in sym
     )
