@@ -304,6 +304,9 @@ def test_mcap_scan_matches_the_linear_reader(tmp_path):
         assert a_state.complete == b_state.complete == complete
         assert a_state.truncated == (not complete)
         assert a_state.metadata == b_state.metadata
+        meta_only = ScanState()  # topics=(): chunks skipped, the same metadata
+        assert list(scan_topics(path, (), meta_only)) == []
+        assert meta_only.metadata == b_state.metadata and meta_only.complete == complete
 
 
 def test_rotated_files_of_one_session_are_one_leg(tmp_path):

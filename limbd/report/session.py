@@ -104,59 +104,62 @@ def mag_rejected(poses: dict[str, np.ndarray], window: int) -> np.ndarray:
     return out
 
 
+_FLOATS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "hip", "knee", "ankle")
+_INTS = ("phase", "missing", "mag_used", "stance", "joints_calibrated", "has_thigh", "has_shank", "has_foot")
+_BOOLS = frozenset(("stance", "joints_calibrated", "has_thigh", "has_shank", "has_foot"))
+_NAN3 = (math.nan, math.nan, math.nan)
+_NAN4 = (math.nan, math.nan, math.nan, math.nan)
+
+
 class Collector:
-    """Reduces pose/stride messages to what the report uses; ``arrays()`` hands them over."""
+    """Reduces pose/stride messages to what the report uses; ``arrays()`` hands them over.
+
+    Each pose becomes one row of ``_FLOATS`` and one of ``_INTS``, appended with one ``extend``
+    each to a typed array (8 or 4 bytes a value, not a Python object): an hour of poses costs
+    ~50 MB and two calls per pose.
+    """
 
     def __init__(self) -> None:
-        # typed arrays, not lists: 8 bytes a value instead of a 24-byte float object + pointer
-        self.cols: dict[str, array[Any]] = {
-            k: array("d") for k in ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "hip", "knee", "ankle")
-        }
-        self.cols.update({k: array("i") for k in ("phase", "missing", "mag_used")})
-        self.cols.update({k: array("b") for k in ("stance", "joints_calibrated", "has_thigh", "has_shank", "has_foot")})
+        self._f: array[float] = array("d")
+        self._i: array[int] = array("i")
         self.strides: list[dict[str, Any]] = []
         self.first_stamp: tuple[float, int] | None = None
 
     def pose(self, p: dict[str, Any]) -> None:
-        c = self.cols
         t = float(p["t"])
         if self.first_stamp is None:
             self.first_stamp = (t, int(p.get("stamp_ns") or 0))
-        c["t"].append(t)
-        foot = p.get("foot") or {}
-        pos = foot.get("position") or (math.nan, math.nan, math.nan)
-        c["x"].append(pos[0])
-        c["y"].append(pos[1])
-        c["z"].append(pos[2])
+        foot = p.get("foot")
+        pos = (foot.get("position") if foot else None) or _NAN3
         segs = p.get("segments") or {}
-        q = (segs.get("foot") or {}).get("q") or (math.nan, math.nan, math.nan, math.nan)
-        c["qw"].append(q[0])
-        c["qx"].append(q[1])
-        c["qy"].append(q[2])
-        c["qz"].append(q[3])
+        fq = segs.get("foot")
+        q = (fq.get("q") if fq else None) or _NAN4
         ang = p.get("angles_deg") or {}
-        for key, col in zip(ANGLES, ("hip", "knee", "ankle"), strict=True):
-            v = ang.get(key)
-            c[col].append(math.nan if v is None else v)
-        c["phase"].append(PHASE_CODES.get(p.get("phase"), -1))  # type: ignore[arg-type]
-        c["stance"].append(bool(p.get("stance")))
-        c["missing"].append(int(p.get("missing") or 0))
+        hip, knee, ankle = ang.get("hip_flexion"), ang.get("knee_flexion"), ang.get("ankle_dorsiflexion")
+        self._f.extend((
+            t, pos[0], pos[1], pos[2], q[0], q[1], q[2], q[3],
+            math.nan if hip is None else hip, math.nan if knee is None else knee, math.nan if ankle is None else ankle,
+        ))
         mag = p.get("mag_used") or {}
-        c["mag_used"].append(sum(_SEG_BIT.get(k, 0) for k, v in mag.items() if v))
-        c["joints_calibrated"].append(bool(p.get("joints_calibrated", True)))
-        c["has_thigh"].append("thigh" in segs)
-        c["has_shank"].append("shank" in segs)
-        c["has_foot"].append("foot" in segs)
+        self._i.extend((
+            PHASE_CODES.get(p.get("phase"), -1),  # type: ignore[arg-type]
+            int(p.get("missing") or 0),
+            sum(_SEG_BIT.get(k, 0) for k, v in mag.items() if v),
+            bool(p.get("stance")),
+            bool(p.get("joints_calibrated", True)),
+            "thigh" in segs, "shank" in segs, "foot" in segs,
+        ))
 
     def stride(self, s: dict[str, Any]) -> None:
         self.strides.append(s)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        kinds = {"d": (np.float64, np.float64), "i": (np.intc, np.int32), "b": (np.int8, bool)}
-        out: dict[str, np.ndarray] = {}
-        for k, v in self.cols.items():
-            stored, wanted = kinds[v.typecode]
-            out[k] = np.array(np.frombuffer(v, dtype=stored) if len(v) else np.zeros(0, stored), dtype=wanted)
+        f = np.frombuffer(self._f, dtype=np.float64).reshape(-1, len(_FLOATS)) if len(self._f) else (
+            np.zeros((0, len(_FLOATS))))
+        i = np.frombuffer(self._i, dtype=np.intc).reshape(-1, len(_INTS)) if len(self._i) else (
+            np.zeros((0, len(_INTS)), dtype=np.intc))
+        out = {k: f[:, n].copy() for n, k in enumerate(_FLOATS)}
+        out.update({k: i[:, n].astype(bool if k in _BOOLS else np.int32) for n, k in enumerate(_INTS)})
         return out
 
 

@@ -122,9 +122,16 @@ def iter_raw_frames(path: str | os.PathLike[str]) -> Iterator[bytes]:
 
 
 def read_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
-    """All metadata records (first occurrence of each name)."""
+    """All metadata records (first occurrence of each name).
+
+    Metadata records are never inside chunks (MCAP spec), so the scan skips the chunks unread:
+    a 10-minute recording's config is found in milliseconds, not in the seconds a full linear
+    read takes (``limbd process`` and ``limbd report`` ask for it before anything else).
+    """
+    from limbd.sinks.mcap_scan import scan_topics
+
     st = ScanState()
-    for _ in iter_messages(path, (), st):
+    for _ in scan_topics(path, (), st):
         pass
     return st.metadata
 
