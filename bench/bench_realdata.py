@@ -343,13 +343,14 @@ def summarize(scores: list[dict[str, Any]]) -> dict[str, Any]:
     if not scores:
         return {}
     de = np.array([s["dist_err_pct"] for s in scores], dtype=float)
+    de = de[np.isfinite(de)]  # a trial whose truth walks no distance (v47, a crawl) has no relative error
     errs = [e for s in scores for e in s["errs_m"]]
     t_al = [s["t_aligned_s"] for s in scores if s["t_aligned_s"] is not None]
     shapes = [s["shape_cm"] for s in scores if not math.isnan(s["shape_cm"])]
     return {
         "trials": len(scores),
-        "mean_abs_dist_err_pct": float(np.mean(np.abs(de))),
-        "mean_dist_err_pct": float(np.mean(de)),
+        "mean_abs_dist_err_pct": float(np.mean(np.abs(de))) if len(de) else math.nan,
+        "mean_dist_err_pct": float(np.mean(de)) if len(de) else math.nan,
         "sd_dist_err_pct": float(np.std(de, ddof=1)) if len(de) > 1 else 0.0,
         "strides": len(errs),
         "bias_cm": 100 * float(np.mean(errs)) if errs else math.nan,

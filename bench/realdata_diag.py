@@ -36,6 +36,21 @@ def patch(fn: Callable[[], None]) -> Callable[[], None]:
     return fn
 
 
+@patch
+def lookback_400ms() -> None:
+    """The look-back buffer of ``_reintegrate`` holds 0.4 s instead of 2·window + 4 samples (120 ms at
+    200 Hz): a heel-off roll longer than the buffer is then re-integrated too."""
+    from collections import deque
+
+    orig = LimbEstimator.__init__
+
+    def init(self, *a, **k) -> None:
+        orig(self, *a, **k)
+        self._lookback = deque(maxlen=max(self._lookback.maxlen or 0, round(0.4 * self.rate_hz)))
+
+    LimbEstimator.__init__ = init  # type: ignore[method-assign]
+
+
 def run_est(tr: realdata.Trial, cfg: EstimatorConfig) -> dict:
     """The estimator as ``limbd process`` runs it (t = sample / 200 Hz), strides as the bench reads them."""
     acc = tr.acc.astype(np.float64).tolist()
@@ -105,7 +120,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trials", default="clean")
     ap.add_argument("--patch", action="append", default=[], choices=sorted(PATCHES))
     ap.add_argument("--per-trial", action="store_true")
+    ap.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2",
+                    help="cross-validate: best (per-stride RMS) on Vicon reported on gcp, and the other way round")
+    ap.add_argument("--synthetic", action="store_true", help="run bench_accuracy.py (ours) with these patches and keys")
     args = ap.parse_args(argv)
+    if args.sweep:
+        return _sweep(args)
+    if args.synthetic:
+        import bench_accuracy
+
+        for p in args.patch:
+            PATCHES[p]()
+        sets = [x for kv in args.set for x in ("--set", kv)]
+        return bench_accuracy.main(["--ours-only", "--gaitmap", "/nonexistent", *sets])
     names = sorted(realdata.CATEGORIES[args.trials]) if args.trials in realdata.CATEGORIES else args.trials.split(",")
     for p in args.patch:
         PATCHES[p]()
@@ -114,6 +141,33 @@ def main(argv: list[str] | None = None) -> int:
     if args.per_trial:
         for n, s in r["per_trial"].items():
             print(f"  {n} err {s['dist_err_pct']:+.2f}% bias {s['bias_cm']:+.1f} rms {s['rms_cm']:.1f} n {s['n']}")
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    import itertools
+
+    for p in args.patch:
+        PATCHES[p]()
+    keys, grids = [], []
+    for spec in args.sweep:
+        k, _, vals = spec.partition("=")
+        keys.append(k)
+        grids.append(vals.split(","))
+    names = sorted(realdata.CATEGORIES["clean"])
+    res = {}
+    for combo in itertools.product(*grids):
+        sets = args.set + [f"{k}={v}" for k, v in zip(keys, combo, strict=True)]
+        r = evaluate(names, config_of(sets))
+        res[combo] = r
+        print(line(" ".join(f"{k}={v}" for k, v in zip(keys, combo, strict=True)), r), flush=True)
+    for train, test in (("vicon", "gcp"), ("gcp", "vicon")):
+        best = min(res, key=lambda c, h=train: res[c][h]["rms_cm"])
+        s = res[best][test]
+        print(f"chosen on {train} ({', '.join(args.patch) or 'no patch'}; {' '.join(args.set)}): "
+              f"{dict(zip(keys, best, strict=True))} -> on {test}: err {s['mean_dist_err_pct']:+.2f} % "
+              f"(SD {s['sd_dist_err_pct']:.2f}), bias/RMS {s['bias_cm']:+.1f}/{s['rms_cm']:.1f} cm, "
+              f">15 cm {s['off15']}, count {s['count_exact']}/{s['trials']}")
     return 0
 
 
