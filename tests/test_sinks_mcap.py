@@ -27,6 +27,7 @@ from mcap.reader import make_reader
 
 from limbd.config import RecordingConfig, ZenohConfig
 from limbd.sinks import messages as m
+from limbd.sinks import raw_frames
 from limbd.sinks.mcap_reader import RecordingError, iter_messages, iter_raw_frames, read_summary
 from limbd.sinks.mcap_recorder import (
     DISK_FULL,
@@ -99,7 +100,7 @@ def test_round_trip_every_channel_with_schema_names(tmp_path: Path, clock: FakeC
         assert summary is not None
         topics = {c.topic: summary.schemas.get(c.schema_id) for c in summary.channels.values()}
         assert set(topics) == {RAW_TOPIC, *JSON_TOPICS}
-        assert topics[RAW_TOPIC] is None
+        assert (topics[RAW_TOPIC].name, topics[RAW_TOPIC].encoding) == ("limbd.XbusFrame", "protobuf")
         for topic, name in JSON_TOPICS.items():
             assert topics[topic].name == name and topics[topic].encoding == "jsonschema"
             assert topics[topic].data == m.schema_text(name)
@@ -115,11 +116,13 @@ def test_round_trip_every_channel_with_schema_names(tmp_path: Path, clock: FakeC
         raw = []
         for schema, channel, msg in reader.iter_messages():
             if channel.topic == RAW_TOPIC:
+                assert channel.message_encoding == "protobuf"
                 raw.append(msg)
                 continue
             validators[schema.name].validate(json.loads(msg.data))
             assert channel.message_encoding == "json"
-    assert [r.data for r in raw] == [frame(i) for i in range(250)]
+    assert [raw_frames.decode(r.data) for r in raw] == [frame(i) for i in range(250)]
+    assert raw[0].data == b"\x0a" + bytes([len(frame(0))]) + frame(0)  # limbd.XbusFrame.frame, field 1
     assert [r.sequence for r in raw] == list(range(250))
     assert raw[5].publish_time == T0 + 5 * 10_000_000 and raw[5].log_time == raw[5].publish_time + 3_000_000
 
@@ -292,7 +295,7 @@ def test_disabled_recorder_from_config(tmp_path: Path) -> None:
     rec.write_pose(sample_pose(0))
     rec.mark_gap(1, "x")
     assert rec.status()["state"] == "disabled" and list(tmp_path.iterdir()) == []
-    m.validator(m.STATUS).validate(sample_status(rec.status()))
+    m.validator(m.STATUS).validate(json.loads(m.encode(sample_status(rec.status()))))  # the wire form
     rec2 = McapRecorder.from_config(RecordingConfig(dir=str(tmp_path / "on"), rotate_mb=1, rotate_minutes=1))
     assert isinstance(rec2, McapRecorder) and rec2.rotate_bytes == 1024 * 1024 and rec2.rotate_s == 60
     rec2.close()
@@ -390,7 +393,7 @@ def test_full_disk_stops_recording_and_live_publishing_goes_on(
             status = rec.status()
             assert stopped_at is not None, status
             assert status["state"] == DISK_FULL and "No space left" in status["error"]
-            m.validator(m.STATUS).validate(sample_status(status))
+            m.validator(m.STATUS).validate(json.loads(m.encode(sample_status(status))))
             assert sum("disk full" in r.getMessage() for r in caplog.records) == 1
             deadline = time.monotonic() + 5
             while not [s for s in received if s > stopped_at + 50] and time.monotonic() < deadline:

@@ -21,6 +21,7 @@ from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from limbd.errors import UsageError
+from limbd.sinks import raw_frames
 from limbd.sinks.mcap_recorder import GAP_LOG_NAME, RAW_TOPIC
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -36,7 +37,7 @@ class RecordedMessage:
     """One message with its channel resolved."""
 
     topic: str
-    schema: str  # schema name, "" for schema-less channels (/xbus/raw)
+    schema: str  # schema name, "" for schema-less channels (/xbus/raw of 0.1 recordings)
     log_time_ns: int
     publish_time_ns: int
     sequence: int
@@ -78,12 +79,16 @@ def iter_messages(
     path: str | os.PathLike[str], topics: Iterable[str] | None = None, state: ScanState | None = None
 ) -> Iterator[RecordedMessage]:
     """Messages in file order (= write order), optionally only ``topics``; stops quietly at a
-    truncation (``state.truncated`` tells)."""
+    truncation (``state.truncated`` tells).
+
+    ``/xbus/raw`` messages come with the bare Xbus frame as ``data`` whichever layout the file
+    has (``limbd.XbusFrame`` protobuf, or the 0.1 schema-less ``xbus`` encoding).
+    """
     p = check_file(path)
     wanted = set(topics) if topics is not None else None
     st = state if state is not None else ScanState()
     schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
+    channels: dict[int, tuple[str, str, bool]] = {}  # id -> topic, schema, wrapped raw frames
     with open(p, "rb") as f:
         reader = StreamReader(f, skip_magic=False)
         it = iter(reader.records)
@@ -100,9 +105,19 @@ def iter_messages(
                 ch = channels.get(r.channel_id)
                 if ch is None or (wanted is not None and ch[0] not in wanted):
                     continue
-                yield RecordedMessage(ch[0], ch[1], r.log_time, r.publish_time, r.sequence, r.data)
+                data = r.data
+                if ch[2]:
+                    try:
+                        data = raw_frames.decode(data)
+                    except ValueError as exc:  # a damaged message: the end of the good data
+                        st.truncated = True
+                        st.error = str(exc)
+                        break
+                yield RecordedMessage(ch[0], ch[1], r.log_time, r.publish_time, r.sequence, data)
             elif isinstance(r, Channel):
-                channels.setdefault(r.id, (r.topic, schemas.get(r.schema_id, "")))
+                schema = schemas.get(r.schema_id, "")
+                wrapped = r.message_encoding == raw_frames.MESSAGE_ENCODING and schema == raw_frames.SCHEMA_NAME
+                channels.setdefault(r.id, (r.topic, schema, wrapped))
             elif isinstance(r, Schema):
                 schemas.setdefault(r.id, r.name)
             elif isinstance(r, Metadata):

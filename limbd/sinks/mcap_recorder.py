@@ -52,12 +52,15 @@ from mcap.writer import CompressionType, Writer
 from limbd import __version__
 from limbd.sinks import foxglove as fx
 from limbd.sinks import messages as m
+from limbd.sinks import raw_frames
 
 log = logging.getLogger(__name__)
 
 PART = ".part"
 RAW_TOPIC = "/xbus/raw"
-RAW_ENCODING = "xbus"  # schema-less channel: each message is one complete Xbus frame
+#: each message one ``limbd.XbusFrame`` protobuf holding one complete Xbus frame (``raw_frames``);
+#: 0.1 recordings wrote the bare frame, encoding ``raw_frames.LEGACY_ENCODING``, and are read too
+RAW_ENCODING = raw_frames.MESSAGE_ENCODING
 #: topic -> schema name (all ``message_encoding: json`` with ``jsonschema`` schemas)
 JSON_TOPICS: dict[str, str] = {
     "/limb/pose": m.LIMB_POSE,
@@ -477,6 +480,7 @@ class McapRecorder:
         if not pending or w is None or self.state != OK:
             return
         channels, add = self._channels, w.add_message
+        raw_channel, wrap = channels.get(RAW_TOPIC), raw_frames.encode
         derived = 0
         try:
             for topic, data, log_time, publish_time, seq in pending:
@@ -485,7 +489,10 @@ class McapRecorder:
                 elif topic is _META:
                     w.add_metadata(data, self._metadata[data])
                 else:
-                    add(channels[topic], log_time=log_time, data=data, publish_time=publish_time, sequence=seq)
+                    ch = channels[topic]
+                    if ch == raw_channel:  # queued bare (the reader thread's hot path), wrapped here
+                        data = wrap(data)
+                    add(ch, log_time=log_time, data=data, publish_time=publish_time, sequence=seq)
         except Exception as exc:
             self._fail(exc)
         if derived:
@@ -586,13 +593,13 @@ class McapRecorder:
             w = Writer(self._file, chunk_size=self._chunk_size, compression=self._compression)
             w.start(profile="", library=f"limbd/{__version__}")
             self._channels = {}
-            sid = 0
+            sid = w.register_schema(raw_frames.SCHEMA_NAME, raw_frames.SCHEMA_ENCODING, raw_frames.DESCRIPTOR_SET)
             self._channels[RAW_TOPIC] = w.register_channel(
                 RAW_TOPIC,
                 RAW_ENCODING,
                 sid,
                 {
-                    "format": "one complete Xbus frame per message: FA BID MID LEN [EXTLEN] DATA CS",
+                    "format": "limbd.XbusFrame.frame: one complete Xbus frame, FA BID MID LEN [EXTLEN] DATA CS",
                     "sequence": "frame index",
                     "log_time": "host receive time",
                     "publish_time": "sensor time",

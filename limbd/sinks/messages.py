@@ -60,7 +60,12 @@ _dumps = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, allow_nan=F
 
 
 def _clean(o: Any, _round=round, _float=float, _dict=dict, _list=list, _tuple=tuple) -> Any:
-    """Round floats, map non-finite floats to null, turn numpy values into plain Python.
+    """Round floats, map non-finite floats to null, turn numpy values into plain Python, and leave
+    out a key whose value is ``None`` (or non-finite).
+
+    Why omitted rather than null: the schemas are written in the subset of JSON Schema that
+    Foxglove's reader understands, one type per field, so "no value" is a missing optional field
+    (``protocol/README.md``); a null inside a list (a NaN component) stays null.
 
     ``o - o == 0.0`` is the cheapest finite test (NaN and ±inf give NaN). The type dispatch is on
     exact types first because ``isinstance`` chains are measurably slower at this rate.
@@ -69,7 +74,7 @@ def _clean(o: Any, _round=round, _float=float, _dict=dict, _list=list, _tuple=tu
     if t is _float:
         return _round(o, DECIMALS) if o - o == 0.0 else None
     if t is _dict:
-        return {k: _clean(v) for k, v in o.items()}
+        return {k: c for k, v in o.items() if (c := _clean(v)) is not None}
     if t is _list or t is _tuple:
         return [_clean(v) for v in o]
     if o is None or t is int or t is str or t is bool:
@@ -78,7 +83,7 @@ def _clean(o: Any, _round=round, _float=float, _dict=dict, _list=list, _tuple=tu
     if tolist is not None:
         return _clean(tolist())
     if isinstance(o, Mapping):
-        return {str(k): _clean(v) for k, v in o.items()}
+        return {str(k): c for k, v in o.items() if (c := _clean(v)) is not None}
     if isinstance(o, float):
         return _clean(float(o))
     if isinstance(o, int):
@@ -89,7 +94,8 @@ def _clean(o: Any, _round=round, _float=float, _dict=dict, _list=list, _tuple=tu
 
 
 def encode_generic(msg: Mapping[str, Any]) -> bytes:
-    """The reference encoding: compact UTF-8 JSON, floats rounded to 6 decimals, NaN/inf as null.
+    """The reference encoding: compact UTF-8 JSON, floats rounded to 6 decimals, a key whose value
+    is None or NaN/inf left out (NaN/inf inside a list: null).
 
     Kept callable on its own because it *defines* the bytes: every fast path in limbd must give
     exactly this output, and falls back to it for any input it was not written for.
@@ -98,7 +104,7 @@ def encode_generic(msg: Mapping[str, Any]) -> bytes:
 
 
 def encode(msg: Mapping[str, Any]) -> bytes:
-    """Compact UTF-8 JSON of ``msg``: floats rounded to 6 decimals, NaN/inf as null.
+    """Compact UTF-8 JSON of ``msg``: floats rounded to 6 decimals, None / NaN / inf values left out.
 
     Always the bytes of :func:`encode_generic`; a dict shaped like a ``limbd.LimbPose`` or a
     ``limbd.ImuSample`` goes through its fast formatter (the pipeline calls this 4 times per
@@ -271,11 +277,12 @@ def _tail(msg: dict[str, Any], keys: tuple[str, ...], plain: tuple[str, ...], re
 
 
 def _v3(v: Any, nums: list[Any]) -> str | None:
-    """Template of a 3-vector (its values go to ``nums``) or of null; None: neither."""
+    """Template of a 3-vector (its values go to ``nums``); None: not one (a None value is left out
+    of the message, which only the generic path does)."""
     if (type(v) is list or type(v) is tuple) and len(v) == 3:
         nums += v
         return _V3
-    return "null" if v is None else None
+    return None
 
 
 def _pose_fast(msg: dict[str, Any]) -> bytes | None:
@@ -302,9 +309,7 @@ def _pose_fast(msg: dict[str, Any]) -> bytes | None:
             return None
         nums += q
         seg_parts.append(_quoted(name) + _Q4)
-    if foot is None:
-        foot_s: str | None = "null"
-    elif type(foot) is dict and tuple(foot) == _FOOT_KEYS:
+    if type(foot) is dict and tuple(foot) == _FOOT_KEYS:
         pos = _v3(foot["position"], nums)
         vel = _v3(foot["velocity"], nums)
         if pos is None or vel is None:
@@ -320,13 +325,10 @@ def _pose_fast(msg: dict[str, Any]) -> bytes | None:
     ang = []
     for a in angles.values():
         if a is None:
-            ang.append("null")
-        else:
-            nums.append(a)  # its type is checked with the others in float_texts
-            ang.append("%s")
-    if phase is None:
-        phase_s = "null"
-    elif type(phase) is str:
+            return None  # left out: the generic path's job
+        nums.append(a)  # its type is checked with the others in float_texts
+        ang.append("%s")
+    if type(phase) is str:
         phase_s = _quoted(phase)
     else:
         return None
