@@ -1,0 +1,302 @@
+// The real-browser check of limbd's Foxglove compatibility: open a recording in the open-source
+// Foxglove Studio (npm @foxglove/studio-base 1.48.0, its prebuilt browser bundle) in Debian's
+// Chromium, print the Problems panel, save a screenshot of the limbd layout (3-D leg, joint
+// angles, stride table, status), and count the leg's coloured pixels in the 3-D panel.
+//
+//   npm ci --prefix tools/browser && npm ci --prefix tools/foxglove_check
+//   node tools/foxglove_check/check.mjs REC.mcap [--screenshot OUT.png] [--time SECONDS] [--json]
+//
+// Prints one JSON object (with --json) or a readable report; exit 0 when the recording opened
+// with zero Problems and the leg is drawn, 1 otherwise, 2 for a usage error.
+//
+// Why this shape: studio-base ships `assets/index.js` as a UMD bundle that expects React 17 and
+// ReactDOM 17 as the globals `react` / `react-dom` and puts its exports (App,
+// RemoteDataSourceFactory, initI18n, ...) on `window`. A small page renders App with the remote-
+// file data source, an in-memory layout storage holding foxglove/limbd-layout.json and an
+// in-memory app configuration; the deep link `?ds=remote-file&ds.url=...&layoutId=limbd&time=...`
+// opens the file over HTTP (the server answers Range requests, as the data source needs) and
+// selects the layout. WebGL runs on SwiftShader (no GPU here), hence no --disable-gpu.
+import { createReadStream, existsSync, readFileSync, statSync } from "node:fs";
+import { createServer } from "node:http";
+import { createRequire } from "node:module";
+import { basename, dirname, extname, join, resolve } from "node:path";
+import { fileURLToPath } from "node:url";
+import { mkdtempSync, rmSync } from "node:fs";
+import { tmpdir } from "node:os";
+
+const here = dirname(fileURLToPath(import.meta.url));
+const repo = resolve(here, "..", "..");
+const requireHere = createRequire(import.meta.url);
+const requireBrowser = createRequire(join(repo, "tools", "browser", "package.json"));
+
+function usage(msg) {
+  process.stderr.write(`check.mjs: ${msg}\n`);
+  process.exit(2);
+}
+
+const args = process.argv.slice(2);
+let recording;
+let screenshot = join(repo, "out", "foxglove-check.png");
+let timeS;
+let asJson = false;
+let layoutPath = join(repo, "foxglove", "limbd-layout.json");
+let timeoutS = 150;
+for (let i = 0; i < args.length; i++) {
+  const a = args[i];
+  if (a === "--screenshot") screenshot = resolve(args[++i] ?? usage("--screenshot needs a path"));
+  else if (a === "--time") timeS = Number(args[++i]);
+  else if (a === "--json") asJson = true;
+  else if (a === "--layout") layoutPath = resolve(args[++i] ?? usage("--layout needs a path"));
+  else if (a === "--timeout") timeoutS = Number(args[++i]);
+  else if (a.startsWith("-")) usage(`unknown option ${a}`);
+  else if (recording === undefined) recording = resolve(a);
+  else usage(`one recording only (got ${a})`);
+}
+if (recording === undefined) usage("usage: check.mjs REC.mcap [--screenshot OUT.png] [--time S] [--json]");
+if (!existsSync(recording)) usage(`${recording}: no such file`);
+if (timeS !== undefined && !(timeS >= 0)) usage("--time needs seconds >= 0 (from the recording's start)");
+
+let puppeteer;
+let studioAssets;
+let reactUmd;
+let reactDomUmd;
+try {
+  puppeteer = requireBrowser("puppeteer-core");
+  studioAssets = join(dirname(requireHere.resolve("@foxglove/studio-base/package.json")), "assets");
+  reactUmd = requireHere.resolve("react/umd/react.production.min.js");
+  reactDomUmd = requireHere.resolve("react-dom/umd/react-dom.production.min.js");
+} catch (e) {
+  usage(`missing npm packages (npm ci --prefix tools/browser && npm ci --prefix tools/foxglove_check): ${e.message}`);
+}
+const layout = JSON.parse(readFileSync(layoutPath, "utf8"));
+const studioVersion = requireHere("@foxglove/studio-base/package.json").version;
+
+const PAGE = `<!doctype html>
+<html><head><meta charset="utf-8"><title>limbd in Foxglove Studio ${studioVersion}</title>
+<style>html,body,#root{margin:0;height:100%;width:100%}</style>
+<script src="/react.js"></script><script src="/react-dom.js"></script>
+<script>window.react = window.React; window["react-dom"] = window.ReactDOM;</script>
+<script src="/assets/index.js"></script>
+</head><body><div id="root"></div>
+<script>
+(async () => {
+  const layoutData = await (await fetch("/layout.json")).json();
+  const now = new Date().toISOString();
+  const layouts = new Map([["limbd", {
+    id: "limbd", name: "limbd", permission: "CREATOR_WRITE",
+    baseline: { data: layoutData, savedAt: now }, working: undefined, syncInfo: undefined,
+  }]]);
+  const layoutStorage = {  // in memory, every namespace alike
+    async list() { return [...layouts.values()]; },
+    async get(_ns, id) { return layouts.get(id); },
+    async put(_ns, layout) { layouts.set(layout.id, layout); return layout; },
+    async delete(_ns, id) { layouts.delete(id); },
+    async importLayouts() {},
+    async migrateUnnamespacedLayouts() {},
+  };
+  const values = new Map();
+  const listeners = new Map();
+  const appConfiguration = {
+    get: (k) => values.get(k),
+    async set(k, v) { values.set(k, v); for (const cb of listeners.get(k) ?? []) cb(v); },
+    addChangeListener(k, cb) { listeners.set(k, [...(listeners.get(k) ?? []), cb]); },
+    removeChangeListener(k, cb) { listeners.set(k, (listeners.get(k) ?? []).filter((c) => c !== cb)); },
+  };
+  await window.initI18n();
+  const e = window.React.createElement;
+  window.ReactDOM.render(e(window.App, {
+    deepLinks: [window.location.href],
+    dataSources: [new window.RemoteDataSourceFactory()],
+    appConfiguration, layoutStorage, extensionLoaders: [], enableGlobalCss: true,
+  }), document.getElementById("root"));
+})().catch((err) => { window.__limbdError = String(err && err.stack || err); });
+</script></body></html>`;
+
+const TYPES = { ".js": "text/javascript", ".wasm": "application/wasm", ".json": "application/json",
+  ".png": "image/png", ".svg": "image/svg+xml", ".woff2": "font/woff2", ".ttf": "font/ttf", ".html": "text/html" };
+
+function sendFile(req, res, path) {
+  let size;
+  try { size = statSync(path).size; } catch { res.writeHead(404).end(); return; }
+  const headers = { "Content-Type": TYPES[extname(path)] ?? "application/octet-stream", "Accept-Ranges": "bytes",
+    "Access-Control-Allow-Origin": "*" };
+  const m = /^bytes=(\d*)-(\d*)$/.exec(req.headers.range ?? "");
+  if (m) {
+    let start = m[1] === "" ? size - Number(m[2]) : Number(m[1]);
+    let end = m[1] === "" || m[2] === "" ? size - 1 : Math.min(Number(m[2]), size - 1);
+    if (start > end || start >= size) { res.writeHead(416, { "Content-Range": `bytes */${size}` }).end(); return; }
+    res.writeHead(206, { ...headers, "Content-Range": `bytes ${start}-${end}/${size}`, "Content-Length": end - start + 1 });
+    if (req.method === "HEAD") { res.end(); return; }
+    createReadStream(path, { start, end }).pipe(res);
+    return;
+  }
+  res.writeHead(200, { ...headers, "Content-Length": size });
+  if (req.method === "HEAD") { res.end(); return; }
+  createReadStream(path).pipe(res);
+}
+
+const recName = basename(recording).replace(/[^A-Za-z0-9._-]/g, "_").replace(/(\.mcap)?$/, ".mcap");
+const server = createServer((req, res) => {
+  const url = new URL(req.url, "http://x");
+  const p = decodeURIComponent(url.pathname);
+  if (p === "/") { res.writeHead(200, { "Content-Type": "text/html" }).end(PAGE); return; }
+  if (p === "/react.js") return sendFile(req, res, reactUmd);
+  if (p === "/react-dom.js") return sendFile(req, res, reactDomUmd);
+  if (p === "/layout.json") return sendFile(req, res, layoutPath);
+  if (p === `/rec/${recName}`) return sendFile(req, res, recording);
+  if (p.startsWith("/assets/") && !p.includes("..")) return sendFile(req, res, join(studioAssets, p.slice(8)));
+  res.writeHead(404).end();
+});
+await new Promise((ok) => server.listen(0, "127.0.0.1", ok));
+const base = `http://127.0.0.1:${server.address().port}`;
+
+// The recording's start (from its MCAP summary is not worth a parser here): Studio seeks to
+// `time`; without it, it shows the start. --time is relative, so the page reports the start first.
+const profile = mkdtempSync(join(tmpdir(), "limbd-foxglove-"));
+const browser = await puppeteer.launch({
+  executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
+  headless: true,
+  args: ["--no-sandbox", "--disable-quic", "--no-first-run", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", `--user-data-dir=${profile}`,
+    "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist", "--window-size=1600,1000"],
+  defaultViewport: { width: 1600, height: 1000 },
+  userDataDir: profile,
+});
+let result;
+const consoleErrors = [];
+try {
+  const page = await browser.newPage();
+  page.on("pageerror", (err) => consoleErrors.push(`pageerror: ${err.message}`));
+  page.on("console", (msg) => { if (msg.type() === "error") consoleErrors.push(msg.text()); });
+  const deadline = Date.now() + timeoutS * 1000;
+  const left = () => Math.max(1000, deadline - Date.now());
+  const fileUrl = `${base}/rec/${recName}`;
+  let link = `${base}/?ds=remote-file&ds.url=${encodeURIComponent(fileUrl)}&layoutId=limbd`;
+  if (timeS !== undefined) {
+    const start = await mcapStartNs(recording);
+    const t = new Date(Number((start + BigInt(Math.round(timeS * 1e9))) / 1000000n)).toISOString();
+    link += `&time=${encodeURIComponent(t)}`;
+  }
+  await page.goto(link, { waitUntil: "load", timeout: left() });
+  // The data source sidebar shows its Problems tab once a player exists.
+  const tab = await page.waitForFunction(() => {
+    if (window.__limbdError) return "error";
+    return [...document.querySelectorAll('[role="tab"]')].some((t) => t.textContent.startsWith("Problems")) && "ok";
+  }, { timeout: left(), polling: 200 });
+  if ((await tab.jsonValue()) === "error") throw new Error(await page.evaluate(() => window.__limbdError));
+  // Loaded: the sidebar's spinner is gone and the timeline has a range.
+  await page.waitForFunction(() => !document.querySelector('[role="progressbar"]'), { timeout: left(), polling: 250 });
+  // Let the panels draw the frame at the seek time: wait until the 3-D panel's canvas has the leg
+  // (or the deadline), checked on screenshots of its area.
+  const panel3d = await find3dPanel(page);
+  let pixels = { thigh: 0, shank: 0, foot: 0 };
+  while (Date.now() < deadline) {
+    pixels = await countLeg(page, panel3d);
+    if (pixels.thigh > 50 && pixels.shank > 50 && pixels.foot > 20) break;
+    await new Promise((ok) => setTimeout(ok, 500));
+  }
+  await new Promise((ok) => setTimeout(ok, 1500)); // the plots finish their preload
+  await page.evaluate(() => {
+    const t = [...document.querySelectorAll('[role="tab"]')].find((x) => x.textContent.startsWith("Problems"));
+    t.click();
+  });
+  await page.waitForFunction(() => document.body.innerText.includes("No problems found") ||
+    document.querySelectorAll(".MuiListItemText-primary").length > 0, { timeout: left(), polling: 200 });
+  const problems = await page.evaluate(() => {
+    if (document.body.innerText.includes("No problems found")) return [];
+    const tab = [...document.querySelectorAll('[role="tab"]')].find((x) => x.textContent.startsWith("Problems"));
+    const panel = tab.closest('[class*="MuiStack"]')?.parentElement ?? document.body;
+    return [...panel.querySelectorAll(".MuiListItemText-primary")].map((n) => n.textContent);
+  });
+  await page.screenshot({ path: screenshot });
+  const shot3d = screenshot.replace(/\.png$/, "") + "-3d.png";
+  if (panel3d) await page.screenshot({ path: shot3d, clip: panel3d });
+  result = {
+    studio: `@foxglove/studio-base ${studioVersion}`, recording, problems, leg_pixels: pixels,
+    leg_drawn: pixels.thigh > 50 && pixels.shank > 50 && pixels.foot > 20,
+    screenshot, screenshot_3d: panel3d ? shot3d : null, console_errors: consoleErrors.slice(0, 20),
+  };
+} catch (err) {
+  result = { studio: `@foxglove/studio-base ${studioVersion}`, recording, error: String(err && err.message || err),
+    console_errors: consoleErrors.slice(0, 20) };
+} finally {
+  await browser.close();
+  server.close();
+  rmSync(profile, { recursive: true, force: true });
+}
+if (asJson) process.stdout.write(JSON.stringify(result) + "\n");
+else {
+  process.stdout.write(`${result.studio}: ${result.recording}\n`);
+  if (result.error) process.stdout.write(`error: ${result.error}\n`);
+  else {
+    process.stdout.write(`Problems (${result.problems.length}):${result.problems.length ? "" : " none"}\n`);
+    for (const p of result.problems) process.stdout.write(`  - ${p}\n`);
+    process.stdout.write(`3-D leg: ${result.leg_drawn ? "drawn" : "NOT drawn"} (pixels ${JSON.stringify(result.leg_pixels)})\n`);
+    process.stdout.write(`screenshot: ${result.screenshot}${result.screenshot_3d ? `, 3-D panel: ${result.screenshot_3d}` : ""}\n`);
+  }
+}
+process.exit(!result.error && result.problems.length === 0 && result.leg_drawn ? 0 : 1);
+
+// ---------------------------------------------------------------------------------------------
+
+/** The 3-D panel's area (the largest canvas inside the panel whose id starts with "3D!"). */
+async function find3dPanel(page) {
+  return page.evaluate(() => {
+    const canvases = [...document.querySelectorAll("canvas")].map((c) => c.getBoundingClientRect())
+      .filter((r) => r.width > 100 && r.height > 100);
+    // The layout puts the 3-D panel on the left half: the left-most large canvas.
+    canvases.sort((a, b) => a.left - b.left || b.width * b.height - a.width * a.height);
+    const r = canvases[0];
+    return r ? { x: r.left, y: r.top, width: r.width, height: r.height } : null;
+  });
+}
+
+/** Pixels of the three segment colours (limbd/sinks/foxglove.py COLORS, lit) in the 3-D panel. */
+async function countLeg(page, clip) {
+  if (!clip) return { thigh: 0, shank: 0, foot: 0 };
+  const png = await page.screenshot({ clip, encoding: "base64" });
+  return page.evaluate(async (b64) => {
+    const img = new Image();
+    img.src = `data:image/png;base64,${b64}`;
+    await img.decode();
+    const c = document.createElement("canvas");
+    c.width = img.width; c.height = img.height;
+    const ctx = c.getContext("2d");
+    ctx.drawImage(img, 0, 0);
+    const d = ctx.getImageData(0, 0, c.width, c.height).data;
+    const n = { thigh: 0, shank: 0, foot: 0 };
+    for (let i = 0; i < d.length; i += 4) {
+      const r = d[i], g = d[i + 1], b = d[i + 2];
+      const max = Math.max(r, g, b), min = Math.min(r, g, b);
+      if (max < 60 || max - min < 60) continue; // grey, dark: grid, background, axes labels
+      let h;
+      if (max === r) h = ((g - b) / (max - min)) * 60;
+      else if (max === g) h = (2 + (b - r) / (max - min)) * 60;
+      else h = (4 + (r - g) / (max - min)) * 60;
+      if (h < 0) h += 360;
+      if (h >= 200 && h <= 225) n.thigh++; // 0.2, 0.6, 1.0: hue 210
+      else if (h >= 135 && h <= 165) n.shank++; // 0.1, 0.8, 0.45: hue 150
+      else if (h >= 20 && h <= 38) n.foot++; // 1.0, 0.55, 0.15: hue 28
+    }
+    return n;
+  }, png);
+}
+
+/** The first message time of an MCAP file: the Statistics record's message_start_time, or the
+ * log time of the first Message record (a linear scan of an unchunked file is not needed: limbd
+ * always writes a summary on a finished file). */
+async function mcapStartNs(path) {
+  const buf = readFileSync(path);
+  // Footer: last 8 magic + 28-byte footer record; summary_start at footer+9.
+  const footer = buf.length - 8 - 29;
+  if (buf[footer] !== 0x02) throw new Error("no MCAP footer (an unfinished .part?)");
+  let off = Number(buf.readBigUInt64LE(footer + 9));
+  if (off === 0) throw new Error("no MCAP summary section");
+  while (off < footer) {
+    const op = buf[off];
+    const len = Number(buf.readBigUInt64LE(off + 1));
+    if (op === 0x0b) return buf.readBigUInt64LE(off + 9 + 8 + 2 + 4 + 4 + 4 + 4); // Statistics: message_start_time
+    off += 9 + len;
+  }
+  throw new Error("no Statistics record");
+}
