@@ -129,6 +129,36 @@ class ZenohConfig:
         return self.key_prefix.format(hostname=socket.gethostname().split(".")[0] or "host", side=side)
 
 
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+def parse_loopback_listen(listen: str) -> tuple[str, int]:
+    """``"127.0.0.1:8765"`` (or ``localhost:PORT``, ``[::1]:PORT``; port 0: any free one) ->
+    ``(host, port)``; ``ValueError`` for anything else, e.g. a non-loopback address."""
+    host, sep, port_text = listen.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not sep or not port_text.isdigit() or not 0 <= int(port_text) <= 65535:
+        raise ValueError(f"must be HOST:PORT, e.g. '127.0.0.1:8765', not {listen!r}")
+    if host not in LOOPBACK_HOSTS:
+        raise ValueError(f"must be a loopback address ({', '.join(LOOPBACK_HOSTS)}): the live view has no "
+                         f"access control; not {host!r}")
+    return host, int(port_text)
+
+
+@dataclass(frozen=True)
+class FoxgloveConfig:
+    """The live Foxglove WebSocket view (``limbd.sinks.foxglove_live``): off unless ``listen`` is set."""
+
+    listen: str = ""  # e.g. "127.0.0.1:8765"; loopback only; "" = off
+
+    def __post_init__(self) -> None:
+        if self.listen:
+            try:
+                parse_loopback_listen(self.listen)
+            except ValueError as exc:
+                raise ValueError(f"listen {exc}") from None
+
+
 def _default_recording_dir() -> str:
     state = os.environ.get("STATE_DIRECTORY")
     return str(Path(state.split(":")[0]) / "sessions") if state else "/var/lib/limbd/sessions"
@@ -184,6 +214,7 @@ class Config:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
+    foxglove: FoxgloveConfig = field(default_factory=FoxgloveConfig)
     # [calibration.thigh], [calibration.foot], ... (raw output mode only)
     calibration: dict[str, CalibrationConfig] = field(default_factory=dict)
     source: str = "<defaults>"
@@ -200,6 +231,7 @@ _TABLES = {
     "estimator": EstimatorConfig,
     "zenoh": ZenohConfig,
     "recording": RecordingConfig,
+    "foxglove": FoxgloveConfig,
 }
 
 

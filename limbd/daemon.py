@@ -78,6 +78,7 @@ class Daemon:
         self.pipeline: Pipeline | None = None
         self.recorder: Any = None
         self.publisher: Any = None
+        self.live_view: Any = None  # limbd.sinks.foxglove_live.FoxgloveLiveSink when [foxglove] listen is set
         self._samples_at_tick = 0
         self._frames_at_tick = 0
         self._measured_rate = 0.0
@@ -156,6 +157,8 @@ class Daemon:
                 reason = str(exc).split(": ", 2)[-1]
                 raise UsageError(f"config {cfg.source}: [zenoh] listen {', '.join(cfg.zenoh.listen) or '[]'}: "
                                  f"{reason}") from None
+        if cfg.foxglove.listen:  # before the recording too: a port in use must not leave a file behind
+            self._open_live_view(cfg)
         if cfg.recording.enabled:
             from dataclasses import replace
 
@@ -180,8 +183,25 @@ class Daemon:
         if self.publisher is not None:
             log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(cfg.zenoh.listen) or "-")
             sinks.insert(0, PublisherSink(self.publisher))  # live first: the recording can wait 100 µs
+        if self.live_view is not None:
+            sinks.append(self.live_view)
         sinks.extend(self.extra_sinks)
         self.pipeline = Pipeline(cfg, Fanout(sinks), session_start_ns=time.time_ns(), keep_strides=False)
+
+    def _open_live_view(self, cfg: Config) -> None:
+        """The Foxglove WebSocket server of ``[foxglove] listen`` (loopback, checked by the config)."""
+        from limbd.config import parse_loopback_listen
+
+        try:
+            from limbd.sinks.foxglove_live import FoxgloveLiveSink
+        except ImportError as exc:
+            raise UsageError(f"config {cfg.source}: [foxglove] listen needs the foxglove-sdk package "
+                             f"(pip install 'limbd[foxglove]'): {exc}") from None
+        host, port = parse_loopback_listen(cfg.foxglove.listen)
+        try:
+            self.live_view = FoxgloveLiveSink(host, port, name=f"limbd {cfg.zenoh.prefix(cfg.body.side)}")
+        except Exception as exc:  # the SDK's RuntimeError for a port in use, an address not of this host
+            raise UsageError(f"config {cfg.source}: [foxglove] listen {cfg.foxglove.listen}: {exc}") from None
 
     def _on_command(self, name: str, args: dict[str, Any]) -> Any:
         if name == "realign":
@@ -417,6 +437,8 @@ class Daemon:
             self.publisher.publish_status(status, payload)
         if self.recorder is not None:
             self.recorder.write_status(status, payload)
+        if self.live_view is not None:
+            self.live_view.status(status, payload)
         self.notifier.status(self._status_line())
         if self.on_status is not None:
             self.on_status(status)
@@ -514,6 +536,8 @@ class Daemon:
                 log.info("recording finished: %s", f)
         if self.publisher is not None:
             self.publisher.close()
+        if self.live_view is not None:
+            self.live_view.close()
         if self._emulator is not None:
             self._emulator.stop(drain_s=0)  # the session is closed: nobody reads what is left
             with contextlib.suppress(OSError):

@@ -15,7 +15,7 @@ import threading
 from dataclasses import replace
 from typing import Any, TextIO
 
-from limbd.commands.run import build_config, exit_now
+from limbd.commands.run import add_foxglove_argument, build_config, exit_now
 from limbd.daemon import Daemon
 from limbd.errors import UsageError
 from limbd.pipeline import Sink
@@ -32,6 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record-dir", metavar="DIR", help="where to record (default: a new temporary folder)")
     p.add_argument("--no-record", action="store_true", help="do not record")
     p.add_argument("--listen", metavar="ENDPOINT", action="append", help="Zenoh listen endpoint (repeatable)")
+    add_foxglove_argument(p)
 
 
 class SummaryLine(Sink):

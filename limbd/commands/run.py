@@ -26,6 +26,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-record", action="store_true", help="do not record (live publishing only)")
     p.add_argument("--listen", metavar="ENDPOINT", action="append",
                    help="overrides [zenoh] listen (repeatable), e.g. tcp/127.0.0.1:7447")
+    add_foxglove_argument(p)
+
+
+def add_foxglove_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--foxglove", metavar="HOST:PORT", nargs="?", const="127.0.0.1:8765",
+                   help="serve the live Foxglove view (WebSocket, loopback only; default 127.0.0.1:8765); "
+                        "overrides [foxglove] listen")
 
 
 def build_config(args: argparse.Namespace):
@@ -38,6 +45,8 @@ def build_config(args: argparse.Namespace):
         overrides.setdefault("recording", {})["enabled"] = False
     if getattr(args, "listen", None):
         overrides.setdefault("zenoh", {})["listen"] = list(args.listen)
+    if getattr(args, "foxglove", None):
+        overrides.setdefault("foxglove", {})["listen"] = args.foxglove
     return load_config(args.config, overrides)
 
 
