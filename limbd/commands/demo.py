@@ -104,6 +104,9 @@ def run(args: argparse.Namespace) -> int:
               f"poses on Zenoh under {config.zenoh.prefix(config.body.side)}/pose", file=out, flush=True)
         if record_dir:
             print(f"recording to {record_dir}", file=out, flush=True)
+        if config.foxglove.listen:
+            print(f"live Foxglove view on ws://{config.foxglove.listen} (Foxglove: Open connection -> "
+                  "Foxglove WebSocket; layout foxglove/limbd-layout.json)", file=out, flush=True)
         printer = threading.Thread(target=_print_loop, args=(daemon, summary, status_box, out, tty), daemon=True)
         timer = None
         if args.duration is not None:

@@ -5,6 +5,14 @@
 //
 //   npm ci --prefix tools/browser && npm ci --prefix tools/foxglove_check
 //   node tools/foxglove_check/check.mjs REC.mcap [--screenshot OUT.png] [--time SECONDS] [--json]
+//   node tools/foxglove_check/check.mjs --live ws://127.0.0.1:8765 [--screenshot OUT.png] [--json]
+//
+// --live connects Studio to limbd's live view (`limbd run --foxglove`) instead of a file, and
+// also checks that the leg moves (two screenshots of the 3-D panel differ). Studio 1.48 asks for
+// the WebSocket subprotocol by its old name, foxglove.websocket.v1; the SDK's server (0.30) serves
+// the same protocol under its new name, foxglove.sdk.v1, only. The page is given Studio's bundle
+// with that one constant renamed (FoxgloveClient.SUPPORTED_SUBPROTOCOL) and nothing else; the
+// current Foxglove app and Lichtblick >= 1.22 ask for foxglove.sdk.v1 themselves.
 //
 // Prints one JSON object (with --json) or a readable report; exit 0 when the recording opened
 // with zero Problems and the leg is drawn, 1 otherwise, 2 for a usage error.
@@ -40,7 +48,9 @@ let screenshot = join(repo, "out", "foxglove-check.png");
 let timeS;
 let asJson = false;
 let layoutPath = join(repo, "foxglove", "limbd-layout.json");
-let timeoutS = 150;
+let live;
+let timeoutS = 240;
+let legWaitS = 30; // after loading: how long the 3-D panel may take to draw the leg
 for (let i = 0; i < args.length; i++) {
   const a = args[i];
   if (a === "--screenshot") screenshot = resolve(args[++i] ?? usage("--screenshot needs a path"));
@@ -48,12 +58,18 @@ for (let i = 0; i < args.length; i++) {
   else if (a === "--json") asJson = true;
   else if (a === "--layout") layoutPath = resolve(args[++i] ?? usage("--layout needs a path"));
   else if (a === "--timeout") timeoutS = Number(args[++i]);
+  else if (a === "--leg-wait") legWaitS = Number(args[++i]);
+  else if (a === "--live") live = args[++i] ?? usage("--live needs ws://HOST:PORT");
   else if (a.startsWith("-")) usage(`unknown option ${a}`);
   else if (recording === undefined) recording = resolve(a);
   else usage(`one recording only (got ${a})`);
 }
-if (recording === undefined) usage("usage: check.mjs REC.mcap [--screenshot OUT.png] [--time S] [--json]");
-if (!existsSync(recording)) usage(`${recording}: no such file`);
+if (recording === undefined && live === undefined) {
+  usage("usage: check.mjs REC.mcap | --live ws://HOST:PORT [--screenshot OUT.png] [--time S] [--json]");
+}
+if (recording !== undefined && live !== undefined) usage("a recording or --live, not both");
+if (recording !== undefined && !existsSync(recording)) usage(`${recording}: no such file`);
+if (live !== undefined && !/^wss?:\/\/[^/]+/.test(live)) usage(`--live needs ws://HOST:PORT, not ${live}`);
 if (timeS !== undefined && !(timeS >= 0)) usage("--time needs seconds >= 0 (from the recording's start)");
 
 let puppeteer;
@@ -106,7 +122,7 @@ const PAGE = `<!doctype html>
   const e = window.React.createElement;
   window.ReactDOM.render(e(window.App, {
     deepLinks: [window.location.href],
-    dataSources: [new window.RemoteDataSourceFactory()],
+    dataSources: [new window.RemoteDataSourceFactory(), new window.FoxgloveWebSocketDataSourceFactory()],
     appConfiguration, layoutStorage, extensionLoaders: [], enableGlobalCss: true,
   }), document.getElementById("root"));
 })().catch((err) => { window.__limbdError = String(err && err.stack || err); });
@@ -135,7 +151,7 @@ function sendFile(req, res, path) {
   createReadStream(path).pipe(res);
 }
 
-const recName = basename(recording).replace(/[^A-Za-z0-9._-]/g, "_").replace(/(\.mcap)?$/, ".mcap");
+const recName = basename(recording ?? "live").replace(/[^A-Za-z0-9._-]/g, "_").replace(/(\.mcap)?$/, ".mcap");
 const server = createServer((req, res) => {
   const url = new URL(req.url, "http://x");
   const p = decodeURIComponent(url.pathname);
@@ -144,6 +160,10 @@ const server = createServer((req, res) => {
   if (p === "/react-dom.js") return sendFile(req, res, reactDomUmd);
   if (p === "/layout.json") return sendFile(req, res, layoutPath);
   if (p === `/rec/${recName}`) return sendFile(req, res, recording);
+  if (p === "/assets/index.js" && live !== undefined) {
+    res.writeHead(200, { "Content-Type": "text/javascript" }).end(liveBundle());
+    return;
+  }
   if (p.startsWith("/assets/") && !p.includes("..")) return sendFile(req, res, join(studioAssets, p.slice(8)));
   res.writeHead(404).end();
 });
@@ -171,8 +191,10 @@ try {
   const deadline = Date.now() + timeoutS * 1000;
   const left = () => Math.max(1000, deadline - Date.now());
   const fileUrl = `${base}/rec/${recName}`;
-  let link = `${base}/?ds=remote-file&ds.url=${encodeURIComponent(fileUrl)}&layoutId=limbd`;
-  if (timeS !== undefined) {
+  let link = live !== undefined
+    ? `${base}/?ds=foxglove-websocket&ds.url=${encodeURIComponent(live)}&layoutId=limbd`
+    : `${base}/?ds=remote-file&ds.url=${encodeURIComponent(fileUrl)}&layoutId=limbd`;
+  if (timeS !== undefined && live === undefined) {
     const start = await mcapStartNs(recording);
     const t = new Date(Number((start + BigInt(Math.round(timeS * 1e9))) / 1000000n)).toISOString();
     link += `&time=${encodeURIComponent(t)}`;
@@ -190,10 +212,18 @@ try {
   // (or the deadline), checked on screenshots of its area.
   const panel3d = await find3dPanel(page);
   let pixels = { thigh: 0, shank: 0, foot: 0 };
-  while (Date.now() < deadline) {
+  const legDeadline = Math.min(deadline, Date.now() + legWaitS * 1000);
+  while (Date.now() < legDeadline) {
     pixels = await countLeg(page, panel3d);
-    if (pixels.thigh > 50 && pixels.shank > 50 && pixels.foot > 20) break;
+    if (legDrawn(pixels)) break;
     await new Promise((ok) => setTimeout(ok, 500));
+  }
+  let moving = null;
+  if (live !== undefined && panel3d) { // live: the leg must move between two looks at the panel
+    const a = await page.screenshot({ clip: panel3d, encoding: "base64" });
+    await new Promise((ok) => setTimeout(ok, 1000));
+    const b = await page.screenshot({ clip: panel3d, encoding: "base64" });
+    moving = a !== b;
   }
   await new Promise((ok) => setTimeout(ok, 1500)); // the plots finish their preload
   await page.evaluate(() => {
@@ -212,12 +242,12 @@ try {
   const shot3d = screenshot.replace(/\.png$/, "") + "-3d.png";
   if (panel3d) await page.screenshot({ path: shot3d, clip: panel3d });
   result = {
-    studio: `@foxglove/studio-base ${studioVersion}`, recording, problems, leg_pixels: pixels,
-    leg_drawn: pixels.thigh > 50 && pixels.shank > 50 && pixels.foot > 20,
+    studio: `@foxglove/studio-base ${studioVersion}`, recording: recording ?? live, problems, leg_pixels: pixels,
+    leg_drawn: legDrawn(pixels), ...(live !== undefined ? { leg_moving: moving } : {}),
     screenshot, screenshot_3d: panel3d ? shot3d : null, console_errors: consoleErrors.slice(0, 20),
   };
 } catch (err) {
-  result = { studio: `@foxglove/studio-base ${studioVersion}`, recording, error: String(err && err.message || err),
+  result = { studio: `@foxglove/studio-base ${studioVersion}`, recording: recording ?? live, error: String(err && err.message || err),
     console_errors: consoleErrors.slice(0, 20) };
 } finally {
   await browser.close();
@@ -231,13 +261,29 @@ else {
   else {
     process.stdout.write(`Problems (${result.problems.length}):${result.problems.length ? "" : " none"}\n`);
     for (const p of result.problems) process.stdout.write(`  - ${p}\n`);
-    process.stdout.write(`3-D leg: ${result.leg_drawn ? "drawn" : "NOT drawn"} (pixels ${JSON.stringify(result.leg_pixels)})\n`);
+    process.stdout.write(`3-D leg: ${result.leg_drawn ? "drawn" : "NOT drawn"} (pixels ${JSON.stringify(result.leg_pixels)})` +
+      (live !== undefined ? `, ${result.leg_moving ? "moving" : "NOT moving"}` : "") + "\n");
     process.stdout.write(`screenshot: ${result.screenshot}${result.screenshot_3d ? `, 3-D panel: ${result.screenshot_3d}` : ""}\n`);
   }
 }
-process.exit(!result.error && result.problems.length === 0 && result.leg_drawn ? 0 : 1);
+process.exit(!result.error && result.problems.length === 0 && result.leg_drawn &&
+  (live === undefined || result.leg_moving) ? 0 : 1);
 
 // ---------------------------------------------------------------------------------------------
+
+/** Studio's bundle with FoxgloveClient's subprotocol constant renamed (see the header). */
+function liveBundle() {
+  const old = 'FoxgloveClient.SUPPORTED_SUBPROTOCOL = "foxglove.websocket.v1";';
+  const text = readFileSync(join(studioAssets, "index.js"), "utf8");
+  if (text.split(old).length !== 2) throw new Error("studio-base bundle: the subprotocol constant is not there once");
+  return text.replace(old, 'FoxgloveClient.SUPPORTED_SUBPROTOCOL = "foxglove.sdk.v1";');
+}
+
+/** The three segments are on screen: thresholds well above what the grid and the frame axes alone
+ * give (a 0.1 recording, whose channels Studio drops, shows ~60 "thigh-blue" grid pixels). */
+function legDrawn(n) {
+  return n.thigh > 2000 && n.shank > 500 && n.foot > 100;
+}
 
 /** The 3-D panel's area (the largest canvas inside the panel whose id starts with "3D!"). */
 async function find3dPanel(page) {

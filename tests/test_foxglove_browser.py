@@ -1,0 +1,83 @@
+"""Foxglove itself opens limbd's recordings: the open-source Studio bundle in headless Chromium.
+
+Runs ``tools/foxglove_check/check.mjs`` (``@foxglove/studio-base`` 1.48.0, Debian's Chromium via
+puppeteer-core; ``.ci/run`` installs both npm folders) on a ``limbd process --out`` file and on a
+live ``limbd run`` recording, and asserts what a person would check: the Problems panel is empty
+and the 3-D panel draws the three segments (pixels of their colours). The 0.1 recording in
+``fixtures/recordings`` must fail the same check (its 8 Problems), so the check can fail.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from _e2e import Daemon, wait_until
+from limbd.sinks.mcap_reader import iter_messages
+
+REPO = Path(__file__).resolve().parents[1]
+CHECK = REPO / "tools" / "foxglove_check"
+LEGACY = REPO / "fixtures" / "recordings" / "limbd-0.1.0-process.mcap"
+
+
+def _check(recording: Path, shot: Path, time_s: float) -> dict[str, Any]:
+    node = shutil.which("node")
+    assert node, "node is needed (Debian nodejs); .ci/run installs the npm packages"
+    r = subprocess.run([node, str(CHECK / "check.mjs"), str(recording), "--json", "--time", str(time_s),
+                        "--screenshot", str(shot)], capture_output=True, text=True, timeout=400)
+    assert r.returncode in (0, 1), r.stderr  # 2: usage (e.g. npm ci not run)
+    return json.loads(r.stdout.splitlines()[-1])
+
+
+def test_foxglove_schemas_match_the_npm_package() -> None:
+    r = subprocess.run(["node", str(CHECK / "export_schemas.mjs"), "--check"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr + r.stdout
+
+
+def test_process_out_opens_with_no_problems_and_draws_the_leg(tmp_path: Path) -> None:
+    out = tmp_path / "straight.mcap"
+    p = subprocess.run([sys.executable, "-m", "limbd", "process", str(REPO / "fixtures" / "straight.mtb"),
+                        "--out", str(out), "--summary", str(tmp_path / "s.json")], capture_output=True, text=True,
+                       timeout=180)
+    assert p.returncode == 0, p.stderr
+    res = _check(out, tmp_path / "process.png", 7.0)  # mid first stride
+    assert "error" not in res, res
+    assert res["problems"] == [], res
+    assert res["leg_drawn"], res
+    assert Path(res["screenshot"]).stat().st_size > 10_000
+
+
+def test_live_run_recording_opens_with_no_problems_and_draws_the_leg(tmp_path: Path) -> None:
+    rec = tmp_path / "rec"
+    d = Daemon(tmp_path, "sim:straight", record_dir=rec)
+    try:
+        # walking, a stride recorded and a status: what the file must show
+        def walked() -> bool:
+            parts = list(rec.glob("*.mcap.part"))
+            if not parts:
+                return False
+            topics = {m.topic for m in iter_messages(parts[0], ["/limb/stride", "/limb/status"])}
+            return topics == {"/limb/stride", "/limb/status"}
+
+        assert wait_until(walked, 120, 0.5), d.log()
+    finally:
+        code, _ = d.stop()
+    assert code == 0, d.log()
+    [mcap] = sorted(rec.glob("*.mcap"))
+    res = _check(mcap, tmp_path / "live.png", 7.0)
+    assert "error" not in res, res
+    assert res["problems"] == [], res
+    assert res["leg_drawn"], res
+
+
+def test_a_0_1_recording_fails_the_same_check(tmp_path: Path) -> None:
+    res = _check(LEGACY, tmp_path / "legacy.png", 2.0)
+    assert "error" not in res, res
+    assert any("Unsupported encoding xbus" in p for p in res["problems"]), res
+    assert any("/tf" in p and "transforms.timestamp" in p for p in res["problems"]), res
+    assert not res["leg_drawn"], res
