@@ -16,7 +16,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import pytest
 from _e2e import Daemon, wait_until
+
 from limbd.sinks.mcap_reader import iter_messages
 
 REPO = Path(__file__).resolve().parents[1]
@@ -24,39 +26,21 @@ CHECK = REPO / "tools" / "foxglove_check"
 LEGACY = REPO / "fixtures" / "recordings" / "limbd-0.1.0-process.mcap"
 
 
-def _check(recording: Path, shot: Path, time_s: float) -> dict[str, Any]:
+def _check(recordings: list[Path], out_dir: Path, time_s: float) -> list[dict[str, Any]]:
+    """One browser, one tab per recording (the bundle's 56 MB load is what takes the time)."""
     node = shutil.which("node")
     assert node, "node is needed (Debian nodejs); .ci/run installs the npm packages"
-    r = subprocess.run([node, str(CHECK / "check.mjs"), str(recording), "--json", "--time", str(time_s),
-                        "--screenshot", str(shot)], capture_output=True, text=True, timeout=400)
+    r = subprocess.run([node, str(CHECK / "check.mjs"), *map(str, recordings), "--json", "--time", str(time_s),
+                        "--out-dir", str(out_dir)], capture_output=True, text=True, timeout=1200)
     assert r.returncode in (0, 1), r.stderr  # 2: usage (e.g. npm ci not run)
-    return json.loads(r.stdout.splitlines()[-1])
+    return [json.loads(line) for line in r.stdout.splitlines()]
 
 
-def test_foxglove_schemas_match_the_npm_package() -> None:
-    r = subprocess.run(["node", str(CHECK / "export_schemas.mjs"), "--check"], capture_output=True, text=True,
-                       timeout=60)
-    assert r.returncode == 0, r.stderr + r.stdout
-
-
-def test_process_out_opens_with_no_problems_and_draws_the_leg(tmp_path: Path) -> None:
-    out = tmp_path / "straight.mcap"
-    p = subprocess.run([sys.executable, "-m", "limbd", "process", str(REPO / "fixtures" / "straight.mtb"),
-                        "--out", str(out), "--summary", str(tmp_path / "s.json")], capture_output=True, text=True,
-                       timeout=180)
-    assert p.returncode == 0, p.stderr
-    res = _check(out, tmp_path / "process.png", 7.0)  # mid first stride
-    assert "error" not in res, res
-    assert res["problems"] == [], res
-    assert res["leg_drawn"], res
-    assert Path(res["screenshot"]).stat().st_size > 10_000
-
-
-def test_live_run_recording_opens_with_no_problems_and_draws_the_leg(tmp_path: Path) -> None:
-    rec = tmp_path / "rec"
-    d = Daemon(tmp_path, "sim:straight", record_dir=rec)
+def _live_recording(tmp: Path) -> Path:
+    """A real `limbd run --port sim:straight` session, stopped once it has a stride and a status."""
+    rec = tmp / "rec"
+    d = Daemon(tmp, "sim:straight", record_dir=rec)
     try:
-        # walking, a stride recorded and a status: what the file must show
         def walked() -> bool:
             parts = list(rec.glob("*.mcap.part"))
             if not parts:
@@ -69,14 +53,46 @@ def test_live_run_recording_opens_with_no_problems_and_draws_the_leg(tmp_path: P
         code, _ = d.stop()
     assert code == 0, d.log()
     [mcap] = sorted(rec.glob("*.mcap"))
-    res = _check(mcap, tmp_path / "live.png", 7.0)
+    return mcap
+
+
+@pytest.fixture(scope="module")
+def checked(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
+    tmp = tmp_path_factory.mktemp("foxglove")
+    out = tmp / "straight.mcap"
+    p = subprocess.run([sys.executable, "-m", "limbd", "process", str(REPO / "fixtures" / "straight.mtb"),
+                        "--out", str(out), "--summary", str(tmp / "s.json")], capture_output=True, text=True,
+                       timeout=180)
+    assert p.returncode == 0, p.stderr
+    live = _live_recording(tmp)
+    results = _check([out, live, LEGACY], tmp / "shots", 7.0)  # 7 s: mid first stride
+    assert len(results) == 3, results
+    return dict(zip(("process", "live", "legacy"), results, strict=True))
+
+
+def test_foxglove_schemas_match_the_npm_package() -> None:
+    r = subprocess.run(["node", str(CHECK / "export_schemas.mjs"), "--check"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr + r.stdout
+
+
+def test_process_out_opens_with_no_problems_and_draws_the_leg(checked: dict[str, dict[str, Any]]) -> None:
+    res = checked["process"]
+    assert "error" not in res, res
+    assert res["problems"] == [], res
+    assert res["leg_drawn"], res
+    assert Path(res["screenshot"]).stat().st_size > 10_000
+
+
+def test_live_run_recording_opens_with_no_problems_and_draws_the_leg(checked: dict[str, dict[str, Any]]) -> None:
+    res = checked["live"]
     assert "error" not in res, res
     assert res["problems"] == [], res
     assert res["leg_drawn"], res
 
 
-def test_a_0_1_recording_fails_the_same_check(tmp_path: Path) -> None:
-    res = _check(LEGACY, tmp_path / "legacy.png", 2.0)
+def test_a_0_1_recording_fails_the_same_check(checked: dict[str, dict[str, Any]]) -> None:
+    res = checked["legacy"]
     assert "error" not in res, res
     assert any("Unsupported encoding xbus" in p for p in res["problems"]), res
     assert any("/tf" in p and "transforms.timestamp" in p for p in res["problems"]), res

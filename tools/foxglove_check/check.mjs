@@ -29,7 +29,7 @@ import { createServer } from "node:http";
 import { createRequire } from "node:module";
 import { basename, dirname, extname, join, resolve } from "node:path";
 import { fileURLToPath } from "node:url";
-import { mkdtempSync, rmSync } from "node:fs";
+import { mkdirSync, mkdtempSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
 
 const here = dirname(fileURLToPath(import.meta.url));
@@ -43,33 +43,35 @@ function usage(msg) {
 }
 
 const args = process.argv.slice(2);
-let recording;
-let screenshot = join(repo, "out", "foxglove-check.png");
+const targets = []; // {kind: "file", path} | {kind: "live", url}, checked in this order in one browser
+let screenshot;
+let outDir = join(repo, "out");
 let timeS;
 let asJson = false;
 let layoutPath = join(repo, "foxglove", "limbd-layout.json");
-let live;
 let timeoutS = 240;
 let legWaitS = 30; // after loading: how long the 3-D panel may take to draw the leg
 for (let i = 0; i < args.length; i++) {
   const a = args[i];
   if (a === "--screenshot") screenshot = resolve(args[++i] ?? usage("--screenshot needs a path"));
+  else if (a === "--out-dir") outDir = resolve(args[++i] ?? usage("--out-dir needs a path"));
   else if (a === "--time") timeS = Number(args[++i]);
   else if (a === "--json") asJson = true;
   else if (a === "--layout") layoutPath = resolve(args[++i] ?? usage("--layout needs a path"));
   else if (a === "--timeout") timeoutS = Number(args[++i]);
   else if (a === "--leg-wait") legWaitS = Number(args[++i]);
-  else if (a === "--live") live = args[++i] ?? usage("--live needs ws://HOST:PORT");
+  else if (a === "--live") targets.push({ kind: "live", url: args[++i] ?? usage("--live needs ws://HOST:PORT") });
   else if (a.startsWith("-")) usage(`unknown option ${a}`);
-  else if (recording === undefined) recording = resolve(a);
-  else usage(`one recording only (got ${a})`);
+  else targets.push({ kind: "file", path: resolve(a) });
 }
-if (recording === undefined && live === undefined) {
-  usage("usage: check.mjs REC.mcap | --live ws://HOST:PORT [--screenshot OUT.png] [--time S] [--json]");
+if (!targets.length) {
+  usage("usage: check.mjs REC.mcap... [--live ws://HOST:PORT] [--screenshot OUT.png | --out-dir DIR] [--time S] [--json]");
 }
-if (recording !== undefined && live !== undefined) usage("a recording or --live, not both");
-if (recording !== undefined && !existsSync(recording)) usage(`${recording}: no such file`);
-if (live !== undefined && !/^wss?:\/\/[^/]+/.test(live)) usage(`--live needs ws://HOST:PORT, not ${live}`);
+if (screenshot !== undefined && targets.length > 1) usage("--screenshot names one file: use --out-dir with several targets");
+for (const t of targets) {
+  if (t.kind === "file" && !existsSync(t.path)) usage(`${t.path}: no such file`);
+  if (t.kind === "live" && !/^wss?:\/\/[^/]+/.test(t.url)) usage(`--live needs ws://HOST:PORT, not ${t.url}`);
+}
 if (timeS !== undefined && !(timeS >= 0)) usage("--time needs seconds >= 0 (from the recording's start)");
 
 let puppeteer;
@@ -87,12 +89,12 @@ try {
 const layout = JSON.parse(readFileSync(layoutPath, "utf8"));
 const studioVersion = requireHere("@foxglove/studio-base/package.json").version;
 
-const PAGE = `<!doctype html>
+const page = (live) => `<!doctype html>
 <html><head><meta charset="utf-8"><title>limbd in Foxglove Studio ${studioVersion}</title>
 <style>html,body,#root{margin:0;height:100%;width:100%}</style>
 <script src="/react.js"></script><script src="/react-dom.js"></script>
 <script>window.react = window.React; window["react-dom"] = window.ReactDOM;</script>
-<script src="/assets/index.js"></script>
+<script src="/assets/index.js${live ? "?live=1" : ""}"></script>
 </head><body><div id="root"></div>
 <script>
 (async () => {
@@ -131,11 +133,11 @@ const PAGE = `<!doctype html>
 const TYPES = { ".js": "text/javascript", ".wasm": "application/wasm", ".json": "application/json",
   ".png": "image/png", ".svg": "image/svg+xml", ".woff2": "font/woff2", ".ttf": "font/ttf", ".html": "text/html" };
 
-function sendFile(req, res, path) {
+function sendFile(req, res, path, cache = false) {
   let size;
   try { size = statSync(path).size; } catch { res.writeHead(404).end(); return; }
   const headers = { "Content-Type": TYPES[extname(path)] ?? "application/octet-stream", "Accept-Ranges": "bytes",
-    "Access-Control-Allow-Origin": "*" };
+    "Access-Control-Allow-Origin": "*", ...(cache ? { "Cache-Control": "max-age=3600" } : {}) };
   const m = /^bytes=(\d*)-(\d*)$/.exec(req.headers.range ?? "");
   if (m) {
     let start = m[1] === "" ? size - Number(m[2]) : Number(m[1]);
@@ -151,20 +153,26 @@ function sendFile(req, res, path) {
   createReadStream(path).pipe(res);
 }
 
-const recName = basename(recording ?? "live").replace(/[^A-Za-z0-9._-]/g, "_").replace(/(\.mcap)?$/, ".mcap");
+const served = new Map(targets.filter((t) => t.kind === "file").map((t, i) => {
+  const name = `${i}-${basename(t.path).replace(/[^A-Za-z0-9._-]/g, "_").replace(/(\.mcap)?$/, ".mcap")}`;
+  t.name = name;
+  return [`/rec/${name}`, t.path];
+}));
+let liveText;
 const server = createServer((req, res) => {
   const url = new URL(req.url, "http://x");
   const p = decodeURIComponent(url.pathname);
-  if (p === "/") { res.writeHead(200, { "Content-Type": "text/html" }).end(PAGE); return; }
+  if (p === "/") { res.writeHead(200, { "Content-Type": "text/html" }).end(page(url.searchParams.has("ds.live"))); return; }
   if (p === "/react.js") return sendFile(req, res, reactUmd);
   if (p === "/react-dom.js") return sendFile(req, res, reactDomUmd);
   if (p === "/layout.json") return sendFile(req, res, layoutPath);
-  if (p === `/rec/${recName}`) return sendFile(req, res, recording);
-  if (p === "/assets/index.js" && live !== undefined) {
-    res.writeHead(200, { "Content-Type": "text/javascript" }).end(liveBundle());
+  if (served.has(p)) return sendFile(req, res, served.get(p));
+  if (p === "/assets/index.js" && url.searchParams.has("live")) {
+    liveText ??= liveBundle();
+    res.writeHead(200, { "Content-Type": "text/javascript", "Cache-Control": "max-age=3600" }).end(liveText);
     return;
   }
-  if (p.startsWith("/assets/") && !p.includes("..")) return sendFile(req, res, join(studioAssets, p.slice(8)));
+  if (p.startsWith("/assets/") && !p.includes("..")) return sendFile(req, res, join(studioAssets, p.slice(8)), true);
   res.writeHead(404).end();
 });
 await new Promise((ok) => server.listen(0, "127.0.0.1", ok));
@@ -182,92 +190,118 @@ const browser = await puppeteer.launch({
   defaultViewport: { width: 1600, height: 1000 },
   userDataDir: profile,
 });
-let result;
-const consoleErrors = [];
+const t0 = Date.now();
+const step = (what) => {
+  if (process.env.LIMBD_CHECK_VERBOSE) process.stderr.write(`${((Date.now() - t0) / 1000).toFixed(1)} s: ${what}\n`);
+};
+const results = [];
 try {
-  const page = await browser.newPage();
-  page.on("pageerror", (err) => consoleErrors.push(`pageerror: ${err.message}`));
-  page.on("console", (msg) => { if (msg.type() === "error") consoleErrors.push(msg.text()); });
-  const deadline = Date.now() + timeoutS * 1000;
-  const left = () => Math.max(1000, deadline - Date.now());
-  const fileUrl = `${base}/rec/${recName}`;
-  let link = live !== undefined
-    ? `${base}/?ds=foxglove-websocket&ds.url=${encodeURIComponent(live)}&layoutId=limbd`
-    : `${base}/?ds=remote-file&ds.url=${encodeURIComponent(fileUrl)}&layoutId=limbd`;
-  if (timeS !== undefined && live === undefined) {
-    const start = await mcapStartNs(recording);
-    const t = new Date(Number((start + BigInt(Math.round(timeS * 1e9))) / 1000000n)).toISOString();
-    link += `&time=${encodeURIComponent(t)}`;
+  for (const [i, target] of targets.entries()) {
+    const stem = target.kind === "file" ? basename(target.path).replace(/\.mcap$/, "") : `live-${i}`;
+    const shot = screenshot ?? join(outDir, `foxglove-${stem}.png`);
+    results.push(await checkOne(target, shot));
   }
-  await page.goto(link, { waitUntil: "load", timeout: left() });
-  // The data source sidebar shows its Problems tab once a player exists.
-  const tab = await page.waitForFunction(() => {
-    if (window.__limbdError) return "error";
-    return [...document.querySelectorAll('[role="tab"]')].some((t) => t.textContent.startsWith("Problems")) && "ok";
-  }, { timeout: left(), polling: 200 });
-  if ((await tab.jsonValue()) === "error") throw new Error(await page.evaluate(() => window.__limbdError));
-  // Loaded: the sidebar's spinner is gone and the timeline has a range.
-  await page.waitForFunction(() => !document.querySelector('[role="progressbar"]'), { timeout: left(), polling: 250 });
-  // Let the panels draw the frame at the seek time: wait until the 3-D panel's canvas has the leg
-  // (or the deadline), checked on screenshots of its area.
-  const panel3d = await find3dPanel(page);
-  let pixels = { thigh: 0, shank: 0, foot: 0 };
-  const legDeadline = Math.min(deadline, Date.now() + legWaitS * 1000);
-  while (Date.now() < legDeadline) {
-    pixels = await countLeg(page, panel3d);
-    if (legDrawn(pixels)) break;
-    await new Promise((ok) => setTimeout(ok, 500));
-  }
-  let moving = null;
-  if (live !== undefined && panel3d) { // live: the leg must move between two looks at the panel
-    const a = await page.screenshot({ clip: panel3d, encoding: "base64" });
-    await new Promise((ok) => setTimeout(ok, 1000));
-    const b = await page.screenshot({ clip: panel3d, encoding: "base64" });
-    moving = a !== b;
-  }
-  await new Promise((ok) => setTimeout(ok, 1500)); // the plots finish their preload
-  await page.evaluate(() => {
-    const t = [...document.querySelectorAll('[role="tab"]')].find((x) => x.textContent.startsWith("Problems"));
-    t.click();
-  });
-  await page.waitForFunction(() => document.body.innerText.includes("No problems found") ||
-    document.querySelectorAll(".MuiListItemText-primary").length > 0, { timeout: left(), polling: 200 });
-  const problems = await page.evaluate(() => {
-    if (document.body.innerText.includes("No problems found")) return [];
-    const tab = [...document.querySelectorAll('[role="tab"]')].find((x) => x.textContent.startsWith("Problems"));
-    const panel = tab.closest('[class*="MuiStack"]')?.parentElement ?? document.body;
-    return [...panel.querySelectorAll(".MuiListItemText-primary")].map((n) => n.textContent);
-  });
-  await page.screenshot({ path: screenshot });
-  const shot3d = screenshot.replace(/\.png$/, "") + "-3d.png";
-  if (panel3d) await page.screenshot({ path: shot3d, clip: panel3d });
-  result = {
-    studio: `@foxglove/studio-base ${studioVersion}`, recording: recording ?? live, problems, leg_pixels: pixels,
-    leg_drawn: legDrawn(pixels), ...(live !== undefined ? { leg_moving: moving } : {}),
-    screenshot, screenshot_3d: panel3d ? shot3d : null, console_errors: consoleErrors.slice(0, 20),
-  };
-} catch (err) {
-  result = { studio: `@foxglove/studio-base ${studioVersion}`, recording: recording ?? live, error: String(err && err.message || err),
-    console_errors: consoleErrors.slice(0, 20) };
 } finally {
   await browser.close();
   server.close();
   rmSync(profile, { recursive: true, force: true });
 }
-if (asJson) process.stdout.write(JSON.stringify(result) + "\n");
-else {
+let ok = true;
+for (const result of results) {
+  const live = result.live;
+  const passed = !result.error && result.problems.length === 0 && result.leg_drawn && (!live || result.leg_moving);
+  ok &&= passed;
+  if (asJson) { process.stdout.write(JSON.stringify({ ...result, passed }) + "\n"); continue; }
   process.stdout.write(`${result.studio}: ${result.recording}\n`);
-  if (result.error) process.stdout.write(`error: ${result.error}\n`);
-  else {
-    process.stdout.write(`Problems (${result.problems.length}):${result.problems.length ? "" : " none"}\n`);
-    for (const p of result.problems) process.stdout.write(`  - ${p}\n`);
-    process.stdout.write(`3-D leg: ${result.leg_drawn ? "drawn" : "NOT drawn"} (pixels ${JSON.stringify(result.leg_pixels)})` +
-      (live !== undefined ? `, ${result.leg_moving ? "moving" : "NOT moving"}` : "") + "\n");
-    process.stdout.write(`screenshot: ${result.screenshot}${result.screenshot_3d ? `, 3-D panel: ${result.screenshot_3d}` : ""}\n`);
+  if (result.error) { process.stdout.write(`  error: ${result.error}\n`); continue; }
+  process.stdout.write(`  Problems (${result.problems.length}):${result.problems.length ? "" : " none"}\n`);
+  for (const p of result.problems) process.stdout.write(`    - ${p}\n`);
+  process.stdout.write(`  3-D leg: ${result.leg_drawn ? "drawn" : "NOT drawn"} (pixels ${JSON.stringify(result.leg_pixels)})` +
+    (live ? `, ${result.leg_moving ? "moving" : "NOT moving"}` : "") + "\n");
+  process.stdout.write(`  screenshot: ${result.screenshot}${result.screenshot_3d ? `, 3-D panel: ${result.screenshot_3d}` : ""}\n`);
+}
+process.exit(ok ? 0 : 1);
+
+/** One recording (or live connection) in a fresh tab of the shared browser. */
+async function checkOne(target, screenshot) {
+  const live = target.kind === "live";
+  const what = live ? target.url : target.path;
+  const consoleErrors = [];
+  const page = await browser.newPage();
+  page.on("pageerror", (err) => consoleErrors.push(`pageerror: ${err.message}`));
+  page.on("console", (msg) => { if (msg.type() === "error") consoleErrors.push(msg.text()); });
+  try {
+    const deadline = Date.now() + timeoutS * 1000;
+    const left = () => Math.max(1000, deadline - Date.now());
+    let link = live
+      ? `${base}/?ds=foxglove-websocket&ds.url=${encodeURIComponent(target.url)}&ds.live=1&layoutId=limbd`
+      : `${base}/?ds=remote-file&ds.url=${encodeURIComponent(`${base}/rec/${target.name}`)}&layoutId=limbd`;
+    if (timeS !== undefined && !live) {
+      const start = mcapStartNs(target.path);
+      const t = new Date(Number((start + BigInt(Math.round(timeS * 1e9))) / 1000000n)).toISOString();
+      link += `&time=${encodeURIComponent(t)}`;
+    }
+    step(`${what}: opening`);
+    await page.goto(link, { waitUntil: "load", timeout: left() });
+    step("page loaded");
+    // The data source sidebar shows its Problems tab once a player exists.
+    const tab = await page.waitForFunction(() => {
+      if (window.__limbdError) return "error";
+      return [...document.querySelectorAll('[role="tab"]')].some((t) => t.textContent.startsWith("Problems")) && "ok";
+    }, { timeout: left(), polling: 200 });
+    if ((await tab.jsonValue()) === "error") throw new Error(await page.evaluate(() => window.__limbdError));
+    step("player up");
+    // Loaded: the sidebar's spinner is gone.
+    await page.waitForFunction(() => !document.querySelector('[role="progressbar"]'), { timeout: left(), polling: 250 });
+    step("data loaded");
+    // Let the panels draw the frame at the seek time: wait until the 3-D panel shows the leg
+    // (or --leg-wait has passed), checked on screenshots of its area.
+    const panel3d = await find3dPanel(page);
+    let pixels = { thigh: 0, shank: 0, foot: 0 };
+    const legDeadline = Math.min(deadline, Date.now() + legWaitS * 1000);
+    while (Date.now() < legDeadline) {
+      pixels = await countLeg(page, panel3d);
+      if (legDrawn(pixels)) break;
+      await new Promise((ok) => setTimeout(ok, 500));
+    }
+    step(`leg ${JSON.stringify(pixels)}`);
+    let moving = null;
+    if (live && panel3d) { // live: the leg must move between two looks at the panel
+      const a = await page.screenshot({ clip: panel3d, encoding: "base64" });
+      await new Promise((ok) => setTimeout(ok, 1000));
+      const b = await page.screenshot({ clip: panel3d, encoding: "base64" });
+      moving = a !== b;
+    }
+    await new Promise((ok) => setTimeout(ok, 1500)); // the plots finish their preload (cosmetic)
+    await page.evaluate(() => {
+      const t = [...document.querySelectorAll('[role="tab"]')].find((x) => x.textContent.startsWith("Problems"));
+      t.click();
+    });
+    await page.waitForFunction(() => document.body.innerText.includes("No problems found") ||
+      document.querySelectorAll(".MuiListItemText-primary").length > 0, { timeout: left(), polling: 200 });
+    const problems = await page.evaluate(() => {
+      if (document.body.innerText.includes("No problems found")) return [];
+      const tab = [...document.querySelectorAll('[role="tab"]')].find((x) => x.textContent.startsWith("Problems"));
+      const panel = tab.closest('[class*="MuiStack"]')?.parentElement ?? document.body;
+      return [...panel.querySelectorAll(".MuiListItemText-primary")].map((n) => n.textContent);
+    });
+    step("problems read");
+    mkdirSync(dirname(screenshot), { recursive: true });
+    await page.screenshot({ path: screenshot });
+    const shot3d = screenshot.replace(/\.png$/, "") + "-3d.png";
+    if (panel3d) await page.screenshot({ path: shot3d, clip: panel3d });
+    return {
+      studio: `@foxglove/studio-base ${studioVersion}`, recording: what, live, problems, leg_pixels: pixels,
+      leg_drawn: legDrawn(pixels), ...(live ? { leg_moving: moving } : {}),
+      screenshot, screenshot_3d: panel3d ? shot3d : null, console_errors: consoleErrors.slice(0, 20),
+    };
+  } catch (err) {
+    return { studio: `@foxglove/studio-base ${studioVersion}`, recording: what, live,
+      error: String(err && err.message || err), console_errors: consoleErrors.slice(0, 20) };
+  } finally {
+    await page.close();
   }
 }
-process.exit(!result.error && result.problems.length === 0 && result.leg_drawn &&
-  (live === undefined || result.leg_moving) ? 0 : 1);
 
 // ---------------------------------------------------------------------------------------------
 
@@ -331,7 +365,7 @@ async function countLeg(page, clip) {
 /** The first message time of an MCAP file: the Statistics record's message_start_time, or the
  * log time of the first Message record (a linear scan of an unchunked file is not needed: limbd
  * always writes a summary on a finished file). */
-async function mcapStartNs(path) {
+function mcapStartNs(path) {
   const buf = readFileSync(path);
   // Footer: last 8 magic + 28-byte footer record; summary_start at footer+9.
   const footer = buf.length - 8 - 29;
