@@ -17,7 +17,7 @@ import threading
 from dataclasses import replace
 from typing import Any, TextIO
 
-from limbd.commands.run import build_config, exit_now
+from limbd.commands.run import add_foxglove_argument, build_config, exit_now
 from limbd.daemon import Daemon
 from limbd.errors import UsageError
 from limbd.pipeline import Sink
@@ -38,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-record", action="store_true", help="do not record")
     p.add_argument("--listen", metavar="ENDPOINT", action="append",
                    help="Zenoh listen endpoint (repeatable; default tcp/127.0.0.1:7447, or a free port if it is taken)")
+    add_foxglove_argument(p)
 
 
 class SummaryLine(Sink):
@@ -134,6 +135,9 @@ def _run(args: argparse.Namespace, record_dir: str | None, listen_given: bool, f
                       file=out, flush=True)
             if record_dir:
                 print(f"recording to {record_dir}", file=out, flush=True)
+            if config.foxglove.listen:
+                print(f"live Foxglove view on ws://{config.foxglove.listen} (Foxglove: Open connection -> "
+                      "Foxglove WebSocket; layout foxglove/limbd-layout.json)", file=out, flush=True)
 
         daemon.on_sinks_open = announce
         printer = threading.Thread(target=_print_loop, args=(daemon, summary, status_box, out, tty), daemon=True)
