@@ -20,7 +20,8 @@ from limbd.config import Config
 from limbd.errors import ConfigError
 from limbd.estimator.limb import LimbEstimator
 from limbd.estimator.types import ImuReading
-from limbd.sinks.messages import encode
+from limbd.sinks.messages import encode_rounded
+from limbd.sinks.model import r6, r6v
 from limbd.xbus.calibration import RawCalibration, raw_to_si
 from limbd.xbus.config import MODE_RAW
 from limbd.xbus.frame import Anomaly, Frame, FrameReader
@@ -172,7 +173,8 @@ class Pipeline:
     ) -> None:
         self.config = config
         self.sink = sink or NullSink()
-        self._encode = encode if self.sink.wants_payload else _no_payload
+        # every message built here has its floats rounded already (6 decimals): the encoder alone
+        self._encode = encode_rounded if self.sink.wants_payload else _no_payload
         self._wants_poses = self.sink.wants_poses
         self._wants_raw = self.sink.wants_raw
         self._keep_strides = keep_strides  # the live daemon must not grow a list for hours
@@ -354,16 +356,20 @@ class Pipeline:
             for seg, reading in readings.items():
                 if not sink.imu_wanted(seg):
                     continue
-                msg = {
-                    "segment": seg,
-                    "bid": self._segment_to_bid[seg],
-                    "t": t,
-                    "seq": seq,
-                    "stamp_ns": stamp_ns,
-                    "acc": list(reading.acc),
-                    "gyr": list(reading.gyr),
-                    "mag": None if reading.mag is None else list(reading.mag),
-                }
+                try:
+                    msg = {  # limbd.sinks.model.ImuSample: floats at 6 decimals, mag absent when not measured
+                        "segment": seg,
+                        "bid": self._segment_to_bid[seg],
+                        "t": r6(t),
+                        "seq": seq,
+                        "stamp_ns": stamp_ns,
+                        "acc": r6v(reading.acc),
+                        "gyr": r6v(reading.gyr),
+                    }
+                    if reading.mag is not None:
+                        msg["mag"] = r6v(reading.mag)
+                except (ValueError, OverflowError):  # a non-finite reading (r6 raises): not published
+                    continue
                 imus.append((seg, msg, self._encode(msg)))
         # Everything encoded first, then handed over back to back, the pose first (it is what
         # subscribers wait for): Zenoh's transmit thread, woken by the first put, then takes the

@@ -87,8 +87,8 @@ def test_any_subset_of_segments(segments, has) -> None:
     assert set(msg["segments"]) == set(segments)
     got = {k for k, v in msg["joints"].items() if v is not None}
     assert got == has
-    assert (msg["foot"] is not None) == ("foot" in segments)
-    assert (msg["angles_deg"]["knee_flexion"] is not None) == ({"thigh", "shank"} <= set(segments))
+    assert ("foot" in msg) == ("foot" in segments)  # absent, not null, without a foot sensor
+    assert ("knee_flexion" in msg["angles_deg"]) == ({"thigh", "shank"} <= set(segments))
 
 
 def test_gaps_are_bridged_and_flagged() -> None:
@@ -140,8 +140,9 @@ def test_message_shapes() -> None:
         "frame_provisional",
     }
     assert set(m["foot"]) == {"position", "velocity"} and len(m["foot"]["position"]) == 3
-    assert set(m["joints"]) == {"ankle", "knee", "hip"}
-    assert set(m["angles_deg"]) == {"hip_flexion", "knee_flexion", "ankle_dorsiflexion"}
+    # a foot-only walk: what needs the shank or thigh is absent (omitted, not null)
+    assert set(m["joints"]) == {"ankle"}
+    assert m["angles_deg"] == {}
     assert m["phase"] in ("heel_strike", "foot_flat", "heel_off", "swing")
     assert len(m["segments"]["foot"]["q"]) == 4 and m["stamp_ns"] == round(m["t"] * 1e9)
     s = strides[-1].to_message()

@@ -10,11 +10,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from math import floor as _floor
 from typing import Any, NamedTuple
 
 from limbd.estimator.quat import Quat, Vec3
 
 SEGMENTS = ("thigh", "shank", "foot")
+
 PHASES = ("heel_strike", "foot_flat", "heel_off", "swing")
 
 
@@ -27,12 +29,33 @@ class ImuReading(NamedTuple):
 
 
 def _vec(v: Vec3 | None) -> list[float] | None:
-    # values are Python floats (or numpy float64, a float subclass): json-ready as they are
-    return None if v is None else list(v)
+    """A vector as it goes on the wire: 6 decimals; ``None`` when unknown or not finite (the
+    field is then omitted). ``floor(x·1e6 + 0.5) / 1e6`` is the nearest double to a 6-decimal
+    number, so the encoder prints at most 6 decimals; 5x cheaper than ``round(x, 6)`` (no dtoa),
+    and it raises on NaN/inf, which is how a non-finite value is caught here."""
+    if v is None:
+        return None
+    try:
+        return [_floor(c * 1e6 + 0.5) / 1e6 for c in v]
+    except (ValueError, OverflowError):
+        return None
 
 
 def _num(x: float | None) -> float | None:
-    return None if x is None or x != x else x  # NaN -> null
+    """A scalar at 6 decimals; ``None`` (omitted) when unknown or not finite."""
+    if x is None:
+        return None
+    try:
+        return _floor(x * 1e6 + 0.5) / 1e6
+    except (ValueError, OverflowError):
+        return None
+
+
+def _put(d: dict[str, Any], key: str, value: Any) -> None:
+    """Set ``key`` unless ``value`` is ``None``: optional fields are omitted, not null (the
+    message model's rule, which Foxglove's JSON-schema reader needs)."""
+    if value is not None:
+        d[key] = value
 
 
 class LimbPose:
@@ -112,7 +135,8 @@ class LimbPose:
         return self.joints[2]
 
     def to_message(self) -> dict[str, Any]:
-        """The ``limbd.LimbPose`` message. Exact shape (every key always present unless noted)::
+        """The ``limbd.LimbPose`` message (typed in ``limbd.sinks.model.LimbPose``; floats rounded
+        to 6 decimals here, so the encoder needs no second pass). Shape (keys present unless noted)::
 
         {
           "t": float,                 # s since session start (sample counter based)
@@ -120,11 +144,11 @@ class LimbPose:
           "stamp_ns": int,
           "segments": {"thigh": {"q": [w, x, y, z]}, "shank": {...}, "foot": {...}},
                                       # only the worn segments are present; segment->world
-          "foot": {"position": [x, y, z], "velocity": [vx, vy, vz]} | null,   # null: no foot
-          "joints": {"ankle": [x, y, z] | null, "knee": [...] | null, "hip": [...] | null},
-          "angles_deg": {"hip_flexion": float | null, "knee_flexion": float | null,
-                         "ankle_dorsiflexion": float | null},
-          "phase": "heel_strike" | "foot_flat" | "heel_off" | "swing" | null,  # null: no foot
+          "foot": {"position": [x, y, z], "velocity": [vx, vy, vz]},   # absent: no foot
+          "joints": {"ankle": [x, y, z], "knee": [...], "hip": [...]},  # each absent when unknown
+          "angles_deg": {"hip_flexion": float, "knee_flexion": float,
+                         "ankle_dorsiflexion": float},                  # each absent when unknown
+          "phase": "heel_strike" | "foot_flat" | "heel_off" | "swing",  # absent: no foot
           "stance": bool,             # zero-velocity (foot flat) detected on this sample
           "stride": int,              # index of the stride in progress (0 before the first ends)
           "missing": int,             # samples lost just before this one (bridged)
@@ -135,25 +159,33 @@ class LimbPose:
         fp = self.foot_position
         ankle, knee, hip = self.joints
         hf, kf, ad = self.angles_deg
-        return {
-            "t": float(self.t),
+        joints: dict[str, Any] = {}
+        _put(joints, "ankle", _vec(ankle))
+        _put(joints, "knee", _vec(knee))
+        _put(joints, "hip", _vec(hip))
+        angles: dict[str, Any] = {}
+        _put(angles, "hip_flexion", _num(hf))
+        _put(angles, "knee_flexion", _num(kf))
+        _put(angles, "ankle_dorsiflexion", _num(ad))
+        msg: dict[str, Any] = {
+            "t": _num(float(self.t)),
             "seq": int(self.seq),
             "stamp_ns": int(self.stamp_ns),
-            "segments": {s: {"q": list(q)} for s, q in self.segments.items()},
-            "foot": None if fp is None else {"position": _vec(fp), "velocity": _vec(self.foot_velocity)},
-            "joints": {"ankle": _vec(ankle), "knee": _vec(knee), "hip": _vec(hip)},
-            "angles_deg": {
-                "hip_flexion": _num(hf),
-                "knee_flexion": _num(kf),
-                "ankle_dorsiflexion": _num(ad),
-            },
-            "phase": self.phase,
-            "stance": bool(self.stance),
-            "stride": int(self.stride),
-            "missing": int(self.missing),
-            "mag_used": self.mag_used,
-            "frame_provisional": bool(self.frame_provisional),
+            "segments": {s: {"q": _vec(q)} for s, q in self.segments.items()},
         }
+        if fp is not None:
+            foot = {"position": _vec(fp)}
+            _put(foot, "velocity", _vec(self.foot_velocity))
+            msg["foot"] = foot
+        msg["joints"] = joints
+        msg["angles_deg"] = angles
+        _put(msg, "phase", self.phase)
+        msg["stance"] = bool(self.stance)
+        msg["stride"] = int(self.stride)
+        msg["missing"] = int(self.missing)
+        msg["mag_used"] = self.mag_used
+        msg["frame_provisional"] = bool(self.frame_provisional)
+        return msg
 
 
 @dataclass(frozen=True)
@@ -198,7 +230,8 @@ class Stride:
         return self.length_m / d if d > 0 else 0.0
 
     def to_message(self) -> dict[str, Any]:
-        """The ``limbd.Stride`` message. Exact shape::
+        """The ``limbd.Stride`` message (typed in ``limbd.sinks.model.Stride``; floats rounded to 6
+        decimals here). Exact shape::
 
         {
           "index": int,               # 0, 1, 2, ... in completion order
@@ -215,25 +248,27 @@ class Stride:
         }
         """
         hs, ff, ho, sw = self.phases_s
-        return {
-            "index": int(self.index),
-            "t_start": float(self.t_start),
-            "t_end": float(self.t_end),
-            "length_m": float(self.length_m),
-            "length_3d_m": float(self.length_3d_m),
-            "height_change_m": float(self.height_change_m),
-            "duration_s": float(self.duration_s),
-            "speed_mps": float(self.speed_mps),
-            "phases_s": {
-                "heel_strike": float(hs),
-                "foot_flat": float(ff),
-                "heel_off": float(ho),
-                "swing": float(sw),
-            },
-            "start": _vec(self.start),
-            "end": _vec(self.end),
-            "clearance_m": float(self.clearance_m),
+        msg: dict[str, Any] = {"index": int(self.index)}
+        for key, value in (
+            ("t_start", self.t_start),
+            ("t_end", self.t_end),
+            ("length_m", self.length_m),
+            ("length_3d_m", self.length_3d_m),
+            ("height_change_m", self.height_change_m),
+            ("duration_s", self.duration_s),
+            ("speed_mps", self.speed_mps),
+        ):
+            _put(msg, key, _num(float(value)))
+        msg["phases_s"] = {
+            "heel_strike": _num(float(hs)),
+            "foot_flat": _num(float(ff)),
+            "heel_off": _num(float(ho)),
+            "swing": _num(float(sw)),
         }
+        _put(msg, "start", _vec(self.start))
+        _put(msg, "end", _vec(self.end))
+        _put(msg, "clearance_m", _num(float(self.clearance_m)))
+        return msg
 
 
 class Update(NamedTuple):

@@ -11,13 +11,13 @@ cheaper without numpy's per-call overhead.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 from limbd.estimator.quat import qconj, qmul, qrot
-from limbd.sinks.messages import encode_generic, float_texts
+from limbd.sinks.messages import encode, encode_rounded
+from limbd.sinks.model import FrameTransform, FrameTransforms, Quaternion, Time, Vector3, r6
 
 WORLD = "world"
 #: segment -> (joint at its proximal end, joint at its distal end)
@@ -198,36 +198,29 @@ def log_message(
     }
 
 
-#: (parent, child) -> the rest of one transform after its timestamp, a template for its 7 floats
-_TF_LINK: dict[tuple[str, str], str] = {
-    (parent, child): (
-        f'"parent_frame_id":{json.dumps(parent)},"child_frame_id":{json.dumps(child)},'
-        '"translation":{"x":%s,"y":%s,"z":%s},"rotation":{"x":%s,"y":%s,"z":%s,"w":%s}}'
-    )
-    for parent in (WORLD, *(seg for seg, _p, _d in CHAIN))
-    for child, _p, _d in CHAIN
-}
-
-
 def frame_transforms_json(pose: Mapping[str, Any], stamp_ns: int) -> bytes | None:
-    """``encode(frame_transforms(pose, stamp_ns))`` byte for byte, without building the dicts.
+    """``/tf`` as the recorder writes it: ``foxglove.FrameTransforms`` of ``pose``, encoded.
 
-    Why: the recorder writes ``/tf`` for every sample, and building 3 transforms of nested dicts
-    and rounding them generically cost ~38 µs a pose. The floats go through
-    :func:`limbd.sinks.messages.float_texts` (the text ``encode`` writes); whatever it declines
-    (NaN, numpy, huge) is encoded by the generic path from the same ``chain`` result.
+    Built as ``limbd.sinks.model`` Structs with the floats rounded to 6 decimals on the way, then
+    the one encoder: no dict per transform, no rounding pass (the recorder writes it for every
+    pose it records ``/tf`` for). ``None`` when nothing can be placed.
     """
     links = chain(pose)
     if not links:
         return None
     ns = max(0, int(stamp_ns))
-    head = f'{{"timestamp":{{"sec":{ns // 1_000_000_000},"nsec":{ns % 1_000_000_000}}},'
-    nums: list[Any] = []
-    items = []
-    for parent, child, t, r, _ in links:
-        nums += (t[0], t[1], t[2], r[1], r[2], r[3], r[0])
-        items.append(head + _TF_LINK[parent, child])
-    texts = float_texts(nums)
-    if texts is None:
-        return encode_generic(_transforms(links, stamp_ns))
-    return (('{"transforms":[' + ",".join(items) + "]}") % tuple(texts)).encode()
+    ts = Time(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+    try:
+        transforms = [
+            FrameTransform(
+                timestamp=ts,
+                parent_frame_id=parent,
+                child_frame_id=child,
+                translation=Vector3(x=r6(t[0]), y=r6(t[1]), z=r6(t[2])),
+                rotation=Quaternion(x=r6(q[1]), y=r6(q[2]), z=r6(q[3]), w=r6(q[0])),
+            )
+            for parent, child, t, q, _ in links
+        ]
+    except (ValueError, OverflowError):  # a non-finite value (r6 raises): the generic path writes null
+        return encode(_transforms(links, stamp_ns))
+    return encode_rounded(FrameTransforms(transforms=transforms))
