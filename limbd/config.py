@@ -142,13 +142,23 @@ class RecordingConfig:
     rotate_minutes: float = 10.0
     flush_s: float = 1.0
     fsync_s: float = 5.0
-    imu: bool = True  # /limb/imu; false: raw frames only (`limbd process --out` derives it again)
+    # The channel layout (docs/recording-layout.md): what `limbd process` rebuilds from /xbus/raw
+    # is stored at a viewing rate only. /limb/imu: off (rebuilt exactly from the raw frames);
+    # /limb/pose and /tf: pose_hz (0 = every sample); /leg/scene (the frame-locked leg geometry):
+    # every scene_s seconds.
+    imu: bool = False
+    pose_hz: float = 25.0
+    scene_s: float = 10.0
 
     def __post_init__(self) -> None:
         if self.rotate_mb <= 0 or self.rotate_minutes <= 0:
             raise ValueError("rotate_mb and rotate_minutes must be > 0")
         if not 0 < self.flush_s <= self.fsync_s:
             raise ValueError("need 0 < flush_s <= fsync_s")
+        if not 0 <= self.pose_hz <= 1000:
+            raise ValueError(f"pose_hz must be within 0..1000 (0 = every pose), not {self.pose_hz}")
+        if not 0.1 <= self.scene_s <= 3600:
+            raise ValueError(f"scene_s must be within 0.1..3600, not {self.scene_s}")
 
 
 @dataclass(frozen=True)

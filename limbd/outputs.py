@@ -41,6 +41,10 @@ class RecorderSink(Sink):
         self._last_stamp_ns = int(msg["stamp_ns"])
         self.recorder.write_pose(msg, payload, self._log_time(self._last_stamp_ns))
 
+    def pose_wanted(self, stamp_ns: int) -> bool:
+        self._last_stamp_ns = stamp_ns  # the raw frames' publish time, also between recorded poses
+        return self.recorder.pose_wanted(stamp_ns)
+
     def stride(self, msg: dict[str, Any], payload: bytes) -> None:
         self.recorder.write_stride(msg, payload, self._log_time())
 

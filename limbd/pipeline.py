@@ -45,6 +45,11 @@ class Sink:
     def pose(self, msg: dict[str, Any], payload: bytes) -> None:
         """A ``limbd.LimbPose`` every sample once aligned; ``payload`` = its JSON."""
 
+    def pose_wanted(self, stamp_ns: int) -> bool:
+        """Asked every tracked sample (when ``wants_poses``): ``False`` and the pipeline neither
+        builds nor encodes this sample's pose (e.g. a recording that keeps 25 poses a second)."""
+        return True
+
     def stride(self, msg: dict[str, Any], payload: bytes) -> None:
         """A ``limbd.Stride`` at the end of each stride."""
 
@@ -96,6 +101,13 @@ class Fanout(Sink):
         elif len(asks) == 1:
             self.imu_wanted = asks[0]  # type: ignore[method-assign]
         self._imu_wanted = asks
+        posers = [s for s in self.sinks if s.wants_poses]
+        filters = _overriding(posers, "pose_wanted")
+        if len(filters) < len(posers):  # a pose sink that does not filter wants every pose
+            self.pose_wanted = _always  # type: ignore[method-assign]
+        elif len(filters) == 1:
+            self.pose_wanted = filters[0]  # type: ignore[method-assign]
+        self._pose_wanted = filters
 
     def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
         for f in self._raw:
@@ -119,6 +131,12 @@ class Fanout(Sink):
                 return True
         return False
 
+    def pose_wanted(self, stamp_ns: int) -> bool:
+        for f in self._pose_wanted:  # noqa: SIM110 - as imu_wanted
+            if f(stamp_ns):
+                return True
+        return False
+
     def event(self, kind: str, detail: dict[str, Any]) -> None:
         for f in self._event:
             f(kind, detail)
@@ -134,7 +152,7 @@ def _ignore(*args: Any) -> None:
     return None
 
 
-def _always(segment: str) -> bool:
+def _always(arg: Any) -> bool:
     return True
 
 
@@ -336,7 +354,7 @@ class Pipeline:
                 readings[seg] = ImuReading(data.acc, data.gyr, data.mag)
         if not readings:
             return
-        wants_poses = self._wants_poses
+        wants_poses = self._wants_poses and self.sink.pose_wanted(stamp_ns)
         tracking = est.state == "tracking"  # before the update: a tracked sample yields a pose
         out = est.update(t, readings, s.missing, build_pose=wants_poses)
         sink = self.sink

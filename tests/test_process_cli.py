@@ -47,7 +47,8 @@ def test_process_mtb_summary_and_mcap(tmp_path, name):
     strides = [m.json() for m in iter_messages(out, ["/limb/stride"])]
     assert [st["index"] for st in strides] == [st["index"] for st in s["strides"]]
     poses = list(iter_messages(out, ["/limb/pose"]))
-    assert len(poses) == s["poses"] > 0
+    # the default layout keeps 25 poses a second ([recording] pose_hz; tests/test_recording_layout.py)
+    assert s["poses"] > 0 and abs(len(poses) - s["poses"] / 4) <= 1
     check = validator("limbd.LimbPose")
     for m in poses[::200]:
         check.validate(m.json())

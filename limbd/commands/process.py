@@ -2,7 +2,8 @@
 
 FILE is a limbd ``.mcap`` recording (its ``/xbus/raw`` channel; its embedded config is used
 unless --config is given) or a raw XBus byte stream / ``.mtb`` log (Configuration first). The
-poses, strides and IMU samples go to --out (MCAP, the same channels as a live recording), and a
+poses, strides and IMU samples go to --out (MCAP, the same channel layout as a live recording:
+[recording] imu, pose_hz, scene_s; --full for every pose, its /tf and the IMU samples), and a
 JSON summary (n_strides, distance_m, distance_3d_m, strides, final_position, ...) to --summary
 or, without it, to stdout.
 """
@@ -29,7 +30,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="CFG", help="limbd.toml ([segments], [body], [estimator] are used)")
     p.add_argument("--out", metavar="OUT.mcap", help="write poses, strides and IMU samples to this MCAP file")
     p.add_argument("--summary", metavar="SUMMARY.json", help="write the summary here instead of stdout")
-    p.add_argument("--no-imu", action="store_true", help="leave /limb/imu out of --out")
+    imu = p.add_mutually_exclusive_group()
+    imu.add_argument("--imu", dest="imu", action="store_const", const=True, default=None,
+                     help="also write /limb/imu to --out (default: [recording] imu, off)")
+    imu.add_argument("--no-imu", dest="imu", action="store_const", const=False, help="leave /limb/imu out of --out")
+    p.add_argument("--full", action="store_true",
+                   help="--out gets every pose with its /tf and the IMU samples (default: [recording] pose_hz)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{src}: cannot read: {exc.strerror}") from None
     is_mcap = head == MCAP_MAGIC
     config = _config(args.config, src if is_mcap else None)
-    result = process_file(src, config, out=args.out, imu=not args.no_imu, is_mcap=is_mcap, size=size)
+    result = process_file(src, config, out=args.out, imu=args.imu, full=args.full, is_mcap=is_mcap, size=size)
     text = json.dumps(result, indent=2)
     if args.summary:
         _write_atomically(Path(args.summary), text + "\n")
@@ -80,9 +86,21 @@ def _lists(data: Any) -> Any:
 
 
 def process_file(
-    src: Path, config: Config, *, out: str | None = None, imu: bool = True, is_mcap: bool | None = None, size: int = 0
+    src: Path,
+    config: Config,
+    *,
+    out: str | None = None,
+    imu: bool | None = None,
+    full: bool = False,
+    is_mcap: bool | None = None,
+    size: int = 0,
 ) -> dict[str, Any]:
-    """Run the pipeline over ``src`` and return the summary (also used by tests and benchmarks)."""
+    """Run the pipeline over ``src`` and return the summary (also used by tests and benchmarks).
+
+    ``out`` is written in the recording layout of ``config.recording`` (``imu``: its ``imu`` key
+    unless given); ``full``: every pose, its /tf and the IMU samples (the limbd 0.1 layout)."""
+    if imu is None:
+        imu = full or config.recording.imu
     from limbd.progress import Progress
 
     if is_mcap is None:
@@ -94,7 +112,7 @@ def process_file(
         from limbd.outputs import RecorderSink
 
         out_path = Path(out)
-        recorder = _OneFileRecorder(out_path, config, src)
+        recorder = _OneFileRecorder(out_path, config, src, full=full)
         sinks.append(RecorderSink(recorder.recorder, live=False, imu=imu))
     pipeline = Pipeline(config, Fanout(sinks) if sinks else None, publish_imu=imu and out is not None)
     progress = Progress(size or src.stat().st_size, f"processing {src.name}")
@@ -146,8 +164,8 @@ def process_file(
 class _OneFileRecorder:
     """An McapRecorder that writes exactly one file at ``path`` (no rotation, no .part left)."""
 
-    def __init__(self, path: Path, config: Config, src: Path) -> None:
-        from limbd.sinks.mcap_recorder import McapRecorder
+    def __init__(self, path: Path, config: Config, src: Path, *, full: bool = False) -> None:
+        from limbd.sinks.mcap_recorder import McapRecorder, layout_kwargs
 
         self.path = path
         tmpdir = path.parent / f".{path.name}.tmp"
@@ -160,6 +178,7 @@ class _OneFileRecorder:
             rotate_s=1e12,
             flush_s=3600.0,
             fsync_s=3600.0,
+            **{**layout_kwargs(config.recording), **({"pose_period_s": 0.0, "scene_period_s": 1.0} if full else {})},
         )
         if not self.recorder.ok:
             raise UsageError(f"{path}: cannot write: {self.recorder.error}")

@@ -73,7 +73,10 @@ _POSE = "pose -> /tf, /leg/scene"  # a queued pose whose Foxglove views are buil
 _META = "metadata record"  # a queued set_metadata (background mode): the record's name
 CLOSE_WAIT_S = 10.0  # close(): how long to wait for a writer thread stuck on the disk
 LULL_WAIT_S = 0.05  # a due flush waits this long at most for between_samples() (5 samples at 100 Hz)
-SCENE_PERIOD_NS = 1_000_000_000
+#: the class records every pose it is given and a scene a second; the default recording layout
+#: ([recording] pose_hz = 25, scene_s = 10: docs/recording-layout.md) comes in through from_config
+POSE_PERIOD_S = 0.0
+SCENE_PERIOD_S = 1.0
 
 OK, DISABLED, DISK_FULL, ERROR = "ok", "disabled", "stopped_disk_full", "error"
 
@@ -104,8 +107,15 @@ class McapRecorder:
         monotonic: Callable[[], float] = time.monotonic,
         background: bool = False,
         max_pending: int = 50_000,
+        pose_period_s: float = POSE_PERIOD_S,
+        scene_period_s: float = SCENE_PERIOD_S,
     ) -> None:
         self.directory = Path(directory)
+        #: record one pose (and its /tf) per period of its stamp (0: every pose); the rest are not
+        #: stored: ``limbd process`` rebuilds every pose from /xbus/raw (docs/recording-layout.md)
+        self._pose_period_ns = max(0, round(pose_period_s * 1e9))
+        self._pose_bucket = -1
+        self._scene_period_ns = max(0, round(scene_period_s * 1e9))
         self.rotate_bytes = int(rotate_bytes)
         self.rotate_s = float(rotate_s)
         self.flush_s = float(flush_s)
@@ -181,7 +191,7 @@ class McapRecorder:
             rotate_s=rc.rotate_minutes * 60.0,
             flush_s=rc.flush_s,
             fsync_s=rc.fsync_s,
-            **kwargs,
+            **{**layout_kwargs(rc), **kwargs},
         )
 
     # ------------------------------------------------------------------ public writes
@@ -207,11 +217,24 @@ class McapRecorder:
             sequence,
         )
 
+    def pose_wanted(self, stamp_ns: int) -> bool:
+        """Whether a pose stamped ``stamp_ns`` would be recorded (one per pose period), so that the
+        caller can skip building and encoding the others when nobody else needs them."""
+        period = self._pose_period_ns
+        return period == 0 or stamp_ns // period != self._pose_bucket
+
     def write_pose(self, msg: Mapping[str, Any], payload: bytes | None = None, log_time_ns: int | None = None) -> None:
-        """A ``limbd.LimbPose`` on ``/limb/pose``, plus ``/tf`` and (1 Hz) ``/leg/scene``."""
+        """A ``limbd.LimbPose`` on ``/limb/pose``, plus ``/tf`` and (every ``scene_period_s``)
+        ``/leg/scene``; with a pose period, only the first pose of each period is recorded."""
         if self.state != OK:
             return
         stamp = int(msg.get("stamp_ns") or 0) or self._clock_ns()
+        period = self._pose_period_ns
+        if period:
+            bucket = stamp // period
+            if bucket == self._pose_bucket:
+                return
+            self._pose_bucket = bucket
         t = log_time_ns if log_time_ns is not None else stamp
         seq = int(msg.get("seq", 0))
         data = payload if payload is not None else m.encode(msg)
@@ -516,7 +539,7 @@ class McapRecorder:
                         sequence=seq,
                     )
                     n += 1
-                    self._next_scene_ns = stamp + SCENE_PERIOD_NS
+                    self._next_scene_ns = stamp + self._scene_period_ns
         except (KeyError, TypeError, ValueError, IndexError) as exc:  # a malformed pose
             log.debug("no /tf for pose %s: %s", seq, exc)
         return n
@@ -698,8 +721,19 @@ class DisabledRecorder:
     def _noop(self, *args: Any, **kwargs: Any) -> None:
         return None
 
+    def pose_wanted(self, stamp_ns: int) -> bool:
+        return False
+
     write_raw = write_pose = write_stride = write_imu = write_status = write_log = write_encoded = _noop
     mark_gap = set_metadata = poll = rotate = close = between_samples = _noop
+
+
+def layout_kwargs(rc: Any) -> dict[str, Any]:
+    """The channel-layout arguments of :class:`McapRecorder` from a ``RecordingConfig``."""
+    return {
+        "pose_period_s": 1.0 / rc.pose_hz if rc.pose_hz > 0 else 0.0,
+        "scene_period_s": rc.scene_s,
+    }
 
 
 def _strings(data: Mapping[str, Any]) -> dict[str, str]:
