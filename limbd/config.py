@@ -2,7 +2,10 @@
 
 Every key is optional; the defaults live here (and are repeated, commented, in
 ``systemd/limbd.toml``). A wrong key or type is a ``ConfigError`` (exit 2, one line), never a
-silent fallback: a typo in ``shank_lenght_m`` must not quietly give a 0.43 m shank.
+silent fallback: a typo in ``shank_lenght_m`` must not quietly give a 0.43 m shank. Every key's
+type is its annotation (``Literal`` for a choice) and its range is declared beside it
+(``ranged(default, lo, hi)``); both are checked by the dataclass itself
+(``limbd.typed_fields.check`` in ``__post_init__``), however it is built.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Union
+from typing import Any, Literal, Union
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -24,11 +27,9 @@ else:  # pragma: no cover - exercised on 3.10 only
 
 from limbd.errors import ConfigError
 from limbd.estimator.config import EstimatorConfig
+from limbd.typed_fields import check, matches, ranged, type_name
 
 SEGMENTS = ("thigh", "shank", "foot")
-OUTPUTS = ("calibrated", "raw")
-FORMATS = ("float", "fixed12.20", "fixed16.32")
-SIDES = ("left", "right")
 
 
 @dataclass(frozen=True)
@@ -36,26 +37,24 @@ class DeviceConfig:
     """How to reach and configure the Xbus Master."""
 
     port: str = "/dev/rfcomm0"
-    baudrate: int = 115200
-    sample_rate_hz: float = 100.0
-    output: str = "calibrated"  # "calibrated" (acc, gyr, mag from the firmware) or "raw" (16-bit ADC)
-    data_format: str = "float"  # for calibrated output: float, fixed12.20 or fixed16.32
+    baudrate: int = ranged(115200, 1, 4_000_000)
+    sample_rate_hz: float = ranged(100.0, 10, 512)
+    # "calibrated" (acc, gyr, mag from the firmware) or "raw" (16-bit ADC)
+    output: Literal["calibrated", "raw"] = "calibrated"
+    data_format: Literal["float", "fixed12.20", "fixed16.32"] = "float"  # for calibrated output
     orientation: bool = False  # also ask each MTx for its own quaternion (costs 16 B per sensor)
     temperature: bool = False
-    timeout_s: float = 0.5  # ack timeout per request
-    stale_after_s: float = 0.5  # no complete frame for this long: the link is considered lost
+    timeout_s: float = ranged(0.5, 0.01, 60.0, " s")  # ack timeout per request
+    stale_after_s: float = ranged(0.5, 0.02, 600.0, " s")  # no complete frame for this long: link lost
 
     def __post_init__(self) -> None:
-        if self.output not in OUTPUTS:
-            raise ValueError(f"output must be one of {', '.join(OUTPUTS)}, not {self.output!r}")
-        if self.data_format not in FORMATS:
-            raise ValueError(f"data_format must be one of {', '.join(FORMATS)}, not {self.data_format!r}")
-        if not 10 <= self.sample_rate_hz <= 512:
-            raise ValueError(f"sample_rate_hz must be within 10..512, not {self.sample_rate_hz}")
-        if self.baudrate <= 0:
-            raise ValueError(f"baudrate must be > 0, not {self.baudrate}")
+        check(self)
         if self.output == "raw" and (self.orientation or self.temperature):
             raise ValueError("output = 'raw' cannot be combined with orientation or temperature (device rule)")
+
+
+OUTPUTS: tuple[str, ...] = typing.get_args(typing.get_type_hints(DeviceConfig)["output"])
+FORMATS: tuple[str, ...] = typing.get_args(typing.get_type_hints(DeviceConfig)["data_format"])
 
 
 @dataclass(frozen=True)
@@ -70,6 +69,7 @@ class SegmentsConfig:
     foot: int | str = 3
 
     def __post_init__(self) -> None:
+        check(self)
         seen: dict[object, str] = {}
         for name in SEGMENTS:
             value = getattr(self, name)
@@ -94,17 +94,15 @@ class SegmentsConfig:
 
 @dataclass(frozen=True)
 class BodyConfig:
-    side: str = "right"
-    shank_length_m: float = 0.43  # L1: ankle -> knee
-    thigh_length_m: float = 0.52  # L2: knee -> hip
+    side: Literal["left", "right"] = "right"
+    shank_length_m: float = ranged(0.43, 0.1, 1.5, " m")  # L1: ankle -> knee
+    thigh_length_m: float = ranged(0.52, 0.1, 1.5, " m")  # L2: knee -> hip
 
     def __post_init__(self) -> None:
-        if self.side not in SIDES:
-            raise ValueError(f"side must be 'left' or 'right', not {self.side!r}")
-        for key in ("shank_length_m", "thigh_length_m"):
-            v = getattr(self, key)
-            if not 0.1 <= v <= 1.5:
-                raise ValueError(f"{key} must be within 0.1..1.5 m, not {v}")
+        check(self)
+
+
+SIDES: tuple[str, ...] = typing.get_args(typing.get_type_hints(BodyConfig)["side"])
 
 
 @dataclass(frozen=True)
@@ -120,6 +118,7 @@ class ZenohConfig:
     accept_commands: bool = False  # allow the documented commands over Zenoh (see protocol/README.md)
 
     def __post_init__(self) -> None:
+        check(self)
         if not self.key_prefix or self.key_prefix.startswith("/") or self.key_prefix.endswith("/"):
             raise ValueError(f"key_prefix must be a relative key like 'limbd/x', not {self.key_prefix!r}")
         if any(c in self.key_prefix for c in "*$?#"):
@@ -138,27 +137,22 @@ def _default_recording_dir() -> str:
 class RecordingConfig:
     dir: str = field(default_factory=_default_recording_dir)
     enabled: bool = True
-    rotate_mb: float = 64.0
-    rotate_minutes: float = 10.0
-    flush_s: float = 1.0
-    fsync_s: float = 5.0
+    rotate_mb: float = ranged(64.0, 0.01, 1e6)
+    rotate_minutes: float = ranged(10.0, 0.01, 1e5)
+    flush_s: float = ranged(1.0, 0.01, 3600.0, " s")
+    fsync_s: float = ranged(5.0, 0.01, 3600.0, " s")
     # The channel layout (docs/recording-layout.md): what `limbd process` rebuilds from /xbus/raw
     # is stored at a viewing rate only. /limb/imu: off (rebuilt exactly from the raw frames);
     # /limb/pose and /tf: pose_hz (0 = every sample); /leg/scene (the frame-locked leg geometry):
     # every scene_s seconds.
     imu: bool = False
-    pose_hz: float = 25.0
-    scene_s: float = 10.0
+    pose_hz: float = ranged(25.0, 0.0, 1000.0, " Hz")
+    scene_s: float = ranged(10.0, 0.1, 3600.0, " s")
 
     def __post_init__(self) -> None:
-        if self.rotate_mb <= 0 or self.rotate_minutes <= 0:
-            raise ValueError("rotate_mb and rotate_minutes must be > 0")
-        if not 0 < self.flush_s <= self.fsync_s:
+        check(self)
+        if not self.flush_s <= self.fsync_s:
             raise ValueError("need 0 < flush_s <= fsync_s")
-        if not 0 <= self.pose_hz <= 1000:
-            raise ValueError(f"pose_hz must be within 0..1000 (0 = every pose), not {self.pose_hz}")
-        if not 0.1 <= self.scene_s <= 3600:
-            raise ValueError(f"scene_s must be within 0.1..3600, not {self.scene_s}")
 
 
 @dataclass(frozen=True)
@@ -179,6 +173,7 @@ class CalibrationConfig:
     mag_misalignment: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        check(self)
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             want = 9 if f.name.endswith("misalignment") else 3
@@ -288,6 +283,10 @@ def _build(cls: type, table: dict[str, Any], where: str) -> Any:
 
 def _coerce(value: Any, hint: Any, where: str) -> Any:
     origin = typing.get_origin(hint)
+    if origin is Literal:
+        if matches(value, hint):
+            return value
+        raise ConfigError(f"{where} must be {type_name(hint)}, not {value!r}")
     if origin in (Union, types.UnionType):
         for option in typing.get_args(hint):
             try:

@@ -7,8 +7,18 @@ from pathlib import Path
 
 import pytest
 
-from limbd.config import Config, load_config
+from limbd.config import (
+    BodyConfig,
+    CalibrationConfig,
+    Config,
+    DeviceConfig,
+    RecordingConfig,
+    ZenohConfig,
+    load_config,
+)
 from limbd.errors import ConfigError
+from limbd.estimator.config import EstimatorConfig
+from limbd.typed_fields import field_range
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -72,6 +82,11 @@ def test_device_id_mapping_and_unworn_segments(tmp_path):
         ("[device]\noutput = 'raw'\n[calibration.foot]\nacc_gain = [1, 2]", "acc_gain needs 3 numbers"),
         ("[calibration.arm]\nacc_gain = [1, 2, 3]", "[calibration.arm]"),
         ("[recording]\nflush_s = 10\nfsync_s = 1", "flush_s <= fsync_s"),
+        ("[estimator]\nswing_tilt_correction = 'no'", "[estimator] swing_tilt_correction must be true or false"),
+        ("[body]\nside = 'up'", "[body] side must be one of left, right, not 'up'"),
+        ("[recording]\npose_hz = 5000", "[recording] pose_hz must be within 0..1000 Hz"),
+        ("[recording]\nimu = 1", "[recording] imu must be true or false"),
+        ("[device]\ntimeout_s = 0", "[device] timeout_s must be within"),
     ],
 )
 def test_each_mistake_gets_one_line_naming_file_and_key(tmp_path, text, needle):
@@ -85,3 +100,37 @@ def test_each_mistake_gets_one_line_naming_file_and_key(tmp_path, text, needle):
 def test_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="no such file"):
         load_config(tmp_path / "nope.toml")
+
+
+# every key typed, every number ranged: checked by the dataclass itself, however it is built
+
+TABLES = [DeviceConfig, BodyConfig, EstimatorConfig, ZenohConfig, RecordingConfig, CalibrationConfig]
+
+
+@pytest.mark.parametrize("cls", TABLES, ids=lambda c: c.__name__)
+def test_every_key_rejects_a_wrong_type_when_built_directly(cls):
+    """``EstimatorConfig(swing_tilt_correction="no")`` used to be accepted (only the TOML loader
+    checked types); now the dataclass checks every key itself."""
+    for f in dataclasses.fields(cls):
+        default = getattr(cls(), f.name)
+        wrong = 1.5 if isinstance(default, (str, bool, tuple)) else "no"
+        with pytest.raises(ValueError, match=f.name):
+            cls(**{f.name: wrong})
+
+
+@pytest.mark.parametrize("cls", TABLES, ids=lambda c: c.__name__)
+def test_every_number_has_a_range(cls):
+    for f in dataclasses.fields(cls):
+        default = getattr(cls(), f.name)
+        if isinstance(default, bool) or not isinstance(default, (int, float)):
+            continue
+        for bad in (-1e30, 1e30):
+            with pytest.raises(ValueError, match=f.name):
+                cls(**{f.name: type(default)(bad)})
+
+
+@pytest.mark.parametrize("cls", [DeviceConfig, BodyConfig, RecordingConfig], ids=lambda c: c.__name__)
+def test_ranges_are_declared_beside_the_key(cls):
+    numeric = [f for f in dataclasses.fields(cls)
+               if isinstance(f.default, (int, float)) and not isinstance(f.default, bool)]
+    assert numeric and all(field_range(f) is not None for f in numeric), [f.name for f in numeric]

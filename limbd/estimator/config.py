@@ -95,6 +95,10 @@ class EstimatorConfig:
     max_foot_flat_s: float = 1.5  # a longer stance is a standstill: the next stride starts at heel-off
 
     def __post_init__(self) -> None:
+        # every key of its annotated type, however the object is built (not only from TOML)
+        from limbd.typed_fields import check
+
+        check(self)
         ranges = {
             "beta_marg": (0.0, 5.0),
             "beta_imu": (0.0, 5.0),
