@@ -20,7 +20,8 @@ from limbd.config import Config
 from limbd.errors import ConfigError
 from limbd.estimator.limb import LimbEstimator
 from limbd.estimator.types import ImuReading
-from limbd.sinks.messages import encode
+from limbd.sinks.messages import encode_rounded
+from limbd.sinks.model import r6, r6v
 from limbd.xbus.calibration import RawCalibration, raw_to_si
 from limbd.xbus.config import MODE_RAW
 from limbd.xbus.frame import Anomaly, Frame, FrameReader
@@ -43,6 +44,11 @@ class Sink:
 
     def pose(self, msg: dict[str, Any], payload: bytes) -> None:
         """A ``limbd.LimbPose`` every sample once aligned; ``payload`` = its JSON."""
+
+    def pose_wanted(self, stamp_ns: int) -> bool:
+        """Asked every tracked sample (when ``wants_poses``): ``False`` and the pipeline neither
+        builds nor encodes this sample's pose (e.g. a recording that keeps 25 poses a second)."""
+        return True
 
     def stride(self, msg: dict[str, Any], payload: bytes) -> None:
         """A ``limbd.Stride`` at the end of each stride."""
@@ -95,6 +101,13 @@ class Fanout(Sink):
         elif len(asks) == 1:
             self.imu_wanted = asks[0]  # type: ignore[method-assign]
         self._imu_wanted = asks
+        posers = [s for s in self.sinks if s.wants_poses]
+        filters = _overriding(posers, "pose_wanted")
+        if len(filters) < len(posers):  # a pose sink that does not filter wants every pose
+            self.pose_wanted = _always  # type: ignore[method-assign]
+        elif len(filters) == 1:
+            self.pose_wanted = filters[0]  # type: ignore[method-assign]
+        self._pose_wanted = filters
 
     def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
         for f in self._raw:
@@ -118,6 +131,12 @@ class Fanout(Sink):
                 return True
         return False
 
+    def pose_wanted(self, stamp_ns: int) -> bool:
+        for f in self._pose_wanted:  # noqa: SIM110 - as imu_wanted
+            if f(stamp_ns):
+                return True
+        return False
+
     def event(self, kind: str, detail: dict[str, Any]) -> None:
         for f in self._event:
             f(kind, detail)
@@ -133,7 +152,7 @@ def _ignore(*args: Any) -> None:
     return None
 
 
-def _always(segment: str) -> bool:
+def _always(arg: Any) -> bool:
     return True
 
 
@@ -172,7 +191,8 @@ class Pipeline:
     ) -> None:
         self.config = config
         self.sink = sink or NullSink()
-        self._encode = encode if self.sink.wants_payload else _no_payload
+        # every message built here has its floats rounded already (6 decimals): the encoder alone
+        self._encode = encode_rounded if self.sink.wants_payload else _no_payload
         self._wants_poses = self.sink.wants_poses
         self._wants_raw = self.sink.wants_raw
         self._keep_strides = keep_strides  # the live daemon must not grow a list for hours
@@ -334,7 +354,7 @@ class Pipeline:
                 readings[seg] = ImuReading(data.acc, data.gyr, data.mag)
         if not readings:
             return
-        wants_poses = self._wants_poses
+        wants_poses = self._wants_poses and self.sink.pose_wanted(stamp_ns)
         tracking = est.state == "tracking"  # before the update: a tracked sample yields a pose
         out = est.update(t, readings, s.missing, build_pose=wants_poses)
         sink = self.sink
@@ -354,16 +374,20 @@ class Pipeline:
             for seg, reading in readings.items():
                 if not sink.imu_wanted(seg):
                     continue
-                msg = {
-                    "segment": seg,
-                    "bid": self._segment_to_bid[seg],
-                    "t": t,
-                    "seq": seq,
-                    "stamp_ns": stamp_ns,
-                    "acc": list(reading.acc),
-                    "gyr": list(reading.gyr),
-                    "mag": None if reading.mag is None else list(reading.mag),
-                }
+                try:
+                    msg = {  # limbd.sinks.model.ImuSample: floats at 6 decimals, mag absent when not measured
+                        "segment": seg,
+                        "bid": self._segment_to_bid[seg],
+                        "t": r6(t),
+                        "seq": seq,
+                        "stamp_ns": stamp_ns,
+                        "acc": r6v(reading.acc),
+                        "gyr": r6v(reading.gyr),
+                    }
+                    if reading.mag is not None:
+                        msg["mag"] = r6v(reading.mag)
+                except (ValueError, OverflowError):  # a non-finite reading (r6 raises): not published
+                    continue
                 imus.append((seg, msg, self._encode(msg)))
         # Everything encoded first, then handed over back to back, the pose first (it is what
         # subscribers wait for): Zenoh's transmit thread, woken by the first put, then takes the

@@ -50,7 +50,8 @@ def test_process_mtb_summary_and_mcap(tmp_path, name):
     strides = [m.json() for m in iter_messages(out, ["/limb/stride"])]
     assert [st["index"] for st in strides] == [st["index"] for st in s["strides"]]
     poses = list(iter_messages(out, ["/limb/pose"]))
-    assert len(poses) == s["poses"] > 0
+    # the default layout keeps 25 poses a second ([recording] pose_hz; tests/test_recording_layout.py)
+    assert s["poses"] > 0 and abs(len(poses) - s["poses"] / 4) <= 1
     check = validator("limbd.LimbPose")
     for m in poses[::200]:
         check.validate(m.json())
@@ -86,7 +87,7 @@ def test_config_body_lengths_are_used(tmp_path):
     r = _limbd("process", str(FIXTURES / "straight.mtb"), "--config", str(cfg), "--out", str(out), "--no-imu")
     assert r.returncode == 0, r.stderr
     pose = next(m.json() for m in iter_messages(out, ["/limb/pose"]))
-    assert set(pose["segments"]) == {"foot"} and pose["joints"]["knee"] is None
+    assert set(pose["segments"]) == {"foot"} and "knee" not in pose["joints"]
     assert not list(iter_messages(out, ["/limb/imu"]))
     assert json.loads(r.stdout)["n_strides"] == _truth_distance("straight")[0]
 
