@@ -34,7 +34,7 @@ from typing import Any
 from limbd import __version__
 from limbd.config import Config
 from limbd.errors import LimbdError, RuntimeFailure, UsageError
-from limbd.outputs import PublisherSink, RecorderSink
+from limbd.outputs import EstimatorLogSink, PublisherSink, RecorderSink
 from limbd.pipeline import Fanout, Pipeline, Sink
 from limbd.sdnotify import Notifier
 
@@ -180,6 +180,7 @@ class Daemon:
         if self.publisher is not None:
             log.info("publishing on %s (listening on %s)", self.publisher.prefix, ", ".join(cfg.zenoh.listen) or "-")
             sinks.insert(0, PublisherSink(self.publisher))  # live first: the recording can wait 100 µs
+        sinks.append(EstimatorLogSink())
         sinks.extend(self.extra_sinks)
         self.pipeline = Pipeline(cfg, Fanout(sinks), session_start_ns=time.time_ns(), keep_strides=False)
 
@@ -445,7 +446,8 @@ class Daemon:
             if bus is None
             else {"master_id": f"0x{bus.master_id:08X}", "sensors": len(bus.devices), "battery_pct": bus.battery},
             "estimator": {"state": "tracking" if pipeline.last_pose else "aligning", "strides": st.strides,
-                          "distance_m": round(st.distance_m, 3)},
+                          "distance_m": round(st.distance_m, 3), "aligned": st.aligned,
+                          "n_strides": st.strides, "n_strides_invalid": st.strides_invalid},
             "rate_hz": bus.rate_hz if bus is not None else self.config.device.sample_rate_hz,
             "measured_rate_hz": round(self._measured_rate, 2),
             "frames": st.frames,

@@ -6,6 +6,7 @@ knows nothing of Zenoh or MCAP; the daemon and ``process`` just pick which adapt
 
 from __future__ import annotations
 
+import logging
 import time
 from typing import Any
 
@@ -13,6 +14,7 @@ from limbd.pipeline import Sink
 
 RAW_TOPIC = "/xbus/raw"  # limbd.sinks.mcap_recorder's, not imported here: it would pull in mcap
 IMU_TOPIC = "/limb/imu"
+log = logging.getLogger("limbd.estimator")
 
 
 class RecorderSink(Sink):
@@ -64,6 +66,29 @@ class RecorderSink(Sink):
             level = "error" if kind == "device_error" else "warning"
             text = f"{kind}: " + ", ".join(f"{k}={v}" for k, v in detail.items())
             self.recorder.write_log(level, text, self._log_time(), name=name)
+        elif kind in ("aligned", "not_aligned"):
+            level = "info" if kind == "aligned" else "warning"
+            text = f"estimator {kind.replace('_', ' ')} at t = {detail['t']:.2f} s" + (
+                f": {detail['hint']}" if "hint" in detail else ""
+            )
+            self.recorder.write_log(level, text, self._log_time(), name=f"limbd.{kind}")
+
+
+class EstimatorLogSink(Sink):
+    """The estimator's alignment in the daemon's log: when it aligned, or that it has not yet."""
+
+    wants_payload = False
+    wants_poses = False
+    wants_raw = False
+
+    def imu_wanted(self, segment: str) -> bool:
+        return False  # (a sink that does not say so would make the pipeline build every ImuSample)
+
+    def event(self, kind: str, detail: dict[str, Any]) -> None:
+        if kind == "aligned":
+            log.info("estimator aligned at t = %.2f s", detail["t"])
+        elif kind == "not_aligned":
+            log.warning("estimator not aligned after %.0f s: %s", detail["t"], detail["hint"])
 
 
 class PublisherSink(Sink):

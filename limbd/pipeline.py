@@ -26,6 +26,17 @@ from limbd.xbus.config import MODE_RAW
 from limbd.xbus.frame import Anomaly, Frame, FrameReader
 from limbd.xbus.stream import Message, Sample, XbusStream
 
+# a session that has not aligned after this much data is reported (event "not_aligned") once:
+# alignment needs 0.5 s of standing still, so 10 s without it is a subject who never stood still
+NOT_ALIGNED_WARN_S = 10.0
+
+
+def not_aligned_hint(config: Config) -> str:
+    """What a session that never aligned lacked, in the user's words (log line, ``process``)."""
+    c = config.estimator
+    return (f"no standstill of {c.align_time_s:g} s (every sensor's gyro below {c.align_gyro_max:g} rad/s) "
+            "was seen: stand still at the start; no poses, no strides")
+
 
 class Sink:
     """Receives what the pipeline produces. Subclasses override what they need; all no-ops here.
@@ -151,7 +162,10 @@ class PipelineStats:
     truncated: int = 0
     length_mismatches: int = 0
     device_errors: int = 0
-    strides: int = 0
+    strides: int = 0  # valid strides only (the contract: an invalid stride is never counted)
+    strides_invalid: int = 0
+    aligned: bool = False
+    t_aligned_s: float | None = None
     distance_m: float = 0.0
     distance_3d_m: float = 0.0
     last_error: str = ""
@@ -192,6 +206,7 @@ class Pipeline:
         self._counter0: int | None = None
         self._rate_hz = 0.0
         self._raw_seq = 0
+        self._unaligned_warned = False
 
     # -- input -------------------------------------------------------------------------------
     def feed(self, data: bytes, recv_ns: int = 0) -> None:
@@ -338,6 +353,12 @@ class Pipeline:
         tracking = est.state == "tracking"  # before the update: a tracked sample yields a pose
         out = est.update(t, readings, s.missing, build_pose=wants_poses)
         sink = self.sink
+        if not tracking and est.state == "tracking" and not st.aligned:
+            st.aligned, st.t_aligned_s = True, est.t_aligned
+            sink.event("aligned", {"t": est.t_aligned})
+        elif not st.aligned and not self._unaligned_warned and t >= NOT_ALIGNED_WARN_S:
+            self._unaligned_warned = True
+            sink.event("not_aligned", {"t": t, "hint": not_aligned_hint(self.config)})
         pose = None
         if out.pose is not None:
             st.poses += 1
@@ -374,11 +395,14 @@ class Pipeline:
             sink.imu(seg, msg, payload)
         if out.stride is not None:
             stride = out.stride.to_message()
-            st.strides += 1
-            if _finite(stride.get("length_m")):
-                st.distance_m += stride["length_m"]
-            if _finite(stride.get("length_3d_m")):
-                st.distance_3d_m += stride["length_3d_m"]
+            if stride["valid"]:
+                st.strides += 1
+                if _finite(stride.get("length_m")):
+                    st.distance_m += stride["length_m"]
+                if _finite(stride.get("length_3d_m")):
+                    st.distance_3d_m += stride["length_3d_m"]
+            else:
+                st.strides_invalid += 1
             if self._keep_strides:
                 self.strides.append(stride)
             sink.stride(stride, self._encode(stride))

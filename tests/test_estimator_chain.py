@@ -138,6 +138,7 @@ def test_message_shapes() -> None:
         "missing",
         "mag_used",
         "frame_provisional",
+        "joints_calibrated",
     }
     assert set(m["foot"]) == {"position", "velocity"} and len(m["foot"]["position"]) == 3
     assert set(m["joints"]) == {"ankle", "knee", "hip"}
@@ -158,6 +159,8 @@ def test_message_shapes() -> None:
         "start",
         "end",
         "clearance_m",
+        "valid",
+        "reason",
     }
     assert set(s["phases_s"]) == {"heel_strike", "foot_flat", "heel_off", "swing"}
     assert sum(s["phases_s"].values()) == pytest.approx(s["duration_s"], abs=1e-9)

@@ -47,6 +47,8 @@ class SummaryLine(Sink):
         self.latest = msg
 
     def stride(self, msg: dict[str, Any], payload: bytes) -> None:
+        if msg.get("valid") is False:
+            return  # an invalid stride is never counted
         self.strides += 1
         self.distance_m += float(msg.get("length_m") or 0.0)
         self.last_stride = msg

@@ -46,6 +46,8 @@ def format_summary(s: dict[str, Any]) -> str:
     if s["mean_stride_m"] is not None:
         stride += f" (mean stride {s['mean_stride_m']:.2f} m"
         stride += f", {s['mean_speed_mps']:.2f} m/s)" if s["mean_speed_mps"] is not None else ")"
+    if s.get("strides_invalid"):
+        stride += f"; {s['strides_invalid']} invalid (not counted)"
     lines.append(stride)
     gaps = s["gaps"]
     lines.append(f"gaps       {len(gaps)}")

@@ -12,13 +12,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from limbd.config import Config, config_from_dict, load_config
 from limbd.errors import ConfigError, UsageError
-from limbd.pipeline import Fanout, Pipeline, Sink
+from limbd.pipeline import Fanout, Pipeline, Sink, not_aligned_hint
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CHUNK = 1 << 16
@@ -47,6 +48,9 @@ def run(args: argparse.Namespace) -> int:
     is_mcap = head == MCAP_MAGIC
     config = _config(args.config, src if is_mcap else None)
     result = process_file(src, config, out=args.out, imu=not args.no_imu, is_mcap=is_mcap, size=size)
+    if not result["aligned"] and result["samples"]:
+        # never a silent success with 0 strides: the summary says it too ("aligned": false)
+        print(f"limbd process: {src}: never aligned: {not_aligned_hint(config)}", file=sys.stderr)
     text = json.dumps(result, indent=2)
     if args.summary:
         _write_atomically(Path(args.summary), text + "\n")
@@ -127,7 +131,10 @@ def process_file(
     duration = (last["t"] if last else 0.0)
     return {
         "file": str(src),
-        "n_strides": st.strides,
+        "n_strides": st.strides,  # valid strides only; distance_m sums their lengths
+        "n_strides_invalid": st.strides_invalid,
+        "aligned": st.aligned,
+        "t_aligned_s": st.t_aligned_s,
         "distance_m": round(st.distance_m, 4),
         "distance_3d_m": round(st.distance_3d_m, 4),
         "final_position": (last.get("foot") or {}).get("position") if last else None,

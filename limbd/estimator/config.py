@@ -57,7 +57,10 @@ class EstimatorConfig:
     # --- initial alignment (eqs. 1-3) ---
     align_time_s: float = 0.5  # standstill needed before tracking starts
     align_gyro_max: float = 0.2  # rad/s: max ‖ω‖ during the alignment standstill
-    align_acc_dev: float = 0.4  # m/s²: max change of the acceleration during it
+    # m/s²: max change of the acceleration during it. A foot still by its gyro cannot tilt by more
+    # than ~0.1 rad in 0.5 s (≤ 1 m/s² of gravity's projection); real standstills wander by
+    # 0.3-1.0 m/s² (weight shifts, real trials v14/v18/v19/v54), a step's impact by > 3 m/s²
+    align_acc_dev: float = 1.5
     forward: str = "first_stride"  # world x: direction of the first stride, or the foot sensor's x axis
     forward_strides: int = 6  # ... averaged over this many first strides while they go straight
     # m/s², local gravity: calibrates each accelerometer's bias along gravity at every standstill
@@ -84,7 +87,16 @@ class EstimatorConfig:
     # the stance (λ_acc): real stair descents need the looser one to see every stance
     zupt_var_max: float = 5e-4  # ... or with the eq. 17 variance above this (0 = off)
     zupt_lever_m: float = 0.0  # m: ZUPT noise grows by (lever·‖ω‖)² (a rolling foot moves its sensor)
-    acc_range: float = 50.0  # m/s², accelerometer full scale (MTx ±50): over-range samples inflate P_vv
+    acc_range: float = 50.0  # m/s², accelerometer full scale (MTx ±50, datasheet): over-range samples inflate P_vv
+    gyro_range_dps: float = 1200.0  # °/s, gyro full scale (MTx ±1200, datasheet): a clipped stride is invalid
+    # --- stride validity (a stride failing these is published with valid = false, never counted) ---
+    # s: longest time the foot may move between two stances. A swing lasts ≤ 0.6 s at any walking
+    # or running speed (≈ 40 % of a ≤ 1.5 s gait cycle), plus the detector's push-off lag
+    # (≤ 0.2 s); twice that is a stance the detector missed (two strides integrated as one)
+    max_swing_s: float = 1.6
+    # m/s: a stride faster than this is not a gait (running ≤ 6 m/s; the drift of a missed stance
+    # shows as 10-90 m "strides" in a few seconds on real running trials)
+    max_speed_mps: float = 7.0
     max_gap_s: float = 1.0  # longer gaps: no acceleration integrated across, velocity zeroed
     # --- kinematic chain (§III-D) ---
     # foot sensor -> ankle joint centre in the foot frame (x fwd, y left, z up); default: instep
@@ -132,6 +144,9 @@ class EstimatorConfig:
             "joint_refine_s": (0.0, 600.0),
             "max_tilt_correction_deg": (0.0, 90.0),
             "acc_range": (1.0, 10000.0),
+            "gyro_range_dps": (1.0, 100000.0),
+            "max_swing_s": (0.1, 3600.0),
+            "max_speed_mps": (0.1, 1000.0),
             "zupt_gyro_max": (0.0, 100.0),
             "zupt_var_max": (0.0, 1e6),
             "zupt_lever_m": (0.0, 2.0),

@@ -42,6 +42,25 @@ from limbd.estimator.trajectory import ZuptKalman
 from limbd.estimator.types import SEGMENTS, ImuReading, LimbPose, Stride, Update
 
 _RAD2DEG = 180.0 / math.pi
+# a sample at or above this fraction of the sensor's full scale is taken as clipped (the MTx
+# reports its range's last codes, not the exact limit, after its on-board calibration)
+SAT_FRACTION = 0.995
+# samples lost while the foot moves that a stride survives: the gap is bridged by a straight line
+# of acceleration; in swing |a| changes by ~30 m/s² within 50 ms, so beyond ~30 ms (3 samples at
+# 100 Hz) the hole alone is worth ½·Δa·t² ≈ 1.4 cm
+GAP_TOLERATED_S = 0.03
+# accelerometer clipping a stride survives: a heel strike clips for 1-2 samples at 100 Hz and the
+# filter's covariance inflation lets the next zero-velocity update absorb it; longer is not a jolt
+ACC_SAT_TOLERATED_S = 0.03
+# a stance missed between two swings makes the foot move for twice a stride's usual time; from
+# stride to stride (speed changes, turns) it varies by < 40 % on the real walks: more than
+# SWING_RATIO × the shortest of the last SWING_HISTORY strides' moving times is a missed stance
+SWING_RATIO = 1.6
+SWING_HISTORY = 5
+# m/s: the speed the strapdown has left when the next stance is confirmed. A stride from rest to
+# rest leaves ≤ 0.9 m/s (99th percentile over the 18 clean Vicon walks; max 1.26); a stance the
+# detector missed or mis-timed leaves the drift of two swings (1.7-9 m/s on the running trials)
+LANDING_SPEED_MAX = 1.5
 _HI_NOISE = 0.003
 _HI_STD = 0.003
 _HEEL_STRIKE, _FOOT_FLAT, _HEEL_OFF, _SWING = "heel_strike", "foot_flat", "heel_off", "swing"
@@ -239,8 +258,16 @@ class LimbEstimator:
         self._jbuf: JointBuffer | None = (
             JointBuffer(segs, self._jneed_first) if c.joint_calib_s > 0 and "foot" in segs and "shank" in segs else None
         )
-        self._acc_sat = 0.995 * c.acc_range
+        self._acc_sat = SAT_FRACTION * c.acc_range
+        self._gyr_sat = SAT_FRACTION * math.radians(c.gyro_range_dps)
         self._swing_sat = False  # an over-range sample since the last stance onset
+        # what makes the stride in progress invalid (see _stride_verdict), since the last onset
+        self._sd_gap = 0.0  # s of samples lost while the foot moved
+        self._sd_gsat = False  # a foot gyro sample clipped
+        self._sd_asat = 0  # foot accelerometer samples clipped
+        self._t_aligned: float | None = None
+        self._v_land = 0.0  # speed the strapdown had left when the stance was confirmed
+        self._moved_recent: deque[float] = deque(maxlen=SWING_HISTORY)  # the last strides' moving times
         self._tilt_max2 = math.radians(c.max_tilt_correction_deg) ** 2
         self._q_rel = c.sigma_acc_rel * c.sigma_acc_rel
         self._zupt_w2 = c.zupt_gyro_max * c.zupt_gyro_max
@@ -265,6 +292,22 @@ class LimbEstimator:
     @property
     def segments(self) -> tuple[str, ...]:
         return self.segment_names
+
+    @property
+    def aligned(self) -> bool:
+        """True once the initial standstill has been seen (poses and strides flow from then on)."""
+        return self._t_aligned is not None
+
+    @property
+    def t_aligned(self) -> float | None:
+        """Sample time of the first alignment, ``None`` while the estimator has never aligned."""
+        return self._t_aligned
+
+    @property
+    def joints_calibrated(self) -> bool:
+        """Joint centres located from the motion (``joint_calib_s``); until then the knee, hip and
+        joint angles assume the start-up posture. A foot alone has no joint to calibrate: True."""
+        return self._o_as is not None or (self._shank is None and self._thigh is None)
 
     def realign(self) -> None:
         """Re-level all sensors, re-estimate gyro biases and segment axes at the next standstill.
@@ -378,6 +421,8 @@ class LimbEstimator:
         self._p_stance = (0.0, 0.0, 0.0)
         self._phase = _FOOT_FLAT if self._foot else None
         self._state = "tracking"
+        if self._t_aligned is None:
+            self._t_aligned = t
         self._provisional = self._foot is not None and c.forward == "first_stride"
         self._fwd_live = self._provisional and not self._first_stride_done
 
@@ -648,7 +693,16 @@ class LimbEstimator:
                     # step here; tell the filter so the next ZUPT moves the position accordingly
                     kf.p22 += (c.acc_range * dt) ** 2
                     self._swing_sat = True
+                    self._sd_asat += 1
+            fg = fr.gyr
+            gs = self._gyr_sat
+            if abs(fg[0]) >= gs or abs(fg[1]) >= gs or abs(fg[2]) >= gs:
+                self._sd_gsat = True
+            if missing and (not stance or dt > c.max_gap_s):
+                self._sd_gap += dt - self.dt
             if stance:
+                if event == 1:
+                    self._v_land = math.sqrt(kf.vx * kf.vx + kf.vy * kf.vy + kf.vz * kf.vz)
                 if event == 1 and self._has_stance and c.swing_tilt_correction:
                     self._swing_tilt_correction(t)
                 p_before = (kf.px, kf.py, kf.pz)
@@ -1107,7 +1161,10 @@ class LimbEstimator:
         stride = None
         if self._has_stance:
             start = self._p_stance
-            if not self._first_stride_done:
+            reason = self._stride_verdict(onset, start, end)
+            if reason:
+                pass  # an invalid stride must not define the world frame
+            elif not self._first_stride_done:
                 self._first_stride(start, end)
             elif self._provisional:
                 self._refine_forward(start, end)
@@ -1128,12 +1185,40 @@ class LimbEstimator:
                 end=self._to_world(end),
                 phases_s=phases,
                 clearance_m=clearance,
+                valid=not reason,
+                reason=reason,
             )
             self._stride_index += 1
+        self._sd_gap, self._sd_gsat, self._sd_asat = 0.0, False, 0
         self._has_stance = True
         self._t_onset = onset
         self._swing_buf.clear()
         return stride
+
+    def _stride_verdict(
+        self, onset: float, start: tuple[float, float, float], end: tuple[float, float, float]
+    ) -> str:
+        """Why the stride that ends at ``onset`` cannot be trusted ("" = it can); see STRIDE_REASONS."""
+        c = self.config
+        moved = onset - self._t_ho  # heel-off to this stance: the time the foot moved
+        recent = self._moved_recent
+        limit = c.max_swing_s
+        if len(recent) >= 2:
+            limit = min(limit, SWING_RATIO * min(recent))
+        recent.append(moved)
+        if self._sd_gap > GAP_TOLERATED_S:
+            return "gap"
+        if self._sd_gsat or self._sd_asat * self.dt > ACC_SAT_TOLERATED_S:
+            return "saturated"
+        if moved > limit or self._v_land > LANDING_SPEED_MAX:
+            return "stance_missed"
+        t_start = self._t_onset
+        if self._t_ho - t_start > c.max_foot_flat_s:
+            t_start = self._t_ho
+        length = math.hypot(end[0] - start[0], end[1] - start[1])
+        if length > c.max_speed_mps * max(onset - t_start, self.dt):
+            return "implausible_length"
+        return ""
 
     def _first_stride(self, start: tuple[float, float, float], end: tuple[float, float, float]) -> None:
         dx, dy = end[0] - start[0], end[1] - start[1]
@@ -1283,6 +1368,7 @@ class LimbEstimator:
             [seg.mag_used for seg in self._seg_list],
             self._provisional,
             self.segment_names,
+            self.joints_calibrated,
         )
 
 

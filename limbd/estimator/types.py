@@ -16,6 +16,13 @@ from limbd.estimator.quat import Quat, Vec3
 
 SEGMENTS = ("thigh", "shank", "foot")
 PHASES = ("heel_strike", "foot_flat", "heel_off", "swing")
+# why a stride is not to be trusted (``Stride.reason``); "" = valid. Checked in this order:
+#   gap                 samples lost during the swing (bridged, but the motion in the hole is unknown)
+#   saturated           the foot's gyro (or, for long, its accelerometer) clipped at the sensor range
+#   stance_missed       no stance between two swings: two or more strides integrated as one
+#   implausible_length  longer than its duration allows (speed above any gait's)
+#   not_aligned         reserved: a stride the estimator completed without a levelled start
+STRIDE_REASONS = ("gap", "saturated", "stance_missed", "implausible_length", "not_aligned")
 
 
 class ImuReading(NamedTuple):
@@ -50,6 +57,7 @@ class LimbPose:
         "foot_velocity",
         "frame_provisional",
         "joints",
+        "joints_calibrated",
         "missing",
         "phase",
         "segments",
@@ -77,6 +85,7 @@ class LimbPose:
         mag_used: Sequence[bool],
         frame_provisional: bool,
         segment_names: tuple[str, ...] = (),
+        joints_calibrated: bool = False,
     ) -> None:
         self.t = t
         self.seq = seq
@@ -93,6 +102,7 @@ class LimbPose:
         self._mag = mag_used
         self._names = segment_names or tuple(segments)
         self.frame_provisional = frame_provisional
+        self.joints_calibrated = joints_calibrated
 
     @property
     def mag_used(self) -> dict[str, bool]:
@@ -129,7 +139,9 @@ class LimbPose:
           "stride": int,              # index of the stride in progress (0 before the first ends)
           "missing": int,             # samples lost just before this one (bridged)
           "mag_used": {"<segment>": bool},   # magnetometer used in this sample's update
-          "frame_provisional": bool   # world x not yet fixed by the first stride
+          "frame_provisional": bool,  # world x not yet fixed by the first stride
+          "joints_calibrated": bool   # joint centres located from the motion; false: the knee,
+                                      # hip and angles assume the start-up posture (provisional)
         }
         """
         fp = self.foot_position
@@ -153,6 +165,7 @@ class LimbPose:
             "missing": int(self.missing),
             "mag_used": self.mag_used,
             "frame_provisional": bool(self.frame_provisional),
+            "joints_calibrated": bool(self.joints_calibrated),
         }
 
 
@@ -174,6 +187,8 @@ class Stride:
     end: Vec3
     phases_s: tuple[float, float, float, float]  # heel_strike, foot_flat, heel_off, swing
     clearance_m: float
+    valid: bool = True  # False: published and recorded, never counted (see ``reason``)
+    reason: str = ""  # "" when valid, else one of STRIDE_REASONS
 
     @property
     def length_m(self) -> float:
@@ -211,8 +226,13 @@ class Stride:
           "phases_s": {"heel_strike": float, "foot_flat": float, "heel_off": float,
                        "swing": float},
           "start": [x, y, z], "end": [x, y, z],      # foot sensor, world frame, m
-          "clearance_m": float
+          "clearance_m": float,
+          "valid": bool,              # false: not to be counted in distance or stride count
+          "reason": str               # "" | "gap" | "saturated" | "stance_missed" |
+                                      # "implausible_length" | "not_aligned"
         }
+
+        A reader of a recording made before ``valid`` existed treats such a stride as valid.
         """
         hs, ff, ho, sw = self.phases_s
         return {
@@ -233,6 +253,8 @@ class Stride:
             "start": _vec(self.start),
             "end": _vec(self.end),
             "clearance_m": float(self.clearance_m),
+            "valid": bool(self.valid),
+            "reason": self.reason,
         }
 
 

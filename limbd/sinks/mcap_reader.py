@@ -146,6 +146,7 @@ def read_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
     counts: dict[str, int] = {}
     start = end = None
     strides = 0
+    strides_invalid = 0
     distance = 0.0
     duration_walk = 0.0
     gaps: list[dict[str, Any]] = []
@@ -164,6 +165,9 @@ def read_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
                 missing_poses += int(found.group(1))
         elif topic == "/limb/stride":
             s = msg.json()
+            if s.get("valid") is False:  # a stride recorded before "valid" existed is valid
+                strides_invalid += 1
+                continue
             strides += 1
             distance += float(s.get("length_m") or 0.0)
             duration_walk += float(s.get("duration_s") or 0.0)
@@ -191,7 +195,8 @@ def read_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
         "poses": counts.get("/limb/pose", 0),
         "devices": devices,
         "lost_samples": lost_status if lost_status is not None else missing_poses,
-        "strides": strides,
+        "strides": strides,  # valid strides only, as is distance_m
+        "strides_invalid": strides_invalid,
         "distance_m": round(distance, 3),
         "mean_stride_m": round(distance / strides, 3) if strides else None,
         "mean_speed_mps": round(distance / duration_walk, 3) if duration_walk > 0 else None,
