@@ -70,8 +70,8 @@ def run_ours(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig |
         rec.info.get("shank_length_m", 0.43),
         rec.info.get("thigh_length_m", 0.52),
     )
-    strides, idx, foot, knee, ankle = [], [], [], [], []
-    calib_at = None
+    strides, idx, foot, knee, ankle, flex = [], [], [], [], [], []
+    calib_at = calib_stride = None
     for i, r in enumerate(readings_of(rec, segments, mag)):
         u = est.update(float(rec.t[i]), r)
         if u.pose is not None:
@@ -79,8 +79,11 @@ def run_ours(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig |
             foot.append(u.pose.foot_position)
             knee.append(u.pose.knee)
             ankle.append(u.pose.ankle)
-            if est.calibration and calib_at is None:
+            kf = u.pose.angles_deg[1]
+            flex.append(math.nan if kf is None else kf)
+            if u.pose.joints_calibrated and calib_at is None and "shank" in segments:
                 calib_at = len(idx) - 1
+                calib_stride = len(strides)  # strides completed before the joints were calibrated
         if u.stride is not None:
             strides.append(u.stride.to_message())
     return {
@@ -90,6 +93,8 @@ def run_ours(rec, segments=("thigh", "shank", "foot"), config: EstimatorConfig |
         "knee": np.array([k if k is not None else (np.nan,) * 3 for k in knee], dtype=float),
         "ankle": np.array([k if k is not None else (np.nan,) * 3 for k in ankle], dtype=float),
         "calib_at": calib_at,
+        "calib_stride": calib_stride,
+        "flex": np.array(flex, dtype=float),
     }
 
 
@@ -161,6 +166,16 @@ def score(rec, res) -> dict[str, float]:
     k_move = int(np.argmax(moved)) if moved.any() else len(idx)
     ke2 = np.sum(ke**2, axis=1)
     floor = float(np.sqrt(np.nansum(ke2[:k_move]) / len(ke2))) if len(idx) else math.nan
+    # knee flexion against the walker's segment frames (same convention as LimbPose: atan2 of the
+    # shank long axis on the thigh's x and z axes), from the joint calibration on
+    flex_after = math.nan
+    flex = res.get("flex")
+    if flex is not None and k0 is not None and len(idx):
+        qt, qs = rec.truth.q_segment["thigh"][idx], rec.truth.q_segment["shank"][idx]
+        xt, zt, zs = _col(qt, 0), _col(qt, 2), _col(qs, 2)
+        true_flex = np.degrees(np.arctan2(np.sum(xt * zs, axis=1), np.sum(zt * zs, axis=1)))
+        d = flex - true_flex
+        flex_after = float(np.sqrt(np.nanmean(d[k0:] ** 2)))
     fe = res["foot"] - rec.truth.foot_sensor[idx]
     foot_rmse = float(np.sqrt(np.nanmean(np.sum(fe**2, axis=1)))) if len(idx) else math.nan
     return {
@@ -176,7 +191,19 @@ def score(rec, res) -> dict[str, float]:
         "knee_after_calib_m": knee_after,
         "knee_standstill_floor_m": floor,
         "foot_rmse_m": foot_rmse,
+        "flex_after_calib_deg": flex_after,
+        "calib_stride": res.get("calib_stride"),
     }
+
+
+def _col(q: np.ndarray, k: int) -> np.ndarray:
+    """Column ``k`` of the rotation matrices of the quaternions ``q`` (N, 4) [w, x, y, z]."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    if k == 0:
+        return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], axis=1)
+    if k == 2:
+        return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+    raise ValueError(k)
 
 
 def gaitmap_score(root: Path, side: str, method: str, config: EstimatorConfig | None = None) -> dict:
@@ -283,9 +310,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"synthetic walks, seeds {which}: strides summed, errors the mean{what_if}")
         print(
             f"{'scenario':14s} {'method':6s} {'strides':>9s} {'dist err %':>10s} {'SL MAE cm':>9s} "
-            f"{'knee RMSE cm':>12s} {'(calibrated)':>12s} {'knee-ankle cm':>13s} {'(calibrated)':>12s} "
-            f"{'foot RMSE cm':>12s} {'worst knee':>10s} {'stride dz mm':>12s} {'standstill floor cm':>19s}"
+            f"{'knee flex °':>11s} {'knee-ankle cm':>13s} {'knee cm':>8s} {'calib stride':>12s} "
+            f"{'foot RMSE cm':>12s} {'stride dz mm':>12s}"
         )
+        print(f"{'':31s}(knee columns from the joint calibration on; targets: flexion RMSE ≤ 1°, "
+              "knee − ankle ≤ 1 cm, calibrated by stride 3; whole-run knee RMSE is not a target: the "
+              "standing posture is not observable before the leg moves)")
         for name in [s for s in args.scenarios.split(",") if s]:
             recs = [generate(name, seed=seed, imu=imu) for seed in seeds]
             methods = (("ours", run_ours),) if args.ours_only else (("ours", run_ours), ("paper", run_paper))
@@ -297,13 +327,14 @@ def main(argv: list[str] | None = None) -> int:
 
                 det, true, extra = (sum(x[k] for x in sc) for k in ("detected", "true", "extra"))
                 plus = f"+{extra}" if extra else ""
+                cs = [x["calib_stride"] for x in sc if x.get("calib_stride") is not None]
+                calib = f"{max(cs):d} (worst)" if cs else "-"
                 print(
                     f"{name:14s} {method:6s} {det:>4d}/{true:<3d}{plus:>2s} "
-                    f"{mean('dist_err_pct'):+10.2f} {100 * mean('mae_m'):9.2f} {100 * mean('knee_rmse_m'):12.2f} "
-                    f"{100 * mean('knee_after_calib_m'):12.2f} "
-                    f"{100 * mean('knee_rel_rmse_m'):13.2f} {100 * mean('knee_rel_after_calib_m'):12.2f} "
-                    f"{100 * mean('foot_rmse_m'):12.2f} {100 * max(x['knee_rmse_m'] for x in sc):10.2f} "
-                    f"{1000 * mean('dz_rms_m'):12.2f} {100 * mean('knee_standstill_floor_m'):19.2f}",
+                    f"{mean('dist_err_pct'):+10.2f} {100 * mean('mae_m'):9.2f} "
+                    f"{mean('flex_after_calib_deg'):11.2f} {100 * mean('knee_rel_after_calib_m'):13.2f} "
+                    f"{100 * mean('knee_after_calib_m'):8.2f} {calib:>12s} "
+                    f"{100 * mean('foot_rmse_m'):12.2f} {1000 * mean('dz_rms_m'):12.2f}",
                     flush=True,
                 )
     if args.gaitmap and (args.gaitmap / "imu_sample.csv").exists():
