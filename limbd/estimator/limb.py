@@ -29,41 +29,36 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
 from limbd.estimator.alignment import StillRun, initial_orientation
 from limbd.estimator.config import EstimatorConfig
 from limbd.estimator.joints import JointBuffer, hinge_axis, solve_joint
-from limbd.estimator.madgwick import madgwick_imu, madgwick_marg
+from limbd.estimator.madgwick import madgwick_step
 from limbd.estimator.quat import IDENTITY, Quat, qconj, qmul, qz, yaw_of
 from limbd.estimator.stance import StanceDetector
 from limbd.estimator.trajectory import ZuptKalman
 from limbd.estimator.types import SEGMENTS, ImuReading, LimbPose, Stride, Update
+from limbd.estimator.validity import StrideValidity, ValidityConfig
 
 _RAD2DEG = 180.0 / math.pi
-# a sample at or above this fraction of the sensor's full scale is taken as clipped (the MTx
-# reports its range's last codes, not the exact limit, after its on-board calibration)
-SAT_FRACTION = 0.995
-# samples lost while the foot moves that a stride survives: the gap is bridged by a straight line
-# of acceleration; in swing |a| changes by ~30 m/s² within 50 ms, so beyond ~30 ms (3 samples at
-# 100 Hz) the hole alone is worth ½·Δa·t² ≈ 1.4 cm
-GAP_TOLERATED_S = 0.03
-# accelerometer clipping a stride survives: a heel strike clips for 1-2 samples at 100 Hz and the
-# filter's covariance inflation lets the next zero-velocity update absorb it; longer is not a jolt
-ACC_SAT_TOLERATED_S = 0.03
-# a stance missed between two swings makes the foot move for twice a stride's usual time; from
-# stride to stride (speed changes, turns) it varies by < 40 % on the real walks: more than
-# SWING_RATIO × the shortest of the last SWING_HISTORY strides' moving times is a missed stance
-SWING_RATIO = 1.6
-SWING_HISTORY = 5
-# m/s: the speed the strapdown has left when the next stance is confirmed. A stride from rest to
-# rest leaves ≤ 0.9 m/s (99th percentile over the 18 clean Vicon walks; max 1.26); a stance the
-# detector missed or mis-timed leaves the drift of two swings (1.7-9 m/s on the running trials)
-LANDING_SPEED_MAX = 1.5
 _HI_NOISE = 0.003
 _HI_STD = 0.003
 _HEEL_STRIKE, _FOOT_FLAT, _HEEL_OFF, _SWING = "heel_strike", "foot_flat", "heel_off", "swing"
+
+
+class LookBack(NamedTuple):
+    """One stance sample kept for the push-off re-integration (``_reintegrate``)."""
+
+    a_nav: tuple[float, float, float]  # gravity-free specific force, nav frame
+    dt: float
+    moving: bool  # the foot already rotated or accelerated here (the stance was ending)
+    p: tuple[float, float, float]  # position after this sample's update
+    q: Quat  # foot attitude after this sample
+    rot_inc: tuple[float, float, float]  # rotation vector of the sample interval, sensor frame
+    acc: tuple[float, float, float]  # bias-corrected specific force, sensor frame
 
 
 class _Segment:
@@ -230,7 +225,7 @@ class LimbEstimator:
         self._fwd_live = False  # provisional forward follows the first swing (see _track)
         self._moved = False
         self._p_still: tuple[float, float, float] | None = None
-        self._lookback: deque[tuple] = deque(maxlen=2 * max(self._stance._acc.n, self._stance._gyr.n) + 4)
+        self._lookback: deque[LookBack] = deque(maxlen=2 * max(self._stance._acc.n, self._stance._gyr.n) + 4)
         self._move_w2 = c.move_gyro * c.move_gyro
         self._bias_n = max(2, round(c.bias_still_s * self.rate_hz))
         self._bias_w2 = c.bias_gyro_max * c.bias_gyro_max
@@ -258,16 +253,9 @@ class LimbEstimator:
         self._jbuf: JointBuffer | None = (
             JointBuffer(segs, self._jneed_first) if c.joint_calib_s > 0 and "foot" in segs and "shank" in segs else None
         )
-        self._acc_sat = SAT_FRACTION * c.acc_range
-        self._gyr_sat = SAT_FRACTION * math.radians(c.gyro_range_dps)
         self._swing_sat = False  # an over-range sample since the last stance onset
-        # what makes the stride in progress invalid (see _stride_verdict), since the last onset
-        self._sd_gap = 0.0  # s of samples lost while the foot moved
-        self._sd_gsat = False  # a foot gyro sample clipped
-        self._sd_asat = 0  # foot accelerometer samples clipped
+        self._validity = StrideValidity(ValidityConfig.of(c), self.dt)  # the stride in progress
         self._t_aligned: float | None = None
-        self._v_land = 0.0  # speed the strapdown had left when the stance was confirmed
-        self._moved_recent: deque[float] = deque(maxlen=SWING_HISTORY)  # the last strides' moving times
         self._tilt_max2 = math.radians(c.max_tilt_correction_deg) ** 2
         self._q_rel = c.sigma_acc_rel * c.sigma_acc_rel
         self._zupt_w2 = c.zupt_gyro_max * c.zupt_gyro_max
@@ -623,24 +611,12 @@ class LimbEstimator:
         ix *= f
         iy *= f
         iz *= f
+        # one Madgwick step: with the field when it passed the gates, gravity only, or (gain 0:
+        # swing) the gyro integration alone
         if used:
-            seg.q = madgwick_marg(seg.q, ix, iy, iz, ax, ay, az, mx, my, mz, marg_b, dt)
-        elif imu_b > 0.0:
-            seg.q = madgwick_imu(seg.q, ix, iy, iz, ax, ay, az, imu_b, dt)
-        else:  # no correction (swing): the gyro step of madgwick_imu alone, inlined
-            qw, qx, qy, qz = seg.q
-            h = 0.5 * dt
-            ix *= h
-            iy *= h
-            iz *= h
-            qw, qx, qy, qz = (
-                qw - qx * ix - qy * iy - qz * iz,
-                qx + qw * ix + qy * iz - qz * iy,
-                qy + qw * iy - qx * iz + qz * ix,
-                qz + qw * iz + qx * iy - qy * ix,
-            )
-            n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            seg.q = (qw * n, qx * n, qy * n, qz * n)
+            seg.q = madgwick_step(seg.q, ix, iy, iz, ax, ay, az, marg_b, dt, (mx, my, mz))
+        else:
+            seg.q = madgwick_step(seg.q, ix, iy, iz, ax, ay, az, imu_b, dt)
         seg.mag_used = used
         return gx, gy, gz
 
@@ -688,21 +664,17 @@ class LimbEstimator:
                 if self._q_rel > 0.0:
                     # scale-factor, misalignment and timing errors grow with the dynamics
                     kf.p22 += self._q_rel * (anx * anx + any_ * any_ + anz * anz) * dt * dt
-                if abs(fa[0]) >= self._acc_sat or abs(fa[1]) >= self._acc_sat or abs(fa[2]) >= self._acc_sat:
+                if self._validity.acc_clipped(fa):
                     # over-range: the true specific force is unknown -> the velocity error is a
                     # step here; tell the filter so the next ZUPT moves the position accordingly
                     kf.p22 += (c.acc_range * dt) ** 2
                     self._swing_sat = True
-                    self._sd_asat += 1
-            fg = fr.gyr
-            gs = self._gyr_sat
-            if abs(fg[0]) >= gs or abs(fg[1]) >= gs or abs(fg[2]) >= gs:
-                self._sd_gsat = True
+            self._validity.gyro(fr.gyr)
             if missing and (not stance or dt > c.max_gap_s):
-                self._sd_gap += dt - self.dt
+                self._validity.lost(dt - self.dt)
             if stance:
                 if event == 1:
-                    self._v_land = math.sqrt(kf.vx * kf.vx + kf.vy * kf.vy + kf.vz * kf.vz)
+                    self._validity.v_land = math.sqrt(kf.vx * kf.vx + kf.vy * kf.vy + kf.vz * kf.vz)
                 if event == 1 and self._has_stance and c.swing_tilt_correction:
                     self._swing_tilt_correction(t)
                 p_before = (kf.px, kf.py, kf.pz)
@@ -713,7 +685,7 @@ class LimbEstimator:
                 an = math.sqrt(ax * ax + ay * ay + az * az)
                 moving = w2 > self._move_w2 or abs(an - self.g) > c.move_acc
                 self._lookback.append(
-                    (anx, any_, anz, dt, moving, kf.px, kf.py, kf.pz, foot.q, *foot.rot_inc, ax, ay, az)
+                    LookBack((anx, any_, anz), dt, moving, (kf.px, kf.py, kf.pz), foot.q, foot.rot_inc, (ax, ay, az))
                 )
             else:
                 p_before = None
@@ -740,7 +712,7 @@ class LimbEstimator:
                 self._phase = _FOOT_FLAT
             elif event == 2:
                 self._phase = _HEEL_OFF
-                cur = (anx, any_, anz, dt, True, 0.0, 0.0, 0.0, foot.q, *foot.rot_inc, ax, ay, az)
+                cur = LookBack((anx, any_, anz), dt, True, (0.0, 0.0, 0.0), foot.q, foot.rot_inc, (ax, ay, az))
                 self._t_ho = t - self._reintegrate(cur)
                 self._t_sw = None
                 self._t_hs = None
@@ -960,7 +932,7 @@ class LimbEstimator:
         seg.q_post = qmul(seg.q_post, (w / n, cx / n, cy / n, cz / n))
         seg.u_s = u
 
-    def _reintegrate(self, current: tuple) -> float:
+    def _reintegrate(self, current: LookBack) -> float:
         """The stance just ended, but the trailing windows noticed the motion a few samples late
         and those samples were zero-velocity updated, and their attitude was levelled against an
         accelerometer that already felt the push-off (a few 0.01° a sample: a tilt the swing then
@@ -970,24 +942,24 @@ class LimbEstimator:
         lb = self._lookback
         k = 0
         for item in reversed(lb):
-            if not item[4]:
+            if not item.moving:
                 break
             k += 1
         moved = 0.0
         if 0 < k < len(lb):
             items = list(lb)
             base = items[-k - 1]
-            px, py, pz = base[5], base[6], base[7]
+            px, py, pz = base.p
             vx = vy = vz = 0.0
-            a0x, a0y, a0z = base[0], base[1], base[2]
+            a0x, a0y, a0z = base.a_nav
             redo = self.config.stance_end_attitude
-            q = base[8]
+            q = base.q
             g = self.g
             for item in [*items[-k:], current]:
-                ix, iy, iz, dt = item[0], item[1], item[2], item[3]
+                (ix, iy, iz), dt = item.a_nav, item.dt
                 if redo:
-                    q = _turned(q, item[9], item[10], item[11])
-                    ix, iy, iz = _rot(q, (item[12], item[13], item[14]))
+                    q = _turned(q, *item.rot_inc)
+                    ix, iy, iz = _rot(q, item.acc)
                     iz -= g
                 h = 0.5 * dt
                 nvx, nvy, nvz = vx + (a0x + ix) * h, vy + (a0y + iy) * h, vz + (a0z + iz) * h
@@ -1003,8 +975,8 @@ class LimbEstimator:
             if redo:
                 self._foot.q = q  # type: ignore[union-attr]
                 self._a_prev = (a0x, a0y, a0z)
-            self._p_still = (base[5], base[6], base[7])
-            moved -= current[3]
+            self._p_still = base.p
+            moved -= current.dt
         else:
             self._p_still = None
         lb.clear()
@@ -1161,7 +1133,11 @@ class LimbEstimator:
         stride = None
         if self._has_stance:
             start = self._p_stance
-            reason = self._stride_verdict(onset, start, end)
+            t_start = self._t_onset
+            if self._t_ho - t_start > self.config.max_foot_flat_s:
+                t_start = self._t_ho  # after a standstill the stride starts when the foot leaves
+            length = math.hypot(end[0] - start[0], end[1] - start[1])
+            reason = self._validity.verdict(onset - self._t_ho, length, onset - t_start)
             if reason:
                 pass  # an invalid stride must not define the world frame
             elif not self._first_stride_done:
@@ -1172,9 +1148,6 @@ class LimbEstimator:
             t_hs = self._t_hs if self._t_hs is not None else onset
             t_sw = min(max(t_sw, self._t_ho), onset)
             t_hs = min(max(t_hs, t_sw), onset)
-            t_start = self._t_onset
-            if self._t_ho - t_start > self.config.max_foot_flat_s:
-                t_start = self._t_ho  # after a standstill the stride starts when the foot leaves
             phases = (onset - t_hs, self._t_ho - t_start, t_sw - self._t_ho, t_hs - t_sw)
             clearance = self._clearance(start, end, p_before, t)
             stride = Stride(
@@ -1189,36 +1162,12 @@ class LimbEstimator:
                 reason=reason,
             )
             self._stride_index += 1
-        self._sd_gap, self._sd_gsat, self._sd_asat = 0.0, False, 0
+        else:
+            self._validity.restart()
         self._has_stance = True
         self._t_onset = onset
         self._swing_buf.clear()
         return stride
-
-    def _stride_verdict(
-        self, onset: float, start: tuple[float, float, float], end: tuple[float, float, float]
-    ) -> str:
-        """Why the stride that ends at ``onset`` cannot be trusted ("" = it can); see STRIDE_REASONS."""
-        c = self.config
-        moved = onset - self._t_ho  # heel-off to this stance: the time the foot moved
-        recent = self._moved_recent
-        limit = c.max_swing_s
-        if len(recent) >= 2:
-            limit = min(limit, SWING_RATIO * min(recent))
-        recent.append(moved)
-        if self._sd_gap > GAP_TOLERATED_S:
-            return "gap"
-        if self._sd_gsat or self._sd_asat * self.dt > ACC_SAT_TOLERATED_S:
-            return "saturated"
-        if moved > limit or self._v_land > LANDING_SPEED_MAX:
-            return "stance_missed"
-        t_start = self._t_onset
-        if self._t_ho - t_start > c.max_foot_flat_s:
-            t_start = self._t_ho
-        length = math.hypot(end[0] - start[0], end[1] - start[1])
-        if length > c.max_speed_mps * max(onset - t_start, self.dt):
-            return "implausible_length"
-        return ""
 
     def _first_stride(self, start: tuple[float, float, float], end: tuple[float, float, float]) -> None:
         dx, dy = end[0] - start[0], end[1] - start[1]
