@@ -37,6 +37,7 @@ from limbd.estimator.alignment import StillRun, initial_orientation
 from limbd.estimator.config import EstimatorConfig
 from limbd.estimator.joints import JointBuffer, hinge_axis, solve_joint
 from limbd.estimator.madgwick import madgwick_step
+from limbd.estimator.phase import FOOT_FLAT, GaitPhaseDetector
 from limbd.estimator.quat import IDENTITY, Quat, qconj, qmul, qz, yaw_of
 from limbd.estimator.stance import StanceDetector
 from limbd.estimator.trajectory import ZuptKalman
@@ -46,7 +47,6 @@ from limbd.estimator.validity import StrideValidity, ValidityConfig
 _RAD2DEG = 180.0 / math.pi
 _HI_NOISE = 0.003
 _HI_STD = 0.003
-_HEEL_STRIKE, _FOOT_FLAT, _HEEL_OFF, _SWING = "heel_strike", "foot_flat", "heel_off", "swing"
 
 
 class LookBack(NamedTuple):
@@ -206,14 +206,9 @@ class LimbEstimator:
         self._lat = (0.0, 1.0, 0.0)  # foot lateral axis in the foot sensor frame
         self._off = tuple(float(v) for v in c.ankle_offset_m)
         # gait phases and strides
-        self._phase: str | None = _FOOT_FLAT if self._foot else None
-        self._pk_v = 0.0  # running peak of the sagittal rate (phase detection)
-        self._pk_t = 0.0
-        self._neg = False  # the swing's negative peak has been seen
+        self._gait = GaitPhaseDetector(c.phase_gyro_threshold)
         self._t_onset = 0.0  # onset of the current/last stance
         self._t_ho = 0.0
-        self._t_sw: float | None = None
-        self._t_hs: float | None = None
         self._has_stance = False
         self._p_stance: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._stride_index = 0
@@ -407,7 +402,7 @@ class LimbEstimator:
         self._has_stance = self._stance.stance
         self._t_onset = t
         self._p_stance = (0.0, 0.0, 0.0)
-        self._phase = _FOOT_FLAT if self._foot else None
+        self._gait.phase = FOOT_FLAT
         self._state = "tracking"
         if self._t_aligned is None:
             self._t_aligned = t
@@ -699,25 +694,15 @@ class LimbEstimator:
                     dx, dy = kf.px - ps[0], kf.py - ps[1]
                     if dx * dx + dy * dy > 0.01:
                         self._set_heading(math.atan2(dy, dx))
-            # gait phase from the peaks of the foot's sagittal rate (anatomical y, + = toes down),
-            # §III-C: heel-off ends at the push-off peak, heel strike starts at the foot-slap
-            # peak that follows the swing's (negative) peak. A peak is confirmed once the rate
-            # has fallen to half of it: the label lags by that (~30-60 ms), durations do not.
-            lx, ly, lz = self._lat
-            wl = lx * gx + ly * gy + lz * gz
-            thr = c.phase_gyro_threshold
+            # gait phase from the peaks of the foot's sagittal rate (anatomical y), see phase.py
             if event == 1 or event == 3:
                 if event == 1:
                     stride = self._stance_onset(t, p_before)
-                self._phase = _FOOT_FLAT
+                self._gait.stance_began()
             elif event == 2:
-                self._phase = _HEEL_OFF
+                self._gait.stance_ended()
                 cur = LookBack((anx, any_, anz), dt, True, (0.0, 0.0, 0.0), foot.q, foot.rot_inc, (ax, ay, az))
                 self._t_ho = t - self._reintegrate(cur)
-                self._t_sw = None
-                self._t_hs = None
-                self._pk_v = 0.0
-                self._neg = False
                 self._p_stance = self._p_still or (kf.px, kf.py, kf.pz)
                 if self._hi is not None and self._hi_sum[3] >= self._hi_min:
                     self._hard_iron_point()
@@ -726,27 +711,8 @@ class LimbEstimator:
                 self._swing_buf.clear()
                 self._record_heel_off()
             elif not stance:
-                ph = self._phase
-                if wl > self._pk_v:
-                    self._pk_v = wl
-                    self._pk_t = t
-                if ph == _HEEL_OFF:
-                    if (self._pk_v > thr and wl < 0.5 * self._pk_v) or wl < -thr:
-                        self._phase = _SWING
-                        self._t_sw = self._pk_t if self._pk_v > 0.0 else t
-                        self._pk_v = 0.0
-                        self._neg = wl < -thr
-                elif ph == _SWING:
-                    if wl < -thr:
-                        self._neg = True
-                        self._pk_v = 0.0
-                    elif self._neg and self._pk_v > thr and wl < 0.5 * self._pk_v:
-                        self._phase = _HEEL_STRIKE
-                        self._t_hs = self._pk_t
-                elif ph == _HEEL_STRIKE and wl < -thr:  # another swing-like rotation (stairs)
-                    self._phase = _SWING
-                    self._t_hs = None
-                    self._pk_v = 0.0
+                lx, ly, lz = self._lat
+                self._gait.update(t, lx * gx + ly * gy + lz * gz)
             rates = {"foot": (gx, gy, gz)} if self._jbuf is not None else None
         else:
             rates = None
@@ -1144,8 +1110,8 @@ class LimbEstimator:
                 self._first_stride(start, end)
             elif self._provisional:
                 self._refine_forward(start, end)
-            t_sw = self._t_sw if self._t_sw is not None else onset
-            t_hs = self._t_hs if self._t_hs is not None else onset
+            t_sw = self._gait.t_sw if self._gait.t_sw is not None else onset
+            t_hs = self._gait.t_hs if self._gait.t_hs is not None else onset
             t_sw = min(max(t_sw, self._t_ho), onset)
             t_hs = min(max(t_hs, t_sw), onset)
             phases = (onset - t_hs, self._t_ho - t_start, t_sw - self._t_ho, t_hs - t_sw)
@@ -1310,7 +1276,7 @@ class LimbEstimator:
             fv,
             (ankle, knee, hip),
             (hf, kn, ad),
-            self._phase,
+            self._gait.phase if foot is not None else None,
             self._stance.stance if foot is not None else False,
             self._stride_index,
             missing,
