@@ -618,105 +618,131 @@ class LimbEstimator:
     def _track(
         self, t: float, readings: Mapping[str, ImuReading], dt: float, missing: int, stamp_ns: int | None
     ) -> Update:
-        c = self.config
+        """One tracked sample: the foot (stance, strapdown, phases, strides), then the leg
+        segments, then the joint-calibration buffer, then the pose."""
         stride: Stride | None = None
         foot = self._foot
         fr = readings.get("foot") if foot is not None else None
-        event = 0
+        rates: dict[str, tuple[float, float, float]] | None = None
         if foot is not None and fr is not None:
-            gx = fr.gyr[0] - foot.bx
-            gy = fr.gyr[1] - foot.by
-            gz = fr.gyr[2] - foot.bz
-            ab = foot.ab
-            fa = fr.acc
-            ax, ay, az = fa[0] - ab[0], fa[1] - ab[1], fa[2] - ab[2]
-            event = self._stance.update(t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz)
-            stance = self._stance.stance
-            still = stance and self._stance.var_acc < self._zupt_var
-            self._hi_ok = False
-            self._orient(foot, fr, dt, c.beta_stance if still else 0.0)
-            if (foot.mag_used or self._hi_ok) and still and self._hi is not None:
-                # the foot is flat and the field passed the gates: sum it for this stance's point
-                fm = fr.mag
-                hs = self._hi_sum
-                hs[0] += fm[0]  # type: ignore[index]
-                hs[1] += fm[1]  # type: ignore[index]
-                hs[2] += fm[2]  # type: ignore[index]
-                hs[3] += 1.0
-                self._hi_q = foot.q
-            # strapdown: nav-frame specific force minus gravity (eq. 14), trapezoidal (eq. 15)
-            w, x, y, z = foot.q
-            anx = (1.0 - 2.0 * (y * y + z * z)) * ax + 2.0 * (x * y - w * z) * ay + 2.0 * (x * z + w * y) * az
-            any_ = 2.0 * (x * y + w * z) * ax + (1.0 - 2.0 * (x * x + z * z)) * ay + 2.0 * (y * z - w * x) * az
-            anz = 2.0 * (x * z - w * y) * ax + 2.0 * (y * z + w * x) * ay + (1.0 - 2.0 * (x * x + y * y)) * az - self.g
-            kf = self._kf
-            if dt > c.max_gap_s:
-                kf.bridge(dt)
-                self._a_prev = (0.0, 0.0, 0.0)
-            else:
-                kf.propagate(self._a_prev, (anx, any_, anz), dt, inflate=missing > 0)
-                self._a_prev = (anx, any_, anz)
-                if self._q_rel > 0.0:
-                    # scale-factor, misalignment and timing errors grow with the dynamics
-                    kf.p22 += self._q_rel * (anx * anx + any_ * any_ + anz * anz) * dt * dt
-                if self._validity.acc_clipped(fa):
-                    # over-range: the true specific force is unknown -> the velocity error is a
-                    # step here; tell the filter so the next ZUPT moves the position accordingly
-                    kf.p22 += (c.acc_range * dt) ** 2
-                    self._swing_sat = True
-            self._validity.gyro(fr.gyr)
-            if missing and (not stance or dt > c.max_gap_s):
-                self._validity.lost(dt - self.dt)
-            if stance:
-                if event == 1:
-                    self._validity.v_land = math.sqrt(kf.vx * kf.vx + kf.vy * kf.vy + kf.vz * kf.vz)
-                if event == 1 and self._has_stance and c.swing_tilt_correction:
-                    self._swing_tilt_correction(t)
-                p_before = (kf.px, kf.py, kf.pz)
-                w2 = gx * gx + gy * gy + gz * gz
-                if w2 < self._zupt_w2 and self._stance.var_acc < self._zupt_var:
-                    # a foot still rolling about heel or toe moves its sensor at ≈ ‖ω‖·lever
-                    kf.zupt(self._lever2 * w2)
-                an = math.sqrt(ax * ax + ay * ay + az * az)
-                moving = w2 > self._move_w2 or abs(an - self.g) > c.move_acc
-                self._lookback.append(
-                    LookBack((anx, any_, anz), dt, moving, (kf.px, kf.py, kf.pz), foot.q, foot.rot_inc, (ax, ay, az))
-                )
-            else:
-                p_before = None
-                if len(self._swing_buf) < self._swing_cap:
-                    self._swing_buf.append((t, kf.px, kf.py, kf.pz))
-                if self._fwd_live and self._has_stance:
-                    # first swing: the foot sensor's x axis may point 20° off the walking
-                    # direction (misplacement); the swing's own displacement is a better
-                    # provisional forward as soon as the foot has moved 10 cm
-                    ps = self._p_stance
-                    dx, dy = kf.px - ps[0], kf.py - ps[1]
-                    if dx * dx + dy * dy > 0.01:
-                        self._set_heading(math.atan2(dy, dx))
-            # gait phase from the peaks of the foot's sagittal rate (anatomical y), see phase.py
-            if event == 1 or event == 3:
-                if event == 1:
-                    stride = self._stance_onset(t, p_before)
-                self._gait.stance_began()
-            elif event == 2:
-                self._gait.stance_ended()
-                cur = LookBack((anx, any_, anz), dt, True, (0.0, 0.0, 0.0), foot.q, foot.rot_inc, (ax, ay, az))
-                self._t_ho = t - self._reintegrate(cur)
-                self._p_stance = self._p_still or (kf.px, kf.py, kf.pz)
-                if self._hi is not None and self._hi_sum[3] >= self._hi_min:
-                    self._hard_iron_point()
-                self._hi_sum = [0.0, 0.0, 0.0, 0.0]
-                self._moved = True
-                self._swing_buf.clear()
-                self._record_heel_off()
-            elif not stance:
-                lx, ly, lz = self._lat
-                self._gait.update(t, lx * gx + ly * gy + lz * gz)
-            rates = {"foot": (gx, gy, gz)} if self._jbuf is not None else None
+            stride = self._track_foot(t, fr, dt, missing)
+            if self._jbuf is not None:
+                rates = {"foot": foot.rate_prev}  # type: ignore[dict-item]
+        self._track_leg(readings, dt, missing, rates)
+        self._feed_joints(readings, missing, rates)
+        if self._build_pose:
+            return Update(self._pose(t, missing, stamp_ns), stride)
+        self._deferred = (t, missing, stamp_ns, self._seq)
+        self._seq += 1
+        return Update(None, stride)
+
+    def _track_foot(self, t: float, fr: ImuReading, dt: float, missing: int) -> Stride | None:
+        """The foot's sample: stance detection, orientation, strapdown + ZUPT, gait phase, strides."""
+        c = self.config
+        foot = self._foot
+        assert foot is not None
+        stride: Stride | None = None
+        gx = fr.gyr[0] - foot.bx
+        gy = fr.gyr[1] - foot.by
+        gz = fr.gyr[2] - foot.bz
+        ab = foot.ab
+        fa = fr.acc
+        ax, ay, az = fa[0] - ab[0], fa[1] - ab[1], fa[2] - ab[2]
+        event = self._stance.update(t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz)
+        stance = self._stance.stance
+        still = stance and self._stance.var_acc < self._zupt_var
+        self._hi_ok = False
+        self._orient(foot, fr, dt, c.beta_stance if still else 0.0)
+        if (foot.mag_used or self._hi_ok) and still and self._hi is not None:
+            # the foot is flat and the field passed the gates: sum it for this stance's point
+            fm = fr.mag
+            hs = self._hi_sum
+            hs[0] += fm[0]  # type: ignore[index]
+            hs[1] += fm[1]  # type: ignore[index]
+            hs[2] += fm[2]  # type: ignore[index]
+            hs[3] += 1.0
+            self._hi_q = foot.q
+        # strapdown: nav-frame specific force minus gravity (eq. 14), trapezoidal (eq. 15)
+        w, x, y, z = foot.q
+        anx = (1.0 - 2.0 * (y * y + z * z)) * ax + 2.0 * (x * y - w * z) * ay + 2.0 * (x * z + w * y) * az
+        any_ = 2.0 * (x * y + w * z) * ax + (1.0 - 2.0 * (x * x + z * z)) * ay + 2.0 * (y * z - w * x) * az
+        anz = 2.0 * (x * z - w * y) * ax + 2.0 * (y * z + w * x) * ay + (1.0 - 2.0 * (x * x + y * y)) * az - self.g
+        kf = self._kf
+        if dt > c.max_gap_s:
+            kf.bridge(dt)
+            self._a_prev = (0.0, 0.0, 0.0)
         else:
-            rates = None
-        # shank and thigh
+            kf.propagate(self._a_prev, (anx, any_, anz), dt, inflate=missing > 0)
+            self._a_prev = (anx, any_, anz)
+            if self._q_rel > 0.0:
+                # scale-factor, misalignment and timing errors grow with the dynamics
+                kf.p22 += self._q_rel * (anx * anx + any_ * any_ + anz * anz) * dt * dt
+            if self._validity.acc_clipped(fa):
+                # over-range: the true specific force is unknown -> the velocity error is a
+                # step here; tell the filter so the next ZUPT moves the position accordingly
+                kf.p22 += (c.acc_range * dt) ** 2
+                self._swing_sat = True
+        self._validity.gyro(fr.gyr)
+        if missing and (not stance or dt > c.max_gap_s):
+            self._validity.lost(dt - self.dt)
+        if stance:
+            if event == 1:
+                self._validity.v_land = math.sqrt(kf.vx * kf.vx + kf.vy * kf.vy + kf.vz * kf.vz)
+            if event == 1 and self._has_stance and c.swing_tilt_correction:
+                self._swing_tilt_correction(t)
+            p_before = (kf.px, kf.py, kf.pz)
+            w2 = gx * gx + gy * gy + gz * gz
+            if w2 < self._zupt_w2 and self._stance.var_acc < self._zupt_var:
+                # a foot still rolling about heel or toe moves its sensor at ≈ ‖ω‖·lever
+                kf.zupt(self._lever2 * w2)
+            an = math.sqrt(ax * ax + ay * ay + az * az)
+            moving = w2 > self._move_w2 or abs(an - self.g) > c.move_acc
+            self._lookback.append(
+                LookBack((anx, any_, anz), dt, moving, (kf.px, kf.py, kf.pz), foot.q, foot.rot_inc, (ax, ay, az))
+            )
+        else:
+            p_before = None
+            if len(self._swing_buf) < self._swing_cap:
+                self._swing_buf.append((t, kf.px, kf.py, kf.pz))
+            if self._fwd_live and self._has_stance:
+                # first swing: the foot sensor's x axis may point 20° off the walking
+                # direction (misplacement); the swing's own displacement is a better
+                # provisional forward as soon as the foot has moved 10 cm
+                ps = self._p_stance
+                dx, dy = kf.px - ps[0], kf.py - ps[1]
+                if dx * dx + dy * dy > 0.01:
+                    self._set_heading(math.atan2(dy, dx))
+        # gait phase from the peaks of the foot's sagittal rate (anatomical y), see phase.py
+        if event == 1 or event == 3:
+            if event == 1:
+                stride = self._stance_onset(t, p_before)
+            self._gait.stance_began()
+        elif event == 2:
+            self._gait.stance_ended()
+            cur = LookBack((anx, any_, anz), dt, True, (0.0, 0.0, 0.0), foot.q, foot.rot_inc, (ax, ay, az))
+            self._t_ho = t - self._reintegrate(cur)
+            self._p_stance = self._p_still or (kf.px, kf.py, kf.pz)
+            if self._hi is not None and self._hi_sum[3] >= self._hi_min:
+                self._hard_iron_point()
+            self._hi_sum = [0.0, 0.0, 0.0, 0.0]
+            self._moved = True
+            self._swing_buf.clear()
+            self._record_heel_off()
+        elif not stance:
+            lx, ly, lz = self._lat
+            self._gait.update(t, lx * gx + ly * gy + lz * gz)
+        return stride
+
+    def _track_leg(
+        self,
+        readings: Mapping[str, ImuReading],
+        dt: float,
+        missing: int,
+        rates: dict[str, tuple[float, float, float]] | None,
+    ) -> None:
+        """Shank and thigh orientation (chain-compensated gravity while the foot is flat)."""
+        c = self.config
+        foot = self._foot
         flat = foot is not None and self._stance.stance and self._o_as is not None and not missing
         knee_acc = None
         for seg in (self._shank, self._thigh):
@@ -735,6 +761,14 @@ class LimbEstimator:
                             seg.rate_prev2 = None  # ω̇ must not span the gap
                     if rates is not None:
                         rates[seg.name] = w
+
+    def _feed_joints(
+        self,
+        readings: Mapping[str, ImuReading],
+        missing: int,
+        rates: dict[str, tuple[float, float, float]] | None,
+    ) -> None:
+        """Buffer the walking motion for the joint-centre solve (``joints.py``)."""
         jb = self._jbuf
         if jb is not None and (self._first_stride_done or (self._mag_nav and self._moved)):
             if missing or rates is None or len(rates) != len(self._segs):
@@ -747,11 +781,6 @@ class LimbEstimator:
                     rows[name] = (*q, *rates[name], ra[0] - ab[0], ra[1] - ab[1], ra[2] - ab[2])
                 if jb.push(rows):
                     self._calibrate_joints()
-        if self._build_pose:
-            return Update(self._pose(t, missing, stamp_ns), stride)
-        self._deferred = (t, missing, stamp_ns, self._seq)
-        self._seq += 1
-        return Update(None, stride)
 
     _build_pose = True
     _deferred: tuple[float, int, int | None, int] | None = None
