@@ -65,3 +65,11 @@ def test_config_from_the_estimator_config() -> None:
 
     c = ValidityConfig.of(EstimatorConfig(gyro_range_dps=500.0, max_speed_mps=5.0))
     assert c == ValidityConfig(acc_range=50.0, gyro_range_dps=500.0, max_swing_s=1.6, max_speed_mps=5.0)
+
+
+def test_every_estimator_key_has_one_component_and_users_have_at_most_20() -> None:
+    from limbd.estimator.config import EXPERT_KEYS, GROUPS, USER_KEYS, EstimatorConfig
+
+    grouped = [k for user, expert in GROUPS.values() for k in (*user, *expert)]
+    assert sorted(grouped) == sorted(EstimatorConfig.keys())  # each key once, none forgotten
+    assert len(USER_KEYS) <= 20 and not set(USER_KEYS) & set(EXPERT_KEYS)

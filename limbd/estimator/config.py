@@ -1,5 +1,15 @@
 """Estimator parameters, named after the paper's symbols; the ``[estimator]`` table of the config.
 
+Two kinds of key (``USER_KEYS`` / ``EXPERT_KEYS``, grouped by component in ``GROUPS``):
+
+* the 20 *user* keys describe the sensor, the subject or the session (datasheet values, physics,
+  the subject's start-up posture): set them for your hardware and study;
+* the *expert* keys are the components' internal gains and thresholds. They are still read from
+  a config file (so an older file keeps working and a bench can sweep them with ``--set``), but a
+  user has no reason to touch them: each one's default is justified in its comment (physics, or
+  the measurement that chose it, quoting the bench command). ``limbd.config`` reads every key the
+  same way; the split is documentation (``docs/estimator-config.md``), not a second parser.
+
 Field types are limited to float, int, bool, str and tuple[float, ...] so that ``limbd.config``
 can type-check the TOML generically. Validation errors are ``ValueError`` with the key's name.
 
@@ -172,3 +182,38 @@ class EstimatorConfig:
     @classmethod
     def keys(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls))
+
+
+# Every key by the component that uses it (one algorithm per file, see limbd/estimator/).
+# User keys: the sensor, the subject, the session. Expert keys: the components' own tuning.
+GROUPS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    # component: (user keys, expert keys)
+    "sensor": (("acc_range", "gyro_range_dps", "sigma_omega"), ()),
+    "orientation (madgwick.py, limb.py _orient)": (
+        ("use_magnetometer", "gravity"),
+        ("beta_marg", "beta_imu", "beta_stance", "beta_chain", "beta_chain_swing", "acc_reject",
+         "stance_end_attitude"),
+    ),
+    "gyro bias (limb.py _orient)": ((), ("bias_still_s", "bias_memory_s", "bias_gyro_max")),
+    "magnetometer gating and hard-iron fit (limb.py)": (
+        (),
+        ("mag_every", "mag_norm_tol", "mag_dip_tol_deg", "mag_heading_tol_deg", "mag_recover_s",
+         "mag_calib", "mag_prefit_turn_deg", "mag_calib_spread"),
+    ),
+    "alignment (alignment.py)": (("align_time_s", "align_gyro_max", "align_acc_dev"), ()),
+    "stance / ZUPT detector (stance.py)": (
+        ("lambda_acc", "lambda_gyro", "min_stance_s", "min_swing_s"),
+        ("window_m", "window_n", "hysteresis", "move_gyro", "move_acc"),
+    ),
+    "gait phase (phase.py)": ((), ("phase_gyro_threshold",)),
+    "foot trajectory filter (trajectory.py)": (
+        ("max_gap_s",),
+        ("sigma_acc", "sigma_acc_rel", "sigma_zupt", "zupt_gyro_max", "zupt_var_max", "zupt_lever_m",
+         "swing_tilt_correction", "max_tilt_correction_deg"),
+    ),
+    "strides and their validity (validity.py)": (("max_swing_s", "max_speed_mps", "max_foot_flat_s"), ()),
+    "world frame": (("forward", "forward_strides"), ()),
+    "kinematic chain and joint calibration (joints.py)": (("ankle_offset_m", "joint_calib_s"), ("joint_refine_s",)),
+}
+USER_KEYS: tuple[str, ...] = tuple(k for user, _ in GROUPS.values() for k in user)
+EXPERT_KEYS: tuple[str, ...] = tuple(k for _, expert in GROUPS.values() for k in expert)
