@@ -35,6 +35,7 @@ import numpy as np
 
 from limbd.estimator.alignment import StillRun, initial_orientation
 from limbd.estimator.config import EstimatorConfig
+from limbd.estimator.hardiron import HardIronFit
 from limbd.estimator.joints import JointBuffer, hinge_axis, solve_joint
 from limbd.estimator.madgwick import madgwick_step
 from limbd.estimator.phase import FOOT_FLAT, GaitPhaseDetector
@@ -45,8 +46,6 @@ from limbd.estimator.types import SEGMENTS, ImuReading, LimbPose, Stride, Update
 from limbd.estimator.validity import StrideValidity, ValidityConfig
 
 _RAD2DEG = 180.0 / math.pi
-_HI_NOISE = 0.003
-_HI_STD = 0.003
 
 
 class LookBack(NamedTuple):
@@ -258,7 +257,7 @@ class LimbEstimator:
         self._lever2 = c.zupt_lever_m * c.zupt_lever_m
         self._inv_g = 1.0 / self.g
         # foot magnetometer hard-iron fit (see _hard_iron_point): normal equations, stance sums
-        self._hi: list[float] | None = None
+        self._hi: HardIronFit | None = None
         self._hi_sum = [0.0, 0.0, 0.0, 0.0]
         self._hi_q: Quat = IDENTITY
         self._hi_done = False  # the foot's hard-iron offset has been fitted
@@ -388,7 +387,8 @@ class LimbEstimator:
             seg.eps = 0.0
         self._mag_nav = all_mag
         foot = self._foot
-        self._hi = [0.0] * 9 if all_mag and c.mag_calib and foot is not None and foot.mag_norm > 0.0 else None
+        fit = all_mag and c.mag_calib and foot is not None and foot.mag_norm > 0.0
+        self._hi = HardIronFit(c.mag_calib_spread) if fit else None
         self._hi_sum = [0.0, 0.0, 0.0, 0.0]
         if not all_mag:
             # nav frames differ per sensor: nobody may use the magnetometer in the update
@@ -1005,49 +1005,11 @@ class LimbEstimator:
         psi = yaw_of(self._hi_q)
         cp, sp = math.cos(psi), math.sin(psi)
         vx, vy = cp * hx + sp * hy, -sp * hx + cp * hy  # levelled, heading removed
-        r2 = vx * vx + vy * vy
-        # rows (2vx, 2vy, 1) · (cx, cy, k) = |v|²: S (upper triangle) and Sᵀy
-        hi[0] += 4.0 * vx * vx
-        hi[1] += 4.0 * vx * vy
-        hi[2] += 2.0 * vx
-        hi[3] += 4.0 * vy * vy
-        hi[4] += 2.0 * vy
-        hi[5] += 1.0
-        hi[6] += 2.0 * vx * r2
-        hi[7] += 2.0 * vy * r2
-        hi[8] += r2
-        npt = hi[5]
-        if npt < 4:
+        hi.add(vx, vy)
+        fit = hi.solve(foot.mag_norm)
+        if fit is None:
             return
-        mvx, mvy = hi[2] / (2.0 * npt), hi[4] / (2.0 * npt)
-        cxx = hi[0] / (4.0 * npt) - mvx * mvx
-        cyy = hi[3] / (4.0 * npt) - mvy * mvy
-        cxy = hi[1] / (4.0 * npt) - mvx * mvy
-        rr = (hi[0] + hi[3]) / (4.0 * npt)
-        lam_min = 0.5 * (cxx + cyy) - math.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
-        if lam_min < self.config.mag_calib_spread * rr:
-            return  # headings too alike: the offset would be a guess (and is harmless then)
-        # row noise: a stance's levelled field scatters by ~0.3 % of the field (its tilt, ~0.15°,
-        # times the vertical field); prior: offset within ~2 % of the field
-        fn2 = foot.mag_norm * foot.mag_norm
-        var_row = 4.0 * rr * _HI_NOISE * _HI_NOISE * fn2
-        reg = var_row / (0.0004 * fn2)
-        a00, a01, a02, a11, a12, a22 = hi[0] + reg, hi[1], hi[2], hi[3] + reg, hi[4], hi[5]
-        b0, b1, b2 = hi[6], hi[7], hi[8]
-        m00 = a11 * a22 - a12 * a12
-        m01 = a02 * a12 - a01 * a22
-        m02 = a01 * a12 - a02 * a11
-        det = a00 * m00 + a01 * m01 + a02 * m02
-        if abs(det) < 1e-18:
-            return
-        m11 = a00 * a22 - a02 * a02
-        m12 = a01 * a02 - a00 * a12
-        cx = (m00 * b0 + m01 * b1 + m02 * b2) / det
-        cy = (m01 * b0 + m11 * b1 + m12 * b2) / det
-        if var_row * max(m00, m11) / det > _HI_STD * _HI_STD * fn2:
-            return  # not yet certain enough (posterior std of the offset)
-        if cx * cx + cy * cy > 0.01 * rr:
-            return  # an offset of 10 % of the field: not a hard iron, something is wrong
+        cx, cy = fit
         # levelled frame -> sensor frame (vertical part 0): R(q)ᵀ Rz(psi) (cx, cy, 0)
         ux, uy = cp * cx - sp * cy, sp * cx + cp * cy
         b = _rot((w, -x, -y, -z), (ux, uy, 0.0))
