@@ -36,7 +36,7 @@ from typing import Any
 from limbd import __version__
 from limbd.config import Config
 from limbd.errors import LimbdError, RuntimeFailure, UsageError
-from limbd.outputs import PublisherSink, RecorderSink
+from limbd.outputs import EstimatorLogSink, PublisherSink, RecorderSink
 from limbd.pipeline import Fanout, Pipeline, Sink
 from limbd.sdnotify import Notifier
 
@@ -182,6 +182,7 @@ class Daemon:
             sinks.insert(0, PublisherSink(self.publisher))  # live first: the recording can wait 100 µs
         if self.live_view is not None:
             sinks.append(self.live_view)
+        sinks.append(EstimatorLogSink())
         sinks.extend(self.extra_sinks)
         self.pipeline = Pipeline(cfg, Fanout(sinks), session_start_ns=time.time_ns(), keep_strides=False)
         if self.on_sinks_open is not None:
@@ -540,7 +541,8 @@ class Daemon:
             if bus is None
             else {"master_id": f"0x{bus.master_id:08X}", "sensors": len(bus.devices), "battery_pct": bus.battery},
             "estimator": {"state": "tracking" if pipeline.last_pose else "aligning", "strides": st.strides,
-                          "distance_m": round(st.distance_m, 3)},
+                          "distance_m": round(st.distance_m, 3), "aligned": st.aligned,
+                          "n_strides": st.strides, "n_strides_invalid": st.strides_invalid},
             "rate_hz": bus.rate_hz if bus is not None else self.config.device.sample_rate_hz,
             "measured_rate_hz": round(self._measured_rate, 2),
             "frames": st.frames,

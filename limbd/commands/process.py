@@ -22,7 +22,7 @@ from typing import Any
 
 from limbd.config import Config, config_from_dict, load_config
 from limbd.errors import ConfigError, UsageError
-from limbd.pipeline import Fanout, Pipeline, Sink
+from limbd.pipeline import Fanout, Pipeline, Sink, not_aligned_hint
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CHUNK = 1 << 16
@@ -70,6 +70,9 @@ def run(args: argparse.Namespace) -> int:
                          f"not a recording or an Xsens log")
     if result["truncated"]:
         print(f"limbd process: warning: {src}: {result['truncated']}", file=sys.stderr)
+    if not result["aligned"]:
+        # never a silent success with 0 strides: the summary says it too ("aligned": false)
+        print(f"limbd process: {src}: never aligned: {not_aligned_hint(config)}", file=sys.stderr)
     text = json.dumps(result, indent=2)
     if args.summary:
         _write_atomically(Path(args.summary), text + "\n")
@@ -199,7 +202,10 @@ def process_file(
     duration = (last["t"] if last else 0.0)
     return {
         "file": str(src),
-        "n_strides": st.strides,
+        "n_strides": st.strides,  # valid strides only; distance_m sums their lengths
+        "n_strides_invalid": st.strides_invalid,
+        "aligned": st.aligned,
+        "t_aligned_s": st.t_aligned_s,
         "distance_m": round(st.distance_m, 4),
         "distance_3d_m": round(st.distance_3d_m, 4),
         "final_position": (last.get("foot") or {}).get("position") if last else None,

@@ -29,22 +29,35 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
 from limbd.estimator.alignment import StillRun, initial_orientation
 from limbd.estimator.config import EstimatorConfig
+from limbd.estimator.hardiron import HardIronFit
 from limbd.estimator.joints import JointBuffer, hinge_axis, solve_joint
-from limbd.estimator.madgwick import madgwick_imu, madgwick_marg
+from limbd.estimator.madgwick import madgwick_step
+from limbd.estimator.phase import FOOT_FLAT, GaitPhaseDetector
 from limbd.estimator.quat import IDENTITY, Quat, qconj, qmul, qz, yaw_of
 from limbd.estimator.stance import StanceDetector
 from limbd.estimator.trajectory import ZuptKalman
 from limbd.estimator.types import SEGMENTS, ImuReading, LimbPose, Stride, Update
+from limbd.estimator.validity import StrideValidity, ValidityConfig
 
 _RAD2DEG = 180.0 / math.pi
-_HI_NOISE = 0.003
-_HI_STD = 0.003
-_HEEL_STRIKE, _FOOT_FLAT, _HEEL_OFF, _SWING = "heel_strike", "foot_flat", "heel_off", "swing"
+
+
+class LookBack(NamedTuple):
+    """One stance sample kept for the push-off re-integration (``_reintegrate``)."""
+
+    a_nav: tuple[float, float, float]  # gravity-free specific force, nav frame
+    dt: float
+    moving: bool  # the foot already rotated or accelerated here (the stance was ending)
+    p: tuple[float, float, float]  # position after this sample's update
+    q: Quat  # foot attitude after this sample
+    rot_inc: tuple[float, float, float]  # rotation vector of the sample interval, sensor frame
+    acc: tuple[float, float, float]  # bias-corrected specific force, sensor frame
 
 
 class _Segment:
@@ -192,14 +205,9 @@ class LimbEstimator:
         self._lat = (0.0, 1.0, 0.0)  # foot lateral axis in the foot sensor frame
         self._off = tuple(float(v) for v in c.ankle_offset_m)
         # gait phases and strides
-        self._phase: str | None = _FOOT_FLAT if self._foot else None
-        self._pk_v = 0.0  # running peak of the sagittal rate (phase detection)
-        self._pk_t = 0.0
-        self._neg = False  # the swing's negative peak has been seen
+        self._gait = GaitPhaseDetector(c.phase_gyro_threshold)
         self._t_onset = 0.0  # onset of the current/last stance
         self._t_ho = 0.0
-        self._t_sw: float | None = None
-        self._t_hs: float | None = None
         self._has_stance = False
         self._p_stance: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._stride_index = 0
@@ -211,7 +219,7 @@ class LimbEstimator:
         self._fwd_live = False  # provisional forward follows the first swing (see _track)
         self._moved = False
         self._p_still: tuple[float, float, float] | None = None
-        self._lookback: deque[tuple] = deque(maxlen=2 * max(self._stance._acc.n, self._stance._gyr.n) + 4)
+        self._lookback: deque[LookBack] = deque(maxlen=2 * max(self._stance._acc.n, self._stance._gyr.n) + 4)
         self._move_w2 = c.move_gyro * c.move_gyro
         self._bias_n = max(2, round(c.bias_still_s * self.rate_hz))
         self._bias_w2 = c.bias_gyro_max * c.bias_gyro_max
@@ -239,8 +247,9 @@ class LimbEstimator:
         self._jbuf: JointBuffer | None = (
             JointBuffer(segs, self._jneed_first) if c.joint_calib_s > 0 and "foot" in segs and "shank" in segs else None
         )
-        self._acc_sat = 0.995 * c.acc_range
         self._swing_sat = False  # an over-range sample since the last stance onset
+        self._validity = StrideValidity(ValidityConfig.of(c), self.dt)  # the stride in progress
+        self._t_aligned: float | None = None
         self._tilt_max2 = math.radians(c.max_tilt_correction_deg) ** 2
         self._q_rel = c.sigma_acc_rel * c.sigma_acc_rel
         self._zupt_w2 = c.zupt_gyro_max * c.zupt_gyro_max
@@ -248,7 +257,7 @@ class LimbEstimator:
         self._lever2 = c.zupt_lever_m * c.zupt_lever_m
         self._inv_g = 1.0 / self.g
         # foot magnetometer hard-iron fit (see _hard_iron_point): normal equations, stance sums
-        self._hi: list[float] | None = None
+        self._hi: HardIronFit | None = None
         self._hi_sum = [0.0, 0.0, 0.0, 0.0]
         self._hi_q: Quat = IDENTITY
         self._hi_done = False  # the foot's hard-iron offset has been fitted
@@ -265,6 +274,22 @@ class LimbEstimator:
     @property
     def segments(self) -> tuple[str, ...]:
         return self.segment_names
+
+    @property
+    def aligned(self) -> bool:
+        """True once the initial standstill has been seen (poses and strides flow from then on)."""
+        return self._t_aligned is not None
+
+    @property
+    def t_aligned(self) -> float | None:
+        """Sample time of the first alignment, ``None`` while the estimator has never aligned."""
+        return self._t_aligned
+
+    @property
+    def joints_calibrated(self) -> bool:
+        """Joint centres located from the motion (``joint_calib_s``); until then the knee, hip and
+        joint angles assume the start-up posture. A foot alone has no joint to calibrate: True."""
+        return self._o_as is not None or (self._shank is None and self._thigh is None)
 
     def realign(self) -> None:
         """Re-level all sensors, re-estimate gyro biases and segment axes at the next standstill.
@@ -362,7 +387,8 @@ class LimbEstimator:
             seg.eps = 0.0
         self._mag_nav = all_mag
         foot = self._foot
-        self._hi = [0.0] * 9 if all_mag and c.mag_calib and foot is not None and foot.mag_norm > 0.0 else None
+        fit = all_mag and c.mag_calib and foot is not None and foot.mag_norm > 0.0
+        self._hi = HardIronFit(c.mag_calib_spread) if fit else None
         self._hi_sum = [0.0, 0.0, 0.0, 0.0]
         if not all_mag:
             # nav frames differ per sensor: nobody may use the magnetometer in the update
@@ -376,8 +402,10 @@ class LimbEstimator:
         self._has_stance = self._stance.stance
         self._t_onset = t
         self._p_stance = (0.0, 0.0, 0.0)
-        self._phase = _FOOT_FLAT if self._foot else None
+        self._gait.phase = FOOT_FLAT
         self._state = "tracking"
+        if self._t_aligned is None:
+            self._t_aligned = t
         self._provisional = self._foot is not None and c.forward == "first_stride"
         self._fwd_live = self._provisional and not self._first_stride_done
 
@@ -578,153 +606,143 @@ class LimbEstimator:
         ix *= f
         iy *= f
         iz *= f
+        # one Madgwick step: with the field when it passed the gates, gravity only, or (gain 0:
+        # swing) the gyro integration alone
         if used:
-            seg.q = madgwick_marg(seg.q, ix, iy, iz, ax, ay, az, mx, my, mz, marg_b, dt)
-        elif imu_b > 0.0:
-            seg.q = madgwick_imu(seg.q, ix, iy, iz, ax, ay, az, imu_b, dt)
-        else:  # no correction (swing): the gyro step of madgwick_imu alone, inlined
-            qw, qx, qy, qz = seg.q
-            h = 0.5 * dt
-            ix *= h
-            iy *= h
-            iz *= h
-            qw, qx, qy, qz = (
-                qw - qx * ix - qy * iy - qz * iz,
-                qx + qw * ix + qy * iz - qz * iy,
-                qy + qw * iy - qx * iz + qz * ix,
-                qz + qw * iz + qx * iy - qy * ix,
-            )
-            n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            seg.q = (qw * n, qx * n, qy * n, qz * n)
+            seg.q = madgwick_step(seg.q, ix, iy, iz, ax, ay, az, marg_b, dt, (mx, my, mz))
+        else:
+            seg.q = madgwick_step(seg.q, ix, iy, iz, ax, ay, az, imu_b, dt)
         seg.mag_used = used
         return gx, gy, gz
 
     def _track(
         self, t: float, readings: Mapping[str, ImuReading], dt: float, missing: int, stamp_ns: int | None
     ) -> Update:
-        c = self.config
+        """One tracked sample: the foot (stance, strapdown, phases, strides), then the leg
+        segments, then the joint-calibration buffer, then the pose."""
         stride: Stride | None = None
         foot = self._foot
         fr = readings.get("foot") if foot is not None else None
-        event = 0
+        rates: dict[str, tuple[float, float, float]] | None = None
         if foot is not None and fr is not None:
-            gx = fr.gyr[0] - foot.bx
-            gy = fr.gyr[1] - foot.by
-            gz = fr.gyr[2] - foot.bz
-            ab = foot.ab
-            fa = fr.acc
-            ax, ay, az = fa[0] - ab[0], fa[1] - ab[1], fa[2] - ab[2]
-            event = self._stance.update(t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz)
-            stance = self._stance.stance
-            still = stance and self._stance.var_acc < self._zupt_var
-            self._hi_ok = False
-            self._orient(foot, fr, dt, c.beta_stance if still else 0.0)
-            if (foot.mag_used or self._hi_ok) and still and self._hi is not None:
-                # the foot is flat and the field passed the gates: sum it for this stance's point
-                fm = fr.mag
-                hs = self._hi_sum
-                hs[0] += fm[0]  # type: ignore[index]
-                hs[1] += fm[1]  # type: ignore[index]
-                hs[2] += fm[2]  # type: ignore[index]
-                hs[3] += 1.0
-                self._hi_q = foot.q
-            # strapdown: nav-frame specific force minus gravity (eq. 14), trapezoidal (eq. 15)
-            w, x, y, z = foot.q
-            anx = (1.0 - 2.0 * (y * y + z * z)) * ax + 2.0 * (x * y - w * z) * ay + 2.0 * (x * z + w * y) * az
-            any_ = 2.0 * (x * y + w * z) * ax + (1.0 - 2.0 * (x * x + z * z)) * ay + 2.0 * (y * z - w * x) * az
-            anz = 2.0 * (x * z - w * y) * ax + 2.0 * (y * z + w * x) * ay + (1.0 - 2.0 * (x * x + y * y)) * az - self.g
-            kf = self._kf
-            if dt > c.max_gap_s:
-                kf.bridge(dt)
-                self._a_prev = (0.0, 0.0, 0.0)
-            else:
-                kf.propagate(self._a_prev, (anx, any_, anz), dt, inflate=missing > 0)
-                self._a_prev = (anx, any_, anz)
-                if self._q_rel > 0.0:
-                    # scale-factor, misalignment and timing errors grow with the dynamics
-                    kf.p22 += self._q_rel * (anx * anx + any_ * any_ + anz * anz) * dt * dt
-                if abs(fa[0]) >= self._acc_sat or abs(fa[1]) >= self._acc_sat or abs(fa[2]) >= self._acc_sat:
-                    # over-range: the true specific force is unknown -> the velocity error is a
-                    # step here; tell the filter so the next ZUPT moves the position accordingly
-                    kf.p22 += (c.acc_range * dt) ** 2
-                    self._swing_sat = True
-            if stance:
-                if event == 1 and self._has_stance and c.swing_tilt_correction:
-                    self._swing_tilt_correction(t)
-                p_before = (kf.px, kf.py, kf.pz)
-                w2 = gx * gx + gy * gy + gz * gz
-                if w2 < self._zupt_w2 and self._stance.var_acc < self._zupt_var:
-                    # a foot still rolling about heel or toe moves its sensor at ≈ ‖ω‖·lever
-                    kf.zupt(self._lever2 * w2)
-                an = math.sqrt(ax * ax + ay * ay + az * az)
-                moving = w2 > self._move_w2 or abs(an - self.g) > c.move_acc
-                self._lookback.append(
-                    (anx, any_, anz, dt, moving, kf.px, kf.py, kf.pz, foot.q, *foot.rot_inc, ax, ay, az)
-                )
-            else:
-                p_before = None
-                if len(self._swing_buf) < self._swing_cap:
-                    self._swing_buf.append((t, kf.px, kf.py, kf.pz))
-                if self._fwd_live and self._has_stance:
-                    # first swing: the foot sensor's x axis may point 20° off the walking
-                    # direction (misplacement); the swing's own displacement is a better
-                    # provisional forward as soon as the foot has moved 10 cm
-                    ps = self._p_stance
-                    dx, dy = kf.px - ps[0], kf.py - ps[1]
-                    if dx * dx + dy * dy > 0.01:
-                        self._set_heading(math.atan2(dy, dx))
-            # gait phase from the peaks of the foot's sagittal rate (anatomical y, + = toes down),
-            # §III-C: heel-off ends at the push-off peak, heel strike starts at the foot-slap
-            # peak that follows the swing's (negative) peak. A peak is confirmed once the rate
-            # has fallen to half of it: the label lags by that (~30-60 ms), durations do not.
-            lx, ly, lz = self._lat
-            wl = lx * gx + ly * gy + lz * gz
-            thr = c.phase_gyro_threshold
-            if event == 1 or event == 3:
-                if event == 1:
-                    stride = self._stance_onset(t, p_before)
-                self._phase = _FOOT_FLAT
-            elif event == 2:
-                self._phase = _HEEL_OFF
-                cur = (anx, any_, anz, dt, True, 0.0, 0.0, 0.0, foot.q, *foot.rot_inc, ax, ay, az)
-                self._t_ho = t - self._reintegrate(cur)
-                self._t_sw = None
-                self._t_hs = None
-                self._pk_v = 0.0
-                self._neg = False
-                self._p_stance = self._p_still or (kf.px, kf.py, kf.pz)
-                if self._hi is not None and self._hi_sum[3] >= self._hi_min:
-                    self._hard_iron_point()
-                self._hi_sum = [0.0, 0.0, 0.0, 0.0]
-                self._moved = True
-                self._swing_buf.clear()
-                self._record_heel_off()
-            elif not stance:
-                ph = self._phase
-                if wl > self._pk_v:
-                    self._pk_v = wl
-                    self._pk_t = t
-                if ph == _HEEL_OFF:
-                    if (self._pk_v > thr and wl < 0.5 * self._pk_v) or wl < -thr:
-                        self._phase = _SWING
-                        self._t_sw = self._pk_t if self._pk_v > 0.0 else t
-                        self._pk_v = 0.0
-                        self._neg = wl < -thr
-                elif ph == _SWING:
-                    if wl < -thr:
-                        self._neg = True
-                        self._pk_v = 0.0
-                    elif self._neg and self._pk_v > thr and wl < 0.5 * self._pk_v:
-                        self._phase = _HEEL_STRIKE
-                        self._t_hs = self._pk_t
-                elif ph == _HEEL_STRIKE and wl < -thr:  # another swing-like rotation (stairs)
-                    self._phase = _SWING
-                    self._t_hs = None
-                    self._pk_v = 0.0
-            rates = {"foot": (gx, gy, gz)} if self._jbuf is not None else None
+            stride = self._track_foot(t, fr, dt, missing)
+            if self._jbuf is not None:
+                rates = {"foot": foot.rate_prev}  # type: ignore[dict-item]
+        self._track_leg(readings, dt, missing, rates)
+        self._feed_joints(readings, missing, rates)
+        if self._build_pose:
+            return Update(self._pose(t, missing, stamp_ns), stride)
+        self._deferred = (t, missing, stamp_ns, self._seq)
+        self._seq += 1
+        return Update(None, stride)
+
+    def _track_foot(self, t: float, fr: ImuReading, dt: float, missing: int) -> Stride | None:
+        """The foot's sample: stance detection, orientation, strapdown + ZUPT, gait phase, strides."""
+        c = self.config
+        foot = self._foot
+        assert foot is not None
+        stride: Stride | None = None
+        gx = fr.gyr[0] - foot.bx
+        gy = fr.gyr[1] - foot.by
+        gz = fr.gyr[2] - foot.bz
+        ab = foot.ab
+        fa = fr.acc
+        ax, ay, az = fa[0] - ab[0], fa[1] - ab[1], fa[2] - ab[2]
+        event = self._stance.update(t, math.sqrt(ax * ax + ay * ay + az * az), gx * gx + gy * gy + gz * gz)
+        stance = self._stance.stance
+        still = stance and self._stance.var_acc < self._zupt_var
+        self._hi_ok = False
+        self._orient(foot, fr, dt, c.beta_stance if still else 0.0)
+        if (foot.mag_used or self._hi_ok) and still and self._hi is not None:
+            # the foot is flat and the field passed the gates: sum it for this stance's point
+            fm = fr.mag
+            hs = self._hi_sum
+            hs[0] += fm[0]  # type: ignore[index]
+            hs[1] += fm[1]  # type: ignore[index]
+            hs[2] += fm[2]  # type: ignore[index]
+            hs[3] += 1.0
+            self._hi_q = foot.q
+        # strapdown: nav-frame specific force minus gravity (eq. 14), trapezoidal (eq. 15)
+        w, x, y, z = foot.q
+        anx = (1.0 - 2.0 * (y * y + z * z)) * ax + 2.0 * (x * y - w * z) * ay + 2.0 * (x * z + w * y) * az
+        any_ = 2.0 * (x * y + w * z) * ax + (1.0 - 2.0 * (x * x + z * z)) * ay + 2.0 * (y * z - w * x) * az
+        anz = 2.0 * (x * z - w * y) * ax + 2.0 * (y * z + w * x) * ay + (1.0 - 2.0 * (x * x + y * y)) * az - self.g
+        kf = self._kf
+        if dt > c.max_gap_s:
+            kf.bridge(dt)
+            self._a_prev = (0.0, 0.0, 0.0)
         else:
-            rates = None
-        # shank and thigh
+            kf.propagate(self._a_prev, (anx, any_, anz), dt, inflate=missing > 0)
+            self._a_prev = (anx, any_, anz)
+            if self._q_rel > 0.0:
+                # scale-factor, misalignment and timing errors grow with the dynamics
+                kf.p22 += self._q_rel * (anx * anx + any_ * any_ + anz * anz) * dt * dt
+            if self._validity.acc_clipped(fa):
+                # over-range: the true specific force is unknown -> the velocity error is a
+                # step here; tell the filter so the next ZUPT moves the position accordingly
+                kf.p22 += (c.acc_range * dt) ** 2
+                self._swing_sat = True
+        self._validity.gyro(fr.gyr)
+        if missing and (not stance or dt > c.max_gap_s):
+            self._validity.lost(dt - self.dt)
+        if stance:
+            if event == 1:
+                self._validity.v_land = math.sqrt(kf.vx * kf.vx + kf.vy * kf.vy + kf.vz * kf.vz)
+            if event == 1 and self._has_stance and c.swing_tilt_correction:
+                self._swing_tilt_correction(t)
+            p_before = (kf.px, kf.py, kf.pz)
+            w2 = gx * gx + gy * gy + gz * gz
+            if w2 < self._zupt_w2 and self._stance.var_acc < self._zupt_var:
+                # a foot still rolling about heel or toe moves its sensor at ≈ ‖ω‖·lever
+                kf.zupt(self._lever2 * w2)
+            an = math.sqrt(ax * ax + ay * ay + az * az)
+            moving = w2 > self._move_w2 or abs(an - self.g) > c.move_acc
+            self._lookback.append(
+                LookBack((anx, any_, anz), dt, moving, (kf.px, kf.py, kf.pz), foot.q, foot.rot_inc, (ax, ay, az))
+            )
+        else:
+            p_before = None
+            if len(self._swing_buf) < self._swing_cap:
+                self._swing_buf.append((t, kf.px, kf.py, kf.pz))
+            if self._fwd_live and self._has_stance:
+                # first swing: the foot sensor's x axis may point 20° off the walking
+                # direction (misplacement); the swing's own displacement is a better
+                # provisional forward as soon as the foot has moved 10 cm
+                ps = self._p_stance
+                dx, dy = kf.px - ps[0], kf.py - ps[1]
+                if dx * dx + dy * dy > 0.01:
+                    self._set_heading(math.atan2(dy, dx))
+        # gait phase from the peaks of the foot's sagittal rate (anatomical y), see phase.py
+        if event == 1 or event == 3:
+            if event == 1:
+                stride = self._stance_onset(t, p_before)
+            self._gait.stance_began()
+        elif event == 2:
+            self._gait.stance_ended()
+            cur = LookBack((anx, any_, anz), dt, True, (0.0, 0.0, 0.0), foot.q, foot.rot_inc, (ax, ay, az))
+            self._t_ho = t - self._reintegrate(cur)
+            self._p_stance = self._p_still or (kf.px, kf.py, kf.pz)
+            if self._hi is not None and self._hi_sum[3] >= self._hi_min:
+                self._hard_iron_point()
+            self._hi_sum = [0.0, 0.0, 0.0, 0.0]
+            self._moved = True
+            self._swing_buf.clear()
+            self._record_heel_off()
+        elif not stance:
+            lx, ly, lz = self._lat
+            self._gait.update(t, lx * gx + ly * gy + lz * gz)
+        return stride
+
+    def _track_leg(
+        self,
+        readings: Mapping[str, ImuReading],
+        dt: float,
+        missing: int,
+        rates: dict[str, tuple[float, float, float]] | None,
+    ) -> None:
+        """Shank and thigh orientation (chain-compensated gravity while the foot is flat)."""
+        c = self.config
+        foot = self._foot
         flat = foot is not None and self._stance.stance and self._o_as is not None and not missing
         knee_acc = None
         for seg in (self._shank, self._thigh):
@@ -743,6 +761,14 @@ class LimbEstimator:
                             seg.rate_prev2 = None  # ω̇ must not span the gap
                     if rates is not None:
                         rates[seg.name] = w
+
+    def _feed_joints(
+        self,
+        readings: Mapping[str, ImuReading],
+        missing: int,
+        rates: dict[str, tuple[float, float, float]] | None,
+    ) -> None:
+        """Buffer the walking motion for the joint-centre solve (``joints.py``)."""
         jb = self._jbuf
         if jb is not None and (self._first_stride_done or (self._mag_nav and self._moved)):
             if missing or rates is None or len(rates) != len(self._segs):
@@ -755,11 +781,6 @@ class LimbEstimator:
                     rows[name] = (*q, *rates[name], ra[0] - ab[0], ra[1] - ab[1], ra[2] - ab[2])
                 if jb.push(rows):
                     self._calibrate_joints()
-        if self._build_pose:
-            return Update(self._pose(t, missing, stamp_ns), stride)
-        self._deferred = (t, missing, stamp_ns, self._seq)
-        self._seq += 1
-        return Update(None, stride)
 
     _build_pose = True
     _deferred: tuple[float, int, int | None, int] | None = None
@@ -906,7 +927,7 @@ class LimbEstimator:
         seg.q_post = qmul(seg.q_post, (w / n, cx / n, cy / n, cz / n))
         seg.u_s = u
 
-    def _reintegrate(self, current: tuple) -> float:
+    def _reintegrate(self, current: LookBack) -> float:
         """The stance just ended, but the trailing windows noticed the motion a few samples late
         and those samples were zero-velocity updated, and their attitude was levelled against an
         accelerometer that already felt the push-off (a few 0.01° a sample: a tilt the swing then
@@ -916,24 +937,24 @@ class LimbEstimator:
         lb = self._lookback
         k = 0
         for item in reversed(lb):
-            if not item[4]:
+            if not item.moving:
                 break
             k += 1
         moved = 0.0
         if 0 < k < len(lb):
             items = list(lb)
             base = items[-k - 1]
-            px, py, pz = base[5], base[6], base[7]
+            px, py, pz = base.p
             vx = vy = vz = 0.0
-            a0x, a0y, a0z = base[0], base[1], base[2]
+            a0x, a0y, a0z = base.a_nav
             redo = self.config.stance_end_attitude
-            q = base[8]
+            q = base.q
             g = self.g
             for item in [*items[-k:], current]:
-                ix, iy, iz, dt = item[0], item[1], item[2], item[3]
+                (ix, iy, iz), dt = item.a_nav, item.dt
                 if redo:
-                    q = _turned(q, item[9], item[10], item[11])
-                    ix, iy, iz = _rot(q, (item[12], item[13], item[14]))
+                    q = _turned(q, *item.rot_inc)
+                    ix, iy, iz = _rot(q, item.acc)
                     iz -= g
                 h = 0.5 * dt
                 nvx, nvy, nvz = vx + (a0x + ix) * h, vy + (a0y + iy) * h, vz + (a0z + iz) * h
@@ -949,8 +970,8 @@ class LimbEstimator:
             if redo:
                 self._foot.q = q  # type: ignore[union-attr]
                 self._a_prev = (a0x, a0y, a0z)
-            self._p_still = (base[5], base[6], base[7])
-            moved -= current[3]
+            self._p_still = base.p
+            moved -= current.dt
         else:
             self._p_still = None
         lb.clear()
@@ -984,49 +1005,11 @@ class LimbEstimator:
         psi = yaw_of(self._hi_q)
         cp, sp = math.cos(psi), math.sin(psi)
         vx, vy = cp * hx + sp * hy, -sp * hx + cp * hy  # levelled, heading removed
-        r2 = vx * vx + vy * vy
-        # rows (2vx, 2vy, 1) · (cx, cy, k) = |v|²: S (upper triangle) and Sᵀy
-        hi[0] += 4.0 * vx * vx
-        hi[1] += 4.0 * vx * vy
-        hi[2] += 2.0 * vx
-        hi[3] += 4.0 * vy * vy
-        hi[4] += 2.0 * vy
-        hi[5] += 1.0
-        hi[6] += 2.0 * vx * r2
-        hi[7] += 2.0 * vy * r2
-        hi[8] += r2
-        npt = hi[5]
-        if npt < 4:
+        hi.add(vx, vy)
+        fit = hi.solve(foot.mag_norm)
+        if fit is None:
             return
-        mvx, mvy = hi[2] / (2.0 * npt), hi[4] / (2.0 * npt)
-        cxx = hi[0] / (4.0 * npt) - mvx * mvx
-        cyy = hi[3] / (4.0 * npt) - mvy * mvy
-        cxy = hi[1] / (4.0 * npt) - mvx * mvy
-        rr = (hi[0] + hi[3]) / (4.0 * npt)
-        lam_min = 0.5 * (cxx + cyy) - math.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
-        if lam_min < self.config.mag_calib_spread * rr:
-            return  # headings too alike: the offset would be a guess (and is harmless then)
-        # row noise: a stance's levelled field scatters by ~0.3 % of the field (its tilt, ~0.15°,
-        # times the vertical field); prior: offset within ~2 % of the field
-        fn2 = foot.mag_norm * foot.mag_norm
-        var_row = 4.0 * rr * _HI_NOISE * _HI_NOISE * fn2
-        reg = var_row / (0.0004 * fn2)
-        a00, a01, a02, a11, a12, a22 = hi[0] + reg, hi[1], hi[2], hi[3] + reg, hi[4], hi[5]
-        b0, b1, b2 = hi[6], hi[7], hi[8]
-        m00 = a11 * a22 - a12 * a12
-        m01 = a02 * a12 - a01 * a22
-        m02 = a01 * a12 - a02 * a11
-        det = a00 * m00 + a01 * m01 + a02 * m02
-        if abs(det) < 1e-18:
-            return
-        m11 = a00 * a22 - a02 * a02
-        m12 = a01 * a02 - a00 * a12
-        cx = (m00 * b0 + m01 * b1 + m02 * b2) / det
-        cy = (m01 * b0 + m11 * b1 + m12 * b2) / det
-        if var_row * max(m00, m11) / det > _HI_STD * _HI_STD * fn2:
-            return  # not yet certain enough (posterior std of the offset)
-        if cx * cx + cy * cy > 0.01 * rr:
-            return  # an offset of 10 % of the field: not a hard iron, something is wrong
+        cx, cy = fit
         # levelled frame -> sensor frame (vertical part 0): R(q)ᵀ Rz(psi) (cx, cy, 0)
         ux, uy = cp * cx - sp * cy, sp * cx + cp * cy
         b = _rot((w, -x, -y, -z), (ux, uy, 0.0))
@@ -1107,17 +1090,21 @@ class LimbEstimator:
         stride = None
         if self._has_stance:
             start = self._p_stance
-            if not self._first_stride_done:
-                self._first_stride(start, end)
-            elif self._provisional:
-                self._refine_forward(start, end)
-            t_sw = self._t_sw if self._t_sw is not None else onset
-            t_hs = self._t_hs if self._t_hs is not None else onset
-            t_sw = min(max(t_sw, self._t_ho), onset)
-            t_hs = min(max(t_hs, t_sw), onset)
             t_start = self._t_onset
             if self._t_ho - t_start > self.config.max_foot_flat_s:
                 t_start = self._t_ho  # after a standstill the stride starts when the foot leaves
+            length = math.hypot(end[0] - start[0], end[1] - start[1])
+            reason = self._validity.verdict(onset - self._t_ho, length, onset - t_start)
+            if reason:
+                pass  # an invalid stride must not define the world frame
+            elif not self._first_stride_done:
+                self._first_stride(start, end)
+            elif self._provisional:
+                self._refine_forward(start, end)
+            t_sw = self._gait.t_sw if self._gait.t_sw is not None else onset
+            t_hs = self._gait.t_hs if self._gait.t_hs is not None else onset
+            t_sw = min(max(t_sw, self._t_ho), onset)
+            t_hs = min(max(t_hs, t_sw), onset)
             phases = (onset - t_hs, self._t_ho - t_start, t_sw - self._t_ho, t_hs - t_sw)
             clearance = self._clearance(start, end, p_before, t)
             stride = Stride(
@@ -1128,8 +1115,12 @@ class LimbEstimator:
                 end=self._to_world(end),
                 phases_s=phases,
                 clearance_m=clearance,
+                valid=not reason,
+                reason=reason,
             )
             self._stride_index += 1
+        else:
+            self._validity.restart()
         self._has_stance = True
         self._t_onset = onset
         self._swing_buf.clear()
@@ -1276,13 +1267,14 @@ class LimbEstimator:
             fv,
             (ankle, knee, hip),
             (hf, kn, ad),
-            self._phase,
+            self._gait.phase if foot is not None else None,
             self._stance.stance if foot is not None else False,
             self._stride_index,
             missing,
             [seg.mag_used for seg in self._seg_list],
             self._provisional,
             self.segment_names,
+            self.joints_calibrated,
         )
 
 
