@@ -29,8 +29,10 @@ def _free_port() -> int:
 
 def test_replayed_messages_validate_and_are_marked(tmp_path):
     rec = tmp_path / "stops.mcap"
+    # --full: every pose and IMU sample (the default layout keeps 25 poses a second and no IMU)
     r = subprocess.run([sys.executable, "-m", "limbd", "process", str(REPO / "fixtures" / "stops.mtb"), "--out",
-                        str(rec), "--summary", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=120)
+                        str(rec), "--full", "--summary", str(tmp_path / "s.json")],
+                       capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     recorded_strides = [m.json() for m in iter_messages(rec, ["/limb/stride"])]
 
