@@ -441,8 +441,8 @@ def test_clean_stream_decodes_completely_for_any_chunking(
 ) -> None:
     """Property: any clean stream, any chunk boundaries -> every frame, zero anomalies.
 
-    ~225,000 frames per run (300 examples x 750 on average), hypothesis picks the chunk
-    boundaries; ``-m soak`` runs 3,000,000 frames."""
+    ~115,000 frames per run (300 examples; counted with this strategy), hypothesis picks the
+    chunk boundaries; ``-m soak`` runs 3,000,000 frames (``test_clean_streams_three_million_frames``)."""
     stream, frames = _clean_stream(random.Random(seed), n_frames)
     it = iter(chunks * (len(stream) // sum(chunks) + 1))
     _assert_complete(_decode_in_chunks(stream, lambda: next(it), patient), frames, f"seed {seed}")
