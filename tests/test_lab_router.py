@@ -80,10 +80,10 @@ def lab(tmp_path_factory):
         router.restart()
         out["t_restart"] = t_restart
         out["t_router_back"] = t_back = time.monotonic()
+        # 3 s of poses after the restart from every daemon: the recordings then span its +2 s window
         out["resumed"] = tap.wait_for(
-            lambda: all(tap.count_since(_prefix(i), "pose", t_back) >= 50 for i in range(KILLED)), 120)
+            lambda: all(tap.count_since(_prefix(i), "pose", t_back) >= 300 for i in range(KILLED)), 120)
         out["after"] = {i: tap.of(_prefix(i), "pose", since=t_back) for i in range(KILLED)}
-        time.sleep(0.5)  # the daemons record a little beyond the restart before they stop
 
         out["codes"] = {}
         for i in range(KILLED):
