@@ -83,7 +83,7 @@ def test_config_body_lengths_are_used(tmp_path):
     r = _limbd("process", str(FIXTURES / "straight.mtb"), "--config", str(cfg), "--out", str(out), "--no-imu")
     assert r.returncode == 0, r.stderr
     pose = next(m.json() for m in iter_messages(out, ["/limb/pose"]))
-    assert set(pose["segments"]) == {"foot"} and pose["joints"]["knee"] is None
+    assert set(pose["segments"]) == {"foot"} and "knee" not in pose["joints"]  # absent, not null (docs/foxglove.md)
     assert not list(iter_messages(out, ["/limb/imu"]))
     assert json.loads(r.stdout)["n_strides"] == _truth_distance("straight")[0]
 
