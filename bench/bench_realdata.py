@@ -133,13 +133,18 @@ def stream_for(dataset: Path, name: str, cache: Path) -> tuple[Path, realdata.Tr
     return path, tr
 
 
-def run_limbd(mtb: Path, config_text: str, workdir: Path) -> dict[str, Any]:
-    """``limbd process MTB --config CFG --summary OUT`` as a subprocess; the parsed summary."""
+def run_limbd(mtb: Path, config_text: str, workdir: Path, patch: str = "") -> dict[str, Any]:
+    """``limbd process MTB --config CFG --summary OUT`` as a subprocess; the parsed summary.
+
+    ``patch``: run it through ``bench/patched_limbd.py`` with these experimental estimator patches."""
     cfg = workdir / f"{mtb.stem}.toml"
     out = workdir / f"{mtb.stem}.summary.json"
     cfg.write_text(config_text)
+    exe = (
+        [sys.executable, str(ROOT / "bench" / "patched_limbd.py"), patch] if patch else [sys.executable, "-m", "limbd"]
+    )
     p = subprocess.run(
-        [sys.executable, "-m", "limbd", "process", str(mtb), "--config", str(cfg), "--summary", str(out)],
+        [*exe, "process", str(mtb), "--config", str(cfg), "--summary", str(out)],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -297,7 +302,7 @@ def score(tr: realdata.Trial, res: dict[str, Any]) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------- one trial
 def _trial_job(args: tuple) -> dict[str, Any]:
-    dataset, name, cache, configs, peer = args
+    dataset, name, cache, configs, peer, patch = args
     cache = Path(cache)
     mtb, tr = stream_for(Path(dataset), name, cache)
     out: dict[str, Any] = {
@@ -311,7 +316,7 @@ def _trial_job(args: tuple) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="rd-") as wd:
         ours = {}
         for key, text in configs.items():
-            ours[key] = score(tr, run_limbd(mtb, text, Path(wd)))
+            ours[key] = score(tr, run_limbd(mtb, text, Path(wd), patch))
         out["ours"] = ours
     if peer:
         pc = cache / f"{mtb.stem}.gaitmap.json"
@@ -328,10 +333,10 @@ def _trial_job(args: tuple) -> dict[str, Any]:
 
 
 def run_trials(
-    dataset: Path, names: list[str], configs: dict[str, str], peer: bool, jobs: int, cache: Path
+    dataset: Path, names: list[str], configs: dict[str, str], peer: bool, jobs: int, cache: Path, patch: str = ""
 ) -> list[dict[str, Any]]:
     cache.mkdir(parents=True, exist_ok=True)
-    work = [(str(dataset), n, str(cache), configs, peer) for n in names]
+    work = [(str(dataset), n, str(cache), configs, peer, patch) for n in names]
     if jobs <= 1:
         return [_trial_job(w) for w in work]
     with ProcessPoolExecutor(max_workers=jobs) as ex:
@@ -474,7 +479,7 @@ def sweep(args: argparse.Namespace, dataset: Path, cache: Path) -> int:
     gcp = sorted(n for n in realdata.CATEGORIES["clean"] if n.startswith("g"))
     names = vicon + gcp
     t0 = time.perf_counter()
-    results = run_trials(dataset, names, configs, not args.ours_only, args.jobs, cache)
+    results = run_trials(dataset, names, configs, not args.ours_only, args.jobs, cache, args.patch)
     obj = OBJECTIVES[args.objective]
     halves = {"vicon": [r for r in results if r["trial"] in vicon], "gcp": [r for r in results if r["trial"] in gcp]}
     table: dict[str, dict[str, dict[str, Any]]] = {
@@ -523,7 +528,7 @@ def sweep(args: argparse.Namespace, dataset: Path, cache: Path) -> int:
 
 
 # ---------------------------------------------------------------------------------- synthetic
-def synthetic_check(config_text: str) -> bool:
+def synthetic_check(config_text: str, patch: str = "") -> bool:
     """Run bench_accuracy.py (ours only) with the tested [estimator] keys; the no-regression rule:
     every stride found, |distance error| ≤ 0.3 % on level walks, ≤ 0.8 % on stairs."""
     est = tomllib.loads(config_text).get("estimator", {})
@@ -533,6 +538,9 @@ def synthetic_check(config_text: str) -> bool:
             continue  # the synthetic walker has magnetometers: the bench's own default applies
         sets += ["--set", f"{k}={','.join(map(str, v)) if isinstance(v, list) else v}"]
     cmd = [sys.executable, str(ROOT / "bench" / "bench_accuracy.py"), "--ours-only", "--gaitmap", "/nonexistent", *sets]
+    if patch:  # the same patches, in-process (realdata_diag.py runs bench_accuracy with them applied)
+        pp = [x for name in patch.split(",") for x in ("--patch", name)]
+        cmd = [sys.executable, str(ROOT / "bench" / "realdata_diag.py"), "--synthetic", *pp, *sets]
     print("\nsynthetic no-regression check:", " ".join(cmd[1:]), flush=True)
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     ok = p.returncode == 0
@@ -577,6 +585,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--objective", choices=sorted(OBJECTIVES), default="rms", help="what --sweep minimises")
     ap.add_argument("--synthetic", action="store_true", help="also run the synthetic no-regression check")
+    ap.add_argument(
+        "--patch", default="", help="experimental estimator patches (bench/realdata_diag.py), comma-separated"
+    )
     ap.add_argument(
         "--cache",
         type=Path,
@@ -633,12 +644,13 @@ def main(argv: list[str] | None = None) -> int:
     key = "config"
     t0 = time.perf_counter()
     try:
-        results = run_trials(dataset, names, {key: text}, not args.ours_only, args.jobs, args.cache)
+        results = run_trials(dataset, names, {key: text}, not args.ours_only, args.jobs, args.cache, args.patch)
     except RuntimeError as exc:
         print(f"bench_realdata: {exc}", file=sys.stderr)
         return 1
     print(
-        f"{kind} ({dataset}), {len(names)} trials, limbd config: {args.config or 'defaults'}"
+        f"{kind} ({dataset}), {len(names)} trials{', patch ' + args.patch if args.patch else ''}, "
+        f"limbd config: {args.config or 'defaults'}"
         f"{' + ' + ', '.join(args.set) if args.set else ''}; {time.perf_counter() - t0:.0f} s"
     )
     print(
@@ -673,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     ok = True
     if args.synthetic:
-        ok = synthetic_check(text)
+        ok = synthetic_check(text, args.patch)
     return 0 if ok else 1
 
 

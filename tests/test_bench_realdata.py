@@ -27,7 +27,7 @@ WALKS = ROOT / ".." / "shared" / "datasets" / "real_foot_walks"
 def test_stream_round_trip_is_bit_exact() -> None:
     """What the encoder writes, the decoder reads back as the same float32 values, at 200 Hz."""
     rng = np.random.default_rng(1)
-    acc = (rng.normal(0, 5, (300, 3)) + [0, 0, 9.81]).astype(np.float32)
+    acc = np.add(rng.normal(0, 5, (300, 3)), (0.0, 0.0, 9.81)).astype(np.float32)
     gyr = rng.normal(0, 2, (300, 3)).astype(np.float32)
     rate, a, g = realdata.decode_stream(realdata.encode_stream(acc, gyr))
     assert rate == 200.0
@@ -47,7 +47,9 @@ def test_rigid_rms_ignores_rotation_translation_and_mirror() -> None:
     moved = pts @ np.array([[c, s], [-s, c]]) + [4.0, -2.0]
     assert br.rigid_rms(moved, pts) < 1e-9
     assert br.rigid_rms(moved * [1, -1], pts) < 1e-9  # the Vicon frame is a mirror image
-    assert br.rigid_rms(moved + [[0.1, 0], [0, 0], [0, 0], [0, 0], [0, 0]], pts) > 0.01
+    bent = moved.copy()
+    bent[0] += (0.1, 0.0)
+    assert br.rigid_rms(bent, pts) > 0.01
 
 
 def test_foot_config_is_foot_only_without_magnetometer(tmp_path: Path) -> None:
