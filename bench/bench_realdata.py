@@ -455,9 +455,10 @@ def markdown(results: list[dict[str, Any]], key: str, cats: list[str], peer: boo
 
 # ---------------------------------------------------------------------------------- sweep
 OBJECTIVES = {
-    "rms": lambda s: s["rms_cm"],
-    "abs_dist": lambda s: s["mean_abs_dist_err_pct"],
-    "off15": lambda s: s["off15"] + 0.01 * s["rms_cm"],
+    # the stride count first (a config that loses a stride is not better however small its RMS), then the figure
+    "rms": lambda s: (-s["count_exact"], s["rms_cm"]),
+    "abs_dist": lambda s: (-s["count_exact"], s["mean_abs_dist_err_pct"]),
+    "off15": lambda s: (-s["count_exact"], s["off15"], s["rms_cm"]),
 }
 
 
@@ -471,8 +472,11 @@ def sweep(args: argparse.Namespace, dataset: Path, cache: Path) -> int:
         keys.append(k.strip())
         grids.append([parse_value(v) for v in vals.split(",")])
     combos = list(itertools.product(*grids))
+    fixed = {k.strip(): parse_value(v) for k, _, v in (kv.partition("=") for kv in args.set)}
     configs = {
-        json.dumps(dict(zip(keys, c, strict=True))): foot_config(args.config, dict(zip(keys, c, strict=True)))
+        json.dumps(dict(zip(keys, c, strict=True))): foot_config(
+            args.config, {**fixed, **dict(zip(keys, c, strict=True))}
+        )
         for c in combos
     }
     vicon = sorted(n for n in realdata.CATEGORIES["clean"] if n.startswith("v"))

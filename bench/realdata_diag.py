@@ -120,8 +120,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trials", default="clean")
     ap.add_argument("--patch", action="append", default=[], choices=sorted(PATCHES))
     ap.add_argument("--per-trial", action="store_true")
-    ap.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2",
-                    help="cross-validate: best (per-stride RMS) on Vicon reported on gcp, and the other way round")
+    ap.add_argument(
+        "--sweep",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="cross-validate: best (stride count, then per-stride RMS) on Vicon reported on gcp, and back",
+    )
     ap.add_argument("--synthetic", action="store_true", help="run bench_accuracy.py (ours) with these patches and keys")
     args = ap.parse_args(argv)
     if args.sweep:
@@ -162,12 +167,14 @@ def _sweep(args: argparse.Namespace) -> int:
         res[combo] = r
         print(line(" ".join(f"{k}={v}" for k, v in zip(keys, combo, strict=True)), r), flush=True)
     for train, test in (("vicon", "gcp"), ("gcp", "vicon")):
-        best = min(res, key=lambda c, h=train: res[c][h]["rms_cm"])
+        best = min(res, key=lambda c, h=train: (-res[c][h]["count_exact"], res[c][h]["rms_cm"]))
         s = res[best][test]
-        print(f"chosen on {train} ({', '.join(args.patch) or 'no patch'}; {' '.join(args.set)}): "
-              f"{dict(zip(keys, best, strict=True))} -> on {test}: err {s['mean_dist_err_pct']:+.2f} % "
-              f"(SD {s['sd_dist_err_pct']:.2f}), bias/RMS {s['bias_cm']:+.1f}/{s['rms_cm']:.1f} cm, "
-              f">15 cm {s['off15']}, count {s['count_exact']}/{s['trials']}")
+        print(
+            f"chosen on {train} ({', '.join(args.patch) or 'no patch'}; {' '.join(args.set)}): "
+            f"{dict(zip(keys, best, strict=True))} -> on {test}: err {s['mean_dist_err_pct']:+.2f} % "
+            f"(SD {s['sd_dist_err_pct']:.2f}), bias/RMS {s['bias_cm']:+.1f}/{s['rms_cm']:.1f} cm, "
+            f">15 cm {s['off15']}, count {s['count_exact']}/{s['trials']}"
+        )
     return 0
 
 
