@@ -430,10 +430,14 @@ def summary_lines(results: list[dict[str, Any]], key: str, cats: list[str], peer
     return out
 
 
+def _aligned(s: dict[str, Any]) -> str:
+    return f"{s['aligned']} of {s['trials']} ({_f(s['mean_t_aligned_s'], '.1f')} s)"
+
+
 def markdown(results: list[dict[str, Any]], key: str, cats: list[str], peer: bool) -> list[str]:
     out = [
         "| category | | mean distance error | per-stride bias / RMS | strides off > 15 cm | stride count right (±1) "
-        "| aligned | shape RMS | invalid strides | longest stride |",
+        "| aligned (mean time) | shape RMS | invalid strides | longest stride |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for cat in cats:
@@ -447,7 +451,7 @@ def markdown(results: list[dict[str, Any]], key: str, cats: list[str], peer: boo
                 f"\\|err\\| {s['mean_abs_dist_err_pct']:.1f} % "
                 f"| {_f(s['bias_cm'], '+.1f')} / {_f(s['rms_cm'], '.1f')} cm "
                 f"| {s['off15']} | {s['count_exact']} ({s['count_pm1']}) of {s['trials']} "
-                f"| {s['aligned'] if who == 'limbd' else '—'} | {_f(s['shape_cm'], '.1f')} cm "
+                f"| {_aligned(s) if who == 'limbd' else '—'} | {_f(s['shape_cm'], '.1f')} cm "
                 f"| {s['n_invalid'] if who == 'limbd' else '—'} | {s['max_len_m']:.2f} m |"
             )
     return out
