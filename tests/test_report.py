@@ -141,7 +141,10 @@ def test_demo_session_report_agrees_with_process_and_renders(demo_recording, tmp
     assert all(d.get("firmware") for d in doc["devices"]), doc["devices"]
     assert doc["gait_cycle"]["joints"]["knee"]["n"] >= 3
     knee = [float(r["knee_rom_deg"]) for r in rows if r["valid"] == "true" and r["knee_rom_deg"]]
-    assert knee and all(20 < k < 90 for k in knee), knee  # a walking knee, not an empty column
+    # a walking knee, not an empty column (gait initiation, stops and stairs make single strides vary)
+    # (strides before the joint calibration have none: ``joints_calibrated`` false)
+    assert len(knee) >= doc["n_strides"] // 2 and all(0 < k < 150 for k in knee), knee
+    assert 30 < sorted(knee)[len(knee) // 2] < 80, knee
     page = _render(out, "--screenshot", str(tmp_path / "shot.png"), "--pdf", str(tmp_path / "page.pdf"))
     _assert_figures(page, "right", FIGURES_3)
     assert "Left/right symmetry" not in page["text"]
