@@ -41,6 +41,7 @@ figcaption { color: var(--muted); font-size: 12.5px; margin-top: 2px; }
 .strides td, .strides th { padding: 2px 5px; }
 .strides th { font-weight: 600; line-height: 1.2; }
 .strides-wrap { max-height: 640px; overflow: auto; border: 1px solid var(--line); }
+.strides-wrap.short { max-height: 320px; display: inline-block; }
 footer { margin-top: 36px; color: var(--muted); font-size: 12px; }
 @page { size: A4; margin: 14mm 13mm; }
 @media print {
@@ -164,7 +165,12 @@ def _bouts_table(bouts: Sequence[dict[str, Any]]) -> str:
         f"<td>{b['t_start_s']:.1f}</td><td>{b['duration_s']:.1f}</td><td>{b['distance_m']:.2f}</td></tr>"
         for i, b in enumerate(bouts)
     )
-    return f"<table class='bouts'>{head}<tbody>{rows}</tbody></table>"
+    n = sorted(b["n_strides"] for b in bouts)
+    d = sorted(b["duration_s"] for b in bouts)
+    line = (f"<p>{len(bouts)} bout(s); median {n[len(n) // 2]} strides, {d[len(d) // 2]:.1f} s; longest "
+            f"{n[-1]} strides.</p>")
+    table = f"<table class='bouts'>{head}<tbody>{rows}</tbody></table>"
+    return line + (f"<div class='strides-wrap short'>{table}</div>" if len(bouts) > 12 else table)
 
 
 #: short headers for the per-stride table (the CSV column name is the header's tooltip)

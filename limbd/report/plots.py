@@ -27,6 +27,11 @@ VALID_C, INVALID_C, ACCENT = "#1f5fa8", "#c62828", "#6a6a6a"
 WIDTH_IN = 7.2  # fits A4 portrait with 15 mm margins
 
 
+def _ms(n: int) -> float:
+    """Marker size: smaller as points crowd (thousands of strides in a long session)."""
+    return 2.8 if n <= 300 else 1.8 if n <= 1500 else 1.2
+
+
 def _int_locator() -> Any:
     from matplotlib.ticker import MaxNLocator
 
@@ -94,7 +99,7 @@ def trajectory(rec: Recording, rows: Sequence[dict[str, Any]]) -> str | None:
         ev = np.array([e[:2] for e, r in ends if r["valid"]], dtype=float).reshape(-1, 2)
         ei = np.array([e[:2] for e, r in ends if not r["valid"]], dtype=float).reshape(-1, 2)
         if len(ev):
-            ax.plot(ev[:, 0], ev[:, 1], "o", ms=2.6, color=VALID_C, label="stride end (valid)")
+            ax.plot(ev[:, 0], ev[:, 1], "o", ms=_ms(len(ev)), color=VALID_C, label="stride end (valid)")
         if len(ei):
             ax.plot(ei[:, 0], ei[:, 1], "x", ms=5, mew=1.3, color=INVALID_C, label="invalid stride")
         every = max(1, math.ceil(len(ends) / MAX_LABELS))
@@ -126,7 +131,7 @@ def stride_length_speed(rec: Recording, rows: Sequence[dict[str, Any]]) -> str |
                 sel = [r for r in rows if r["valid"] == valid]
                 if sel:
                     ax.plot([r["t_end_s"] / scale for r in sel], [r[key] for r in sel], marker,
-                            ms=2.8 if valid else 4.5, color=color, label="valid" if valid else "invalid")
+                            ms=_ms(len(sel)) if valid else 4.5, color=color, label="valid" if valid else "invalid")
             ax.set_ylabel(label)
         a1.set_title("Stride length and speed over time", loc="left", pad=8)
         a1.legend(loc="lower right", bbox_to_anchor=(1.0, 1.04), ncols=2, borderaxespad=0)
@@ -203,7 +208,7 @@ def clearance(rows: Sequence[dict[str, Any]]) -> str | None:
             sel = [r for r in rows if r["valid"] == valid]
             if sel:
                 ax.plot([r["stride"] for r in sel], [100 * r["clearance_m"] for r in sel], marker,
-                        ms=2.8 if valid else 4.5, color=color, label="valid" if valid else "invalid")
+                        ms=_ms(len(sel)) if valid else 4.5, color=color, label="valid" if valid else "invalid")
         ax.set_xlabel("stride")
         ax.xaxis.set_major_locator(_int_locator())
         ax.set_ylabel("clearance (cm)")
