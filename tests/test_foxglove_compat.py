@@ -228,7 +228,8 @@ def test_process_out_recording_decodes_with_its_embedded_schemas(tmp_path: Path)
                         "--summary", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=180)
     assert r.returncode == 0, r.stderr
     counts = _check_recording(out)
-    assert {"/xbus/raw", "/limb/pose", "/limb/imu", "/limb/stride", "/tf", "/leg/scene"} <= set(counts)
+    assert {"/xbus/raw", "/limb/pose", "/limb/stride", "/tf", "/leg/scene"} <= set(counts)
+    assert "/limb/imu" not in counts  # the default layout: rebuilt from /xbus/raw (docs/recording-layout.md)
     assert counts["/limb/stride"] == json.loads((tmp_path / "s.json").read_text())["n_strides"]
     # and the frames inside the protobuf are the .mtb's, byte for byte
     assert list(iter_raw_frames(out)) == _xbus_frames(mtb.read_bytes())
@@ -272,8 +273,8 @@ def test_legacy_recording_still_reads_in_info_process_and_replay(tmp_path: Path)
     assert f"{len(expected)} raw Xbus frames" in info.stdout
 
     out = tmp_path / "again.mcap"
-    p = subprocess.run([sys.executable, "-m", "limbd", "process", str(LEGACY), "--out", str(out), "--summary",
-                        str(tmp_path / "s.json")], capture_output=True, text=True, timeout=120)
+    p = subprocess.run([sys.executable, "-m", "limbd", "process", str(LEGACY), "--out", str(out), "--full",
+                        "--summary", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert list(iter_raw_frames(out)) == expected  # re-recorded, now as limbd.XbusFrame
     legacy_poses = sum(1 for _s, c, _m in _recorded(LEGACY) if c.topic == "/limb/pose")

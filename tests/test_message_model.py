@@ -238,7 +238,8 @@ def test_legacy_null_fields_still_decode() -> None:
 
 
 def test_encoder_writes_non_finite_as_null_and_rejects_unknown_types() -> None:
-    assert m.encode({"a": math.nan, "b": [math.inf, 1.0000004]}) == b'{"a":null,"b":[null,1.0]}'
+    # a value without a value is left out (one type per field: docs/foxglove.md); inside a list, null
+    assert m.encode({"a": math.nan, "b": [math.inf, 1.0000004]}) == b'{"b":[null,1.0]}'
     assert m.encode_rounded({"a": math.nan}) == b'{"a":null}'
     with pytest.raises(TypeError):
         m.encode({"a": object()})

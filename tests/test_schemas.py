@@ -51,8 +51,11 @@ def test_limbd_messages_validate() -> None:
 
 
 def test_status_before_the_device_is_up_validates() -> None:
-    """A daemon waiting for its port (or still connecting) has no device yet: ``device`` null."""
-    m.validator(m.STATUS).validate({**sample_status(), "device": None})
+    """A daemon waiting for its port (or still connecting) has no device yet: ``device`` absent
+    on the wire (a None value is left out by the encoder, as every field without a value is)."""
+    wire = json.loads(m.encode({**sample_status(), "device": None}))
+    assert "device" not in wire
+    m.validator(m.STATUS).validate(wire)
 
 
 def test_schemas_reject_wrong_shapes() -> None:

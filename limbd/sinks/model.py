@@ -96,6 +96,14 @@ class JointAngles(_Msg):
     ankle_dorsiflexion: float | None = None
 
 
+class MagUsed(_Msg):
+    """Per worn segment: was the magnetometer used in this sample's orientation update."""
+
+    thigh: bool | None = None
+    shank: bool | None = None
+    foot: bool | None = None
+
+
 class LimbPose(_Msg):
     """``limbd.LimbPose``: the leg at one sample (``LimbPose.to_message()`` builds it)."""
 
@@ -111,7 +119,7 @@ class LimbPose(_Msg):
     stride: int | None = None
     state: str | None = None
     missing: int | None = None
-    mag_used: dict[str, bool] | None = None
+    mag_used: MagUsed | None = None
     frame_provisional: bool | None = None
     joints_calibrated: bool | None = None  # angles provisional while false (shared contract)
     replay: bool | None = None
@@ -177,6 +185,7 @@ class LinkStatus(_Msg):
     port: str | None = None
     since_s: float | None = None
     reconnects: int | None = None
+    stale: bool | None = None  # no complete frame for [device] stale_after_s
 
 
 class DeviceStatus(_Msg):
@@ -188,8 +197,26 @@ class DeviceStatus(_Msg):
 class EstimatorStatus(_Msg):
     state: str | None = None
     aligned: bool | None = None
-    n_strides: int | None = None
+    strides: int | None = None  # every stride completed, valid or not
+    n_strides: int | None = None  # valid strides
     n_strides_invalid: int | None = None
+    distance_m: float | None = None  # over the valid strides
+
+
+class LastGap(_Msg):
+    t_ns: int | None = None
+    reason: str | None = None
+
+
+class ReaderStatus(_Msg):
+    """The frame reader's own counters."""
+
+    frames: int | None = None
+    bytes: int | None = None
+    garbage_bytes: int | None = None
+    checksum_errors: int | None = None
+    truncated: int | None = None
+    resyncs: int | None = None
 
 
 class RecordingStatus(_Msg):
@@ -199,6 +226,7 @@ class RecordingStatus(_Msg):
     messages: int | None = None
     files: int | None = None
     gaps: int | None = None
+    last_gap: LastGap | None = None
     dropped: int | None = None
     error: str | None = None
 
@@ -221,7 +249,10 @@ class Status(_Msg):
     lost_samples: int | None = None
     checksum_errors: int | None = None
     garbage_bytes: int | None = None
+    length_mismatches: int | None = None
+    device_errors: int | None = None
     gaps: int | None = None
+    reader: ReaderStatus | None = None
     host_dropped: int | None = None
     reconnects: int | None = None
     replay: bool | None = None
