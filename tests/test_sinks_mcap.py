@@ -735,3 +735,25 @@ def test_background_metadata_and_gaps_are_queued_in_order(tmp_path: Path) -> Non
     with open(f, "rb") as fh:
         meta = {md.name: md.metadata for md in make_reader(fh).iter_metadata()}
     assert json.loads(meta["device"]["devices"]) == [1, 2, 3]
+
+
+def test_a_foreground_recorder_writes_its_queue_out_however_fast_the_input(
+    tmp_path: Path, clock: FakeClock
+) -> None:
+    """``limbd process --out`` records in the foreground with a flush that is never due (its clock
+    does not move while a file is processed in seconds): the queue is still written out as it
+    fills, so an hour-long input does not sit in memory until the end (it reached 2.1 GB RSS)."""
+    from limbd.sinks.mcap_recorder import DRAIN_AT
+
+    rec = McapRecorder(tmp_path, flush_s=3600.0, monotonic=clock, chunk_size=64 * 1024)
+    try:
+        peak = 0
+        for k in range(40):
+            fill(rec, 100, start=100 * k)
+            peak = max(peak, len(rec._pending))
+        written = rec.status()["bytes"]
+        on_disk = next(tmp_path.glob("*.mcap.part")).stat().st_size
+    finally:
+        rec.close()
+    assert peak < DRAIN_AT + 10  # one sample's messages past the mark at the most
+    assert on_disk > 64 * 1024, (on_disk, written)  # chunks reached the file before the end

@@ -56,6 +56,10 @@ from limbd.sinks import raw_frames
 
 log = logging.getLogger(__name__)
 
+#: queued messages a foreground recorder writes out at once (about a second of a 3-sensor session
+#: with every derived channel; the mcap writer then holds at most one chunk in memory)
+DRAIN_AT = 1024
+
 PART = ".part"
 RAW_TOPIC = "/xbus/raw"
 #: each message one ``limbd.XbusFrame`` protobuf holding one complete Xbus frame (``raw_frames``);
@@ -248,8 +252,8 @@ class McapRecorder:
             self.messages += 1
             if self.foxglove:
                 self._pending.append((_POSE, msg, t, stamp, seq))  # /tf and /leg/scene, built at the flush
-        if not self._background and self._mono() >= self._next_flush:
-            self.poll()
+        if not self._background:
+            self._foreground_due()
 
     def write_stride(
         self, msg: Mapping[str, Any], payload: bytes | None = None, log_time_ns: int | None = None
@@ -477,8 +481,18 @@ class McapRecorder:
                 return
             self._pending.append((topic, data, int(log_time), int(publish_time), int(seq) & 0xFFFFFFFF))
             self.messages += 1
-        if not self._background and self._mono() >= self._next_flush:
+        if not self._background:
+            self._foreground_due()
+
+    def _foreground_due(self) -> None:
+        """Foreground mode (``limbd process --out``): flush when due, and write the queue out every
+        ``DRAIN_AT`` messages in between, so that memory stays bounded however much faster than
+        real time the input comes (a wall-clock flush alone let a long file queue up gigabytes)."""
+        if self._mono() >= self._next_flush:
             self.poll()
+        elif len(self._pending) >= DRAIN_AT:
+            with self._io_lock:
+                self._drain()
 
     def _room(self, n: int) -> bool:
         """Whether the queue may take ``n`` more (under ``_lock``); background mode bounds it."""
