@@ -91,8 +91,12 @@ NOT_AN_ERROR = {
 }
 
 
-@pytest.mark.parametrize("bad", BAD)
-@pytest.mark.parametrize("verb", list(VERBS))
+#: (verb, bad) that is waited for, not refused: the daemon's port may appear later (an rfcomm
+#: binding after a reboot); tests/test_e2e_daemon.py::test_missing_port_at_start_is_waited_for_with_back_off
+WAITED_FOR = {("run --port", "missing")}
+
+
+@pytest.mark.parametrize(("verb", "bad"), [(v, b) for v in VERBS for b in BAD if (v, b) not in WAITED_FOR])
 def test_bad_path_is_one_line_right_exit_code(verb: str, bad: str, bad_paths: dict[str, str],
                                               good_mcap: str) -> None:
     path = bad_paths[bad]
