@@ -233,3 +233,22 @@ def test_pipeline_reports_a_session_that_does_not_align() -> None:
     events, stats = _pipeline_events(b"".join(mtb_frames(_spinning_recording(seconds=12.0))))  # type: ignore[arg-type]
     assert [k for k, _ in events] == ["not_aligned"] and events[0][1]["t"] >= 10.0
     assert "standstill" in events[0][1]["hint"] and not stats.aligned and stats.t_aligned_s is None
+
+
+def test_a_recording_counts_its_invalid_strides_apart(tmp_path: Path) -> None:
+    """Recorded strides keep their verdict; ``limbd info`` counts valid ones only and says how
+    many were not counted."""
+    from limbd.commands.process import process_file
+    from limbd.config import Config
+    from limbd.sinks.mcap_reader import read_summary
+
+    cfg = Config()
+    cfg = replace(cfg, estimator=replace(cfg.estimator, max_speed_mps=1.05))  # some strides only
+    out = tmp_path / "r.mcap"
+    s = process_file(REPO / "fixtures" / "straight.mtb", cfg, out=str(out), imu=False)
+    assert s["n_strides"] > 0 and s["n_strides_invalid"] > 0
+    info = read_summary(out)
+    assert info["strides"] == s["n_strides"] and info["strides_invalid"] == s["n_strides_invalid"]
+    assert info["distance_m"] == pytest.approx(s["distance_m"], abs=1e-3)
+    r = subprocess.run([sys.executable, "-m", "limbd", "info", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and f"{s['n_strides_invalid']} invalid (not counted)" in r.stdout

@@ -48,6 +48,10 @@ from limbd.estimator.validity import StrideValidity, ValidityConfig
 _RAD2DEG = 180.0 / math.pi
 
 
+# s of stance kept for the push-off re-integration (see _reintegrate)
+LOOKBACK_S = 0.5
+
+
 class LookBack(NamedTuple):
     """One stance sample kept for the push-off re-integration (``_reintegrate``)."""
 
@@ -219,7 +223,11 @@ class LimbEstimator:
         self._fwd_live = False  # provisional forward follows the first swing (see _track)
         self._moved = False
         self._p_still: tuple[float, float, float] | None = None
-        self._lookback: deque[LookBack] = deque(maxlen=2 * max(self._stance._acc.n, self._stance._gyr.n) + 4)
+        # the stance's samples kept for the push-off re-integration: long enough to reach back to
+        # the last still sample before a heel-off roll (50-150 ms of the foot rolling about the toes
+        # while the trailing windows still say stance; the roll's ZUPTs are then undone)
+        n_lb = max(2 * max(self._stance._acc.n, self._stance._gyr.n) + 4, round(LOOKBACK_S * self.rate_hz))
+        self._lookback: deque[LookBack] = deque(maxlen=n_lb)
         self._move_w2 = c.move_gyro * c.move_gyro
         self._bias_n = max(2, round(c.bias_still_s * self.rate_hz))
         self._bias_w2 = c.bias_gyro_max * c.bias_gyro_max
