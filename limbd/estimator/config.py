@@ -85,7 +85,13 @@ class EstimatorConfig:
     hysteresis: float = 2.0  # leave stance only when a statistic exceeds hysteresis × λ
     min_stance_s: float = 0.03  # a stance must last this long (ZUPT and stride boundary)
     min_swing_s: float = 0.25  # shorter swings are glitches inside one stance
-    move_gyro: float = 0.05  # rad/s: a stance sample rotating faster counts as the foot leaving
+    # rad/s: a stance sample rotating faster counts as the foot leaving (the push-off
+    # re-integration restarts after the last slower one). A real foot sways 0.03-0.1 rad/s while
+    # flat; its heel-off roll rises through 0.3-1 rad/s. 0.05 (synthetic) marked most real stances
+    # moving; 0.4 (cross-validated on the real walks, python bench/bench_realdata.py DATASET
+    # --category clean, chosen with wt-12bench's sweep): Vicon -2.85 -> -1.86 %, gcp -5.92 ->
+    # -4.23 % (with zupt_var_max = 0); synthetic bench unchanged
+    move_gyro: float = 0.4
     move_acc: float = 0.1  # m/s²: ... or with ‖a‖ this far from g (look-back re-integration)
     phase_gyro_threshold: float = 0.6  # rad/s on the foot's sagittal rate for toe-off / heel-strike
     # --- trajectory (strapdown eqs. 14-15 + ZUPT Kalman filter) ---
@@ -93,9 +99,11 @@ class EstimatorConfig:
     sigma_acc_rel: float = 0.5  # extra process noise, fraction of the gravity-free acceleration
     sigma_zupt: float = 0.01  # m/s, zero-velocity pseudo-measurement noise
     zupt_gyro_max: float = 1.0  # rad/s: inside a stance, no ZUPT on samples rotating faster
-    # stricter for what relies on a truly still foot (ZUPT, gravity correction) than for finding
-    # the stance (λ_acc): real stair descents need the looser one to see every stance
-    zupt_var_max: float = 5e-4  # ... or with the eq. 17 variance above this (0 = off)
+    # ... or with the eq. 17 variance above this (0 = off). Off: on real feet the gate skipped the
+    # ZUPTs of heel-strike ringing inside detected stances and let velocity error through (real
+    # clean walks: strides > 15 cm off 13 -> 0 on Vicon, 1 -> 0 on gcp; python
+    # bench/bench_realdata.py DATASET --category clean); the synthetic bench is unchanged
+    zupt_var_max: float = 0.0
     zupt_lever_m: float = 0.0  # m: ZUPT noise grows by (lever·‖ω‖)² (a rolling foot moves its sensor)
     acc_range: float = 50.0  # m/s², accelerometer full scale (MTx ±50, datasheet): over-range samples inflate P_vv
     gyro_range_dps: float = 1200.0  # °/s, gyro full scale (MTx ±1200, datasheet): a clipped stride is invalid
