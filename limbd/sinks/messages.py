@@ -247,6 +247,7 @@ _POSE_KEYS = (
     "missing",
     "mag_used",
     "frame_provisional",
+    "joints_calibrated",
 )
 _POSE_KEYS_REPLAY = (*_POSE_KEYS, "replay")
 _FOOT_KEYS = ("position", "velocity")
@@ -283,10 +284,14 @@ def _pose_fast(msg: dict[str, Any]) -> bytes | None:
     tail = _tail(msg, tuple(msg), _POSE_KEYS, _POSE_KEYS_REPLAY)
     if tail is None:
         return None
-    t, seq, stamp_ns, segs, foot, joints, angles, phase, stance, stride, missing, mag, provisional, *_ = msg.values()
+    t, seq, stamp_ns, segs, foot, joints, angles, phase, stance, stride, missing, mag, provisional, calibrated, *_ = (
+        msg.values()
+    )
     if not (type(seq) is int and type(stamp_ns) is int and type(stride) is int and type(missing) is int):
         return None
     if not ((stance is True or stance is False) and (provisional is True or provisional is False)):
+        return None
+    if not (calibrated is True or calibrated is False):
         return None
     if type(segs) is not dict or type(joints) is not dict or type(angles) is not dict or type(mag) is not dict:
         return None
@@ -343,7 +348,8 @@ def _pose_fast(msg: dict[str, Any]) -> bytes | None:
         f'"joints":{{"ankle":{ankle},"knee":{knee},"hip":{hip}}},'
         f'"angles_deg":{{"hip_flexion":{ang[0]},"knee_flexion":{ang[1]},"ankle_dorsiflexion":{ang[2]}}},'
         f'"phase":{phase_s},"stance":{_JSON_BOOL[stance]},"stride":{stride},"missing":{missing},'
-        f'"mag_used":{{{",".join(mag_parts)}}},"frame_provisional":{_JSON_BOOL[provisional]}{tail}'
+        f'"mag_used":{{{",".join(mag_parts)}}},"frame_provisional":{_JSON_BOOL[provisional]},'
+        f'"joints_calibrated":{_JSON_BOOL[calibrated]}{tail}'
     )
     return (template % tuple(texts)).encode()
 
