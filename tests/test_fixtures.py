@@ -16,7 +16,19 @@ from limbd.xbus.mtdata import decode_mtdata
 
 
 def test_committed_fixtures_are_bit_identical_to_a_fresh_run() -> None:
+    """The .mtb streams byte for byte; the ground truth within 1e-9 (numpy releases move its last bits)."""
     assert fx.check() == []
+
+
+def test_truth_comparison_still_sees_a_real_difference() -> None:
+    import numpy as np
+
+    a = np.array([0.0, 1.0])
+    assert fx.same_values(a, a + 4.5e-13)
+    assert not fx.same_values(a, a + 1e-6)
+    assert not fx.same_values({"x": [1.0, 2.0]}, {"x": [1.0, 2.001]})
+    assert not fx.same_values({"x": 1}, {"y": 1})
+    assert not fx.same_values(np.array(["a"]), np.array(["b"]))
 
 
 def test_check_cli_reports_differences(tmp_path, capsys) -> None:
@@ -33,7 +45,7 @@ def test_sizes_and_contents() -> None:
             assert (fx.ROOT / f"{name}{suffix}").stat().st_size < 1_000_000
         truth = load_truth(fx.ROOT / f"{name}.truth.npz")
         rec = generate(name, fx.RATE_HZ, seed=fx.SEED)
-        assert truth.strides == json.loads(json.dumps(rec.truth.strides))
+        assert fx.same_values(truth.strides, json.loads(json.dumps(rec.truth.strides)))
         assert np.abs(truth.knee - rec.truth.knee).max() < 1e-5
         assert np.array_equal(truth.stance, rec.truth.stance)
         assert np.array_equal(np.load(fx.ROOT / f"{name}.truth.npz")["phase"], rec.truth.phase)

@@ -16,6 +16,7 @@ import json
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from limbd.sim.gait import generate
 from limbd.sim.mtb import configuration_for, output_setup, write_mtb
@@ -169,14 +170,57 @@ def write_all(out: Path) -> list[Path]:
     return [*written, g, r]
 
 
+#: how far a regenerated ground truth may sit from the committed one (m, rad, s). The walker's
+#: geometry is float64 numpy; its last bits move between numpy releases (their sin/cos/sum
+#: kernels differ: 4.5e-13 at most between 2.x releases, measured), while the sensor stream
+#: (.mtb) must not move at all: its floats are rounded to the wire's float32 long before that.
+TRUTH_TOLERANCE = 1e-9
+
+
+def same_values(a: object, b: object, tol: float = TRUTH_TOLERANCE) -> bool:
+    """Equal, but floats (also inside lists, dicts and arrays) within ``tol``."""
+    import numpy as np
+
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same_values(a[k], b[k], tol) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(same_values(x, y, tol) for x, y in zip(a, b, strict=True))
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
+        if a.shape != b.shape or a.dtype != b.dtype:
+            return False
+        if a.dtype.kind in "fc":
+            return bool(np.allclose(a, b, rtol=0.0, atol=tol, equal_nan=True))
+        return bool(np.array_equal(a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and abs(a - b) <= tol
+    return a == b
+
+
+def _same_truth(fresh: Path, committed: Path) -> bool:
+    import numpy as np
+
+    def value(npz: Any, key: str) -> Any:  # the *_json entries are UTF-8 JSON kept as bytes
+        return json.loads(npz[key].tobytes()) if key.endswith("_json") else npz[key]
+
+    with np.load(fresh) as a, np.load(committed) as b:
+        return sorted(a.files) == sorted(b.files) and all(same_values(value(a, k), value(b, k)) for k in a.files)
+
+
 def check(ref: Path = ROOT) -> list[str]:
-    """Regenerate into a temporary directory; the list of files that differ from ``ref``."""
+    """Regenerate into a temporary directory; the list of files that differ from ``ref``.
+
+    Byte for byte, but a ``.truth.npz`` by value within :data:`TRUTH_TOLERANCE`."""
     with tempfile.TemporaryDirectory() as tmp:
         fresh = write_all(Path(tmp))
         bad = []
         for p in fresh:
             rel = p.relative_to(tmp)
-            if not (ref / rel).exists() or not filecmp.cmp(p, ref / rel, shallow=False):
+            if not (ref / rel).exists():
+                bad.append(str(rel))
+            elif p.name.endswith(".truth.npz"):
+                if not _same_truth(p, ref / rel):
+                    bad.append(str(rel))
+            elif not filecmp.cmp(p, ref / rel, shallow=False):
                 bad.append(str(rel))
         return bad
 
