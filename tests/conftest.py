@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -158,3 +159,14 @@ def ports() -> Iterator[Callable[[str], serial.Serial]]:
     yield open_port
     for s in opened:
         s.close()
+
+
+def systemd_analyze() -> str:
+    """``systemd-analyze`` for the unit tests: CI must have it (.ci/run installs it); a developer
+    machine without it skips, with the reason."""
+    exe = shutil.which("systemd-analyze")
+    if exe is None:
+        if os.environ.get("CI"):
+            pytest.fail("systemd-analyze is missing: .ci/run must install the systemd package")
+        pytest.skip("systemd-analyze not installed on this developer machine")
+    return exe

@@ -6,13 +6,12 @@ instances the docs enable, ``limbd@left_leg`` and ``limbd@right_leg``.
 
 from __future__ import annotations
 
-import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import systemd_analyze
 
 REPO = Path(__file__).resolve().parents[1]
 TEMPLATE = REPO / "systemd" / "limbd@.service"
@@ -20,13 +19,6 @@ RECORD = REPO / "systemd" / "limbd-record.service"
 SHIPPED_LIMBD = "/opt/limbd/venv/bin/limbd"
 
 
-def _analyze() -> str:
-    exe = shutil.which("systemd-analyze")
-    if exe is None:
-        if os.environ.get("CI"):
-            pytest.fail("systemd-analyze is missing: .ci/run must install the systemd package")
-        pytest.skip("systemd-analyze not installed on this developer machine")
-    return exe
 
 
 def _here(text: str) -> str:
@@ -38,7 +30,7 @@ def _here(text: str) -> str:
 
 
 def _verify(unit: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([_analyze(), "verify", "--recursive-errors=no", str(unit)],
+    return subprocess.run([systemd_analyze(), "verify", "--recursive-errors=no", str(unit)],
                           capture_output=True, text=True, timeout=60)
 
 
@@ -80,6 +72,6 @@ def test_a_typo_in_a_lab_unit_fails_the_same_check(tmp_path):
 def test_record_unit_security_exposure_stays_low(tmp_path):
     unit = tmp_path / "limbd-record.service"
     unit.write_text(_here(RECORD.read_text()))
-    r = subprocess.run([_analyze(), "security", "--offline=true", "--threshold=30", str(unit)],
+    r = subprocess.run([systemd_analyze(), "security", "--offline=true", "--threshold=30", str(unit)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr

@@ -7,7 +7,6 @@ pointed at this interpreter's ``limbd`` so that "not executable" cannot hide oth
 from __future__ import annotations
 
 import fnmatch
-import os
 import re
 import shutil
 import subprocess
@@ -15,18 +14,12 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import systemd_analyze
 
 REPO = Path(__file__).resolve().parents[1]
 UNIT = REPO / "systemd" / "limbd.service"
 
 
-def _analyze() -> str:
-    exe = shutil.which("systemd-analyze")
-    if exe is None:
-        if os.environ.get("CI"):
-            pytest.fail("systemd-analyze is missing: .ci/run must install the systemd package")
-        pytest.skip("systemd-analyze not installed on this developer machine")
-    return exe
 
 
 def _unit_for_here(tmp_path: Path) -> Path:
@@ -44,7 +37,7 @@ def _unit_for_here(tmp_path: Path) -> Path:
 
 def test_unit_verifies_without_warnings(tmp_path):
     unit = _unit_for_here(tmp_path)
-    r = subprocess.run([_analyze(), "verify", "--recursive-errors=no", str(unit)],
+    r = subprocess.run([systemd_analyze(), "verify", "--recursive-errors=no", str(unit)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr + r.stdout
     assert "limbd.service" not in r.stderr, r.stderr  # any line about our unit is a warning
@@ -54,7 +47,7 @@ def test_a_typo_in_the_unit_fails_the_same_check(tmp_path):
     """The gate itself must bite: the check above is only worth something if this fails."""
     unit = _unit_for_here(tmp_path)
     unit.write_text(unit.read_text().replace("ProtectSystem=strict", "ProtectSytem=strict"))
-    r = subprocess.run([_analyze(), "verify", "--recursive-errors=no", str(unit)],
+    r = subprocess.run([systemd_analyze(), "verify", "--recursive-errors=no", str(unit)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode != 0 and "ProtectSytem" in r.stderr
 
@@ -75,7 +68,7 @@ def test_unit_pins_the_same_mmap_threshold_as_limbd_run():
 
 def test_security_exposure_stays_low(tmp_path):
     unit = _unit_for_here(tmp_path)
-    r = subprocess.run([_analyze(), "security", "--offline=true", "--threshold=30", str(unit)],
+    r = subprocess.run([systemd_analyze(), "security", "--offline=true", "--threshold=30", str(unit)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr
 
@@ -139,12 +132,12 @@ def _rfcomm_for_here(tmp_path: Path, text: str | None = None) -> Path:
 
 def test_rfcomm_unit_verifies_without_warnings(tmp_path):
     unit = _rfcomm_for_here(tmp_path)
-    r = subprocess.run([_analyze(), "verify", "--recursive-errors=no", str(unit)],
+    r = subprocess.run([systemd_analyze(), "verify", "--recursive-errors=no", str(unit)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr + r.stdout
     assert "limbd-rfcomm" not in r.stderr, r.stderr
     broken = _rfcomm_for_here(tmp_path, RFCOMM.read_text().replace("RemainAfterExit=", "RemainAfterExt="))
-    r = subprocess.run([_analyze(), "verify", "--recursive-errors=no", str(broken)],
+    r = subprocess.run([systemd_analyze(), "verify", "--recursive-errors=no", str(broken)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode != 0 and "RemainAfterExt" in r.stderr  # the same check bites on this unit
 

@@ -41,18 +41,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="--out gets every pose with its /tf and the IMU samples (default: [recording] pose_hz)")
 
 
-def run(args: argparse.Namespace) -> int:
-    src = Path(args.file)
+def read_head(src: Path) -> tuple[bytes, int]:
+    """The first bytes of an input (enough to tell an MCAP file) and its size, or the one-line
+    :class:`UsageError` that says why it cannot be read (shared by ``process`` and ``report``)."""
     try:
         with open(src, "rb") as f:
             head = f.read(len(MCAP_MAGIC))
-        size = src.stat().st_size
+        return head, src.stat().st_size
     except FileNotFoundError:
         raise UsageError(f"{src}: no such file") from None
     except IsADirectoryError:
         raise UsageError(f"{src}: is a directory") from None
     except OSError as exc:
         raise UsageError(f"{src}: cannot read: {exc.strerror}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    src = Path(args.file)
+    head, size = read_head(src)
     if size == 0:
         raise UsageError(f"{src}: empty file, nothing to process")
     is_mcap = head == MCAP_MAGIC

@@ -189,17 +189,9 @@ class _PipelineSink(Sink):
 
 
 def _is_mcap(src: Path) -> bool:
-    from limbd.commands.process import MCAP_MAGIC
+    from limbd.commands.process import MCAP_MAGIC, read_head
 
-    try:
-        with open(src, "rb") as f:
-            return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
-    except FileNotFoundError:
-        raise UsageError(f"{src}: no such file") from None
-    except IsADirectoryError:
-        raise UsageError(f"{src}: is a directory") from None
-    except OSError as exc:
-        raise UsageError(f"{src}: cannot read: {exc.strerror}") from None
+    return read_head(src)[0] == MCAP_MAGIC
 
 
 def _session_key(src: Path) -> tuple[str, str, int]:
