@@ -83,7 +83,8 @@ def daemon_config(path: Path, *, prefix: str, side: str = "right", listen: list[
     if config_file:
         lines.append(f"config_file = {json.dumps(config_file)}")
     if record_dir is not None:
-        lines += ["", "[recording]", f"dir = {json.dumps(str(record_dir))}"]
+        # every pose recorded (not the default 25 Hz): the tests compare what arrived with it
+        lines += ["", "[recording]", f"dir = {json.dumps(str(record_dir))}", "pose_hz = 0"]
     path.write_text("\n".join(lines) + "\n")
     return path
 

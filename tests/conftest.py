@@ -170,3 +170,30 @@ def systemd_analyze() -> str:
             pytest.fail("systemd-analyze is missing: .ci/run must install the systemd package")
         pytest.skip("systemd-analyze not installed on this developer machine")
     return exe
+
+
+# ---------------------------------------------------------------------------- the browser
+
+CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")
+
+
+def require_browser(*npm_folders: str) -> None:
+    """What the browser checks need: Debian's Chromium, node, and the npm folders named (relative
+    to the checkout). A missing npm folder is installed here (``npm ci``: the registry is
+    reachable wherever the suite's pip install was); a missing Chromium or node fails under CI
+    (.ci/run installs them) and skips elsewhere, with the reason in one line."""
+    missing = [what for what, ok in (("chromium (apt-get install chromium)", Path(CHROMIUM).exists()),
+                                     ("node (apt-get install nodejs npm)", shutil.which("npm") is not None)) if not ok]
+    if missing:
+        reason = f"browser test: {' and '.join(missing)} not installed"
+        if os.environ.get("CI"):
+            pytest.fail(reason)
+        pytest.skip(reason)
+    for folder in npm_folders:
+        path = REPO / folder
+        if not (path / "node_modules").is_dir():
+            import subprocess
+
+            r = subprocess.run(["npm", "ci", "--prefix", str(path), "--no-audit", "--no-fund", "--loglevel=error"],
+                               capture_output=True, text=True, timeout=900)
+            assert r.returncode == 0, f"npm ci --prefix {folder} failed: {r.stderr[-2000:]}"

@@ -18,8 +18,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from test_estimator_synthetic import run as run_walk
-from test_estimator_synthetic import walk
+from _walks import run as run_walk
+from _walks import walk
 
 from limbd.estimator import EstimatorConfig, ImuReading, LimbEstimator
 

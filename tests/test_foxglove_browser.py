@@ -18,6 +18,7 @@ from typing import Any
 
 import pytest
 from _e2e import Daemon, wait_until
+from conftest import require_browser
 
 from limbd.sinks.mcap_reader import iter_messages
 
@@ -28,8 +29,8 @@ LEGACY = REPO / "fixtures" / "recordings" / "limbd-0.1.0-process.mcap"
 
 def _check(recordings: list[Path], out_dir: Path, time_s: float) -> list[dict[str, Any]]:
     """One browser, one tab per recording (the bundle's 56 MB load is what takes the time)."""
+    require_browser("tools/browser", "tools/foxglove_check")
     node = shutil.which("node")
-    assert node, "node is needed (Debian nodejs); .ci/run installs the npm packages"
     r = subprocess.run([node, str(CHECK / "check.mjs"), *map(str, recordings), "--json", "--time", str(time_s),
                         "--out-dir", str(out_dir)], capture_output=True, text=True, timeout=1200)
     assert r.returncode in (0, 1), r.stderr  # 2: usage (e.g. npm ci not run)
@@ -71,6 +72,7 @@ def checked(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any
 
 
 def test_foxglove_schemas_match_the_npm_package() -> None:
+    require_browser("tools/foxglove_check")
     r = subprocess.run(["node", str(CHECK / "export_schemas.mjs"), "--check"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 0, r.stderr + r.stdout

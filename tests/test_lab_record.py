@@ -149,7 +149,11 @@ def test_same_channels_schemas_and_poses_as_the_waist_host(lab):
     assert len(mine) > 100
     seqs = [json.loads(d)["seq"] for d in mine]
     assert seqs == sorted(set(seqs)), "central poses out of order"
-    assert all(theirs[s] == d for s, d in zip(seqs, mine, strict=False)), "the central poses are the daemon's own bytes"
+    # The waist host keeps 25 poses a second (it can rebuild the rest from its raw frames); the
+    # central recorder has no raw frames, so it keeps every pose it receives.
+    both = [(theirs[s], d) for s, d in zip(seqs, mine, strict=True) if s in theirs]
+    assert len(both) >= len(mine) // 5, (len(both), len(mine))
+    assert all(a == b for a, b in both), "the central poses are the daemon's own bytes"
     # a pose that did not come through (DROP under load) is marked in the file, never silently missing
     holes = [b - a - 1 for a, b in itertools.pairwise(seqs) if b != a + 1]
     marked = [g["detail"]["poses"] for g in read_summary(central[0])["gaps"] if g["reason"] == "not received"]

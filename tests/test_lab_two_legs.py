@@ -110,11 +110,13 @@ def test_each_leg_records_into_its_own_folder(legs):
         assert len(files) == 1, sorted(leg.state.rglob("*"))
         cfg = json.loads(read_metadata(files[0])["config"]["json"])
         assert cfg["body"]["side"] == side
-        assert sum(1 for _ in iter_messages(files[0], ["/limb/pose"])) >= 100
+        # every raw frame is recorded; poses at the default layout's 25 Hz (docs/recording-layout.md)
+        assert sum(1 for _ in iter_messages(files[0], ["/xbus/raw"])) >= 100
+        assert sum(1 for _ in iter_messages(files[0], ["/limb/pose"])) >= 25
 
 
 def test_a_daemon_on_a_taken_endpoint_is_refused_with_one_line(legs):
     clash = legs["clash"]
-    assert clash.returncode == 2, clash.stderr
+    assert clash.returncode == 1, clash.stderr  # a taken port is a run-time failure: it frees itself
     lines = stderr_lines(clash.stderr)
     assert "listen" in lines[-1] and "Traceback" not in clash.stderr, clash.stderr

@@ -15,12 +15,12 @@ import json
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import require_browser
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = REPO / "fixtures"
@@ -52,16 +52,8 @@ def _limbd(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
                           cwd=str(REPO))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _render(html: Path, *extra: str) -> dict:
-    if not (REPO / "tools" / "browser" / "node_modules" / "puppeteer-core").exists():
-        subprocess.run(["npm", "ci", "--prefix", str(REPO / "tools" / "browser")], check=True, capture_output=True,
-                       timeout=600)
+    require_browser("tools/browser")
     r = subprocess.run(["node", str(RENDER), str(html), *extra], capture_output=True, text=True, timeout=180)
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout)
@@ -121,7 +113,7 @@ def demo_recording(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("demo")
     r = subprocess.run(
         [sys.executable, "-m", "limbd", "demo", "--duration", "30", "--speed", "4", "--record-dir", str(d),
-         "--listen", f"tcp/127.0.0.1:{_free_port()}"],
+         "--listen", "tcp/127.0.0.1:0"],
         capture_output=True, text=True, timeout=240,
     )
     assert r.returncode == 0, r.stderr[-2000:]
@@ -191,9 +183,11 @@ def test_two_legs_give_symmetry(tmp_path):
         assert len(by[side]) == proc["n_strides"] == doc["legs"][side]["n_strides"]
     sym = {s["parameter"]: s for s in doc["symmetry"]}
     assert set(sym) == {"stride_time_s", "stride_length_m", "stance_pct", "knee_rom_deg"}
-    for key, s in sym.items():  # recomputed here from the CSV's rows
-        lm = sum(float(r[key]) for r in by["left"]) / len(by["left"])
-        rm = sum(float(r[key]) for r in by["right"]) / len(by["right"])
+    for key, s in sym.items():  # recomputed here from the CSV's rows (a stride without the value: empty)
+        lv = [float(r[key]) for r in by["left"] if r[key] != ""]
+        rv = [float(r[key]) for r in by["right"] if r[key] != ""]
+        assert len(lv) >= len(by["left"]) - 3 and len(rv) >= len(by["right"]) - 3, key
+        lm, rm = sum(lv) / len(lv), sum(rv) / len(rv)
         assert s["left"] == pytest.approx(lm, rel=1e-4) and s["right"] == pytest.approx(rm, rel=1e-4)
         assert s["si_pct"] == pytest.approx(100 * (lm - rm) / ((lm + rm) / 2), rel=1e-3, abs=1e-3)
         assert s["ratio"] == pytest.approx(lm / rm, rel=1e-4)
@@ -226,7 +220,7 @@ def _with_invalid(src: Path, dst_dir: Path, bad: dict[int, str]) -> Path:
 
 def test_invalid_strides_listed_not_counted(tmp_path):
     base = tmp_path / "base.mcap"
-    r = _limbd("process", str(FIXTURES / "straight.mtb"), "--out", str(base), "--no-imu")
+    r = _limbd("process", str(FIXTURES / "straight.mtb"), "--out", str(base), "--no-imu", "--full")  # every pose
     assert r.returncode == 0, r.stderr
     marked = _with_invalid(base, tmp_path / "rec", {3: "implausible_length", 7: "gap"})
     out, rows, doc = _report(tmp_path, str(marked))
@@ -322,7 +316,7 @@ def test_rotated_files_of_one_session_are_one_leg(tmp_path):
     rec_dir = tmp_path / "rec"
     r = subprocess.run(
         [sys.executable, "-m", "limbd", "demo", "--duration", "10", "--speed", "4", "--record-dir", str(rec_dir),
-         "--config", str(cfg), "--listen", f"tcp/127.0.0.1:{_free_port()}"],
+         "--config", str(cfg), "--listen", "tcp/127.0.0.1:0"],
         capture_output=True, text=True, timeout=240,
     )
     assert r.returncode == 0, r.stderr[-2000:]

@@ -18,7 +18,9 @@ import struct
 import zlib
 from collections.abc import Iterable, Iterator
 
+from limbd.sinks import raw_frames
 from limbd.sinks.mcap_reader import MAGIC, ScanState, check_file
+from limbd.sinks.mcap_recorder import RAW_TOPIC
 
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 _OP_METADATA = 0x0C
@@ -67,14 +69,19 @@ class _Records:
         self.wanted = wanted
         self.state = state
         self.topics: dict[int, str] = {}  # wanted channel id -> topic
+        #: channels whose messages wrap the payload (/xbus/raw as limbd.XbusFrame protobuf):
+        #: unwrapped here, so the scan gives what ``mcap_reader.iter_messages`` gives
+        self.wrapped: set[int] = set()
 
     def other(self, op: int, buf: bytes | memoryview, off: int) -> None:
         """A non-message record (schema, channel, metadata, header, footer) at ``buf[off:]``."""
         if op == _OP_CHANNEL:
             (cid,) = _U16.unpack_from(buf, off)
-            topic, _ = _str(buf, off + 4)
+            topic, o = _str(buf, off + 4)
             if cid not in self.topics and (self.wanted is None or topic in self.wanted):
                 self.topics[cid] = topic
+                if _str(buf, o)[0] == raw_frames.MESSAGE_ENCODING and topic == RAW_TOPIC:
+                    self.wrapped.add(cid)
         elif op == _OP_METADATA:
             name, o = _str(buf, off)
             meta, _ = _map(buf, o)
@@ -126,7 +133,8 @@ def scan_topics(
                     cid, _seq, log_time, _pub = _MSG.unpack_from(body, 0)
                     topic = topic_of.get(cid)
                     if topic is not None:
-                        yield topic, log_time, body[_MSG.size :]
+                        payload = body[_MSG.size :]
+                        yield topic, log_time, raw_frames.decode(payload) if cid in recs.wrapped else payload
                 else:
                     recs.other(op, body, 0)
             except (struct.error, ValueError, UnicodeError, OSError) as exc:
@@ -150,7 +158,8 @@ def _chunk(data: bytes, recs: _Records, topic_of: dict[int, str]) -> Iterator[tu
             cid, _seq, log_time, _pub = unpack_msg(data, body)
             topic = topic_of.get(cid)
             if topic is not None:
-                yield topic, log_time, data[body + msg_size : off]
+                payload = data[body + msg_size : off]
+                yield topic, log_time, raw_frames.decode(payload) if cid in recs.wrapped else payload
         else:
             recs.other(op, memoryview(data)[body:off], 0)
     if off != end:
