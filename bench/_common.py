@@ -168,3 +168,26 @@ def slope(xs: Sequence[float], ys: Sequence[float]) -> float:
     if sxx == 0:
         return float("nan")
     return sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx
+
+
+def timed_subprocess(cmd: list[str], work: Path, who: str) -> tuple[float, float]:
+    """(wall s, CPU s of the child alone: user + sys from ``wait4``) of one subprocess run in
+    ``work`` (stderr kept in ``work/stderr.txt``); exits with the child's last stderr on failure."""
+    import subprocess
+    import time
+
+    env = dict(os.environ)
+    env.setdefault("PYTHONPATH", str(REPO))
+    err = work / "stderr.txt"
+    t0 = time.perf_counter()
+    with open(err, "wb") as ef:
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=ef, env=env, cwd=str(work))
+    try:
+        _pid, status, ru = os.wait4(p.pid, 0)  # wait4: the child's own rusage, not all children's
+    finally:
+        p.returncode = 0  # reaped here; keep Popen from waiting again
+    wall = time.perf_counter() - t0
+    rc = os.waitstatus_to_exitcode(status)
+    if rc != 0:
+        raise SystemExit(f"{who}: {' '.join(cmd)} exited {rc}: {err.read_text()[-2000:]}")
+    return wall, ru.ru_utime + ru.ru_stime

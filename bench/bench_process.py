@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -34,7 +32,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import REPO, machine_info, machine_line, median, write_json, write_long_mtb
+from _common import machine_info, machine_line, median, timed_subprocess, write_json, write_long_mtb
 
 TARGET_RT = 300.0
 
@@ -51,21 +49,8 @@ def run_subprocess(src: Path, out: Path | None, work: Path) -> tuple[float, floa
     cmd = [sys.executable, "-m", "limbd", "process", str(src), "--summary", str(summary)]
     if out is not None:
         cmd += ["--out", str(out)]
-    env = dict(os.environ)
-    env.setdefault("PYTHONPATH", str(REPO))
-    err = work / "stderr.txt"
-    t0 = time.perf_counter()
-    with open(err, "wb") as ef:
-        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=ef, env=env, cwd=str(work))
-    try:
-        _pid, status, ru = os.wait4(p.pid, 0)  # wait4: the child's own rusage, not all children's
-    finally:
-        p.returncode = 0  # reaped here; keep Popen from waiting again
-    wall = time.perf_counter() - t0
-    rc = os.waitstatus_to_exitcode(status)
-    if rc != 0:
-        raise SystemExit(f"bench_process: {' '.join(cmd)} exited {rc}: {err.read_text()[-2000:]}")
-    return wall, ru.ru_utime + ru.ru_stime, json.loads(summary.read_text())
+    wall, cpu = timed_subprocess(cmd, work, "bench_process")
+    return wall, cpu, json.loads(summary.read_text())
 
 
 def run_inprocess(src: Path, out: Path | None) -> tuple[float, float]:

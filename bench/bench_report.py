@@ -25,16 +25,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import REPO, machine_info, machine_line, median, write_json, write_long_mtb
+from _common import machine_info, machine_line, median, timed_subprocess, write_json, write_long_mtb
 
 
 def cache_dir() -> Path:
@@ -44,22 +42,8 @@ def cache_dir() -> Path:
 
 
 def timed(cmd: list[str], work: Path) -> tuple[float, float]:
-    """(wall s, CPU s of the child from ``wait4``) of one subprocess; exits on failure."""
-    env = dict(os.environ)
-    env.setdefault("PYTHONPATH", str(REPO))
-    err = work / "stderr.txt"
-    t0 = time.perf_counter()
-    with open(err, "wb") as ef:
-        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=ef, env=env, cwd=str(work))
-    try:
-        _pid, status, ru = os.wait4(p.pid, 0)
-    finally:
-        p.returncode = 0
-    wall = time.perf_counter() - t0
-    rc = os.waitstatus_to_exitcode(status)
-    if rc != 0:
-        raise SystemExit(f"bench_report: {' '.join(cmd)} exited {rc}: {err.read_text()[-2000:]}")
-    return wall, ru.ru_utime + ru.ru_stime
+    """(wall s, CPU s of the child) of one subprocess; exits on failure."""
+    return timed_subprocess(cmd, work, "bench_report")
 
 
 def record(src: Path, out: Path) -> None:
