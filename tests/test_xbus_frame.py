@@ -137,10 +137,14 @@ def test_patient_reader_waits_only_while_recovering() -> None:
     # a stray header near the end of the payload claims bytes beyond the frame
     good = encode_frame(0xFF, 0x32, bytes(96) + bytes([0xFA, 0x01, 0x32, 0x40]) + bytes(4))
     for patient in (False, True):
-        # at the start of the stream, or right after a frame, a frame is where the stream
-        # says one starts: nobody waits
+        # at the start of the stream, or right after a frame, a frame is where the stream says
+        # one starts: a live reader does not wait; a patient one (a file) waits for the bytes
+        # that settle the doubt there too, so that its verdict cannot depend on the chunking
         r = FrameReader(patient=patient)
-        assert [f.to_bytes() for f in r.feed(good) if isinstance(f, Frame)] == [good]
+        first = r.feed(good)
+        assert [f.to_bytes() for f in first if isinstance(f, Frame)] == ([] if patient else [good])
+        out = first + r.feed(good) + r.close()
+        assert [f.to_bytes() for f in out if isinstance(f, Frame)] == [good, good]
         # after garbage (recovering) the patient reader holds it until the next bytes settle it
         r = FrameReader(patient=patient)
         first = r.feed(b"\x00" + good)

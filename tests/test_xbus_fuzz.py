@@ -166,3 +166,28 @@ def test_long_stream_with_huge_header_releases_frames_promptly() -> None:
         if k >= 3:
             assert released >= k - 2
     assert released + sum(isinstance(e, Frame) for e in r.close()) == 200
+
+
+@pytest.mark.parametrize("chunk", [1, 3, 50, 4096])
+@pytest.mark.parametrize(
+    "head",
+    [
+        # a 4-byte bogus MTData header whose last byte is the real frame's LEN: accepted when fed
+        # in small chunks (a patient reader did not wait at the stream's start), rejected whole
+        bytes([0xFA, 0xFF, 0x32, 514 % 255]) + b"2",
+        # a 5-byte one whose checksum byte is the real frame's preamble (lost for any chunking,
+        # also before issue 16: the checksum byte was not looked at as a possible frame start)
+        bytes([0xFA, 0xFF, 0x32, 5]) + b"\x00\x00\x00\xd1\xff",
+    ],
+)
+def test_bogus_header_at_stream_start_loses_no_real_frame(head: bytes, chunk: int) -> None:
+    """Two cases hypothesis found (test_bogus_length_header_loses_no_real_frame; the first one
+    in a CI run), kept as plain regression tests."""
+    good = encode_frame(0xFF, 0x32, (0).to_bytes(2, "big") + bytes(108))
+    stream = head + good
+    r = FrameReader(patient=True)
+    out = []
+    for i in range(0, len(stream), chunk):
+        out += r.feed(stream[i : i + chunk])
+    out += r.close()
+    assert [e.to_bytes() for e in out if isinstance(e, Frame)] == [good]

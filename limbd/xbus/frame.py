@@ -253,7 +253,8 @@ class FrameReader:
         """Verdict on a checksum-valid candidate ``[i, end)``: ACCEPT, REJECT or WAIT.
 
         Two readings of the bytes compete. A: the candidate is a frame, and the stream goes on
-        at ``end``. B: a chain of frames starts at a preamble inside it (``start .. end - 2``)
+        at ``end``. B: a chain of frames starts at a preamble inside it (``start .. end - 1``: its
+        checksum byte too, which may be the preamble of a real frame the candidate's span cut)
         and the bytes before that chain are garbage. B's frames must be *plausible*
         (``_strict_at``), A's later frames only checksum-valid: the burden of proof is on the
         reading that would throw a checksum-valid frame away.
@@ -276,12 +277,12 @@ class FrameReader:
         ever rejected, whatever the chunking.
         """
         find = buf.find
-        j = find(_PRE, start, end - 1)
+        j = find(_PRE, start, end)
         while j >= 0:
             verdict = self._judge_chain(buf, j, end, n, patient, anchored)
             if verdict != ACCEPT:
                 return verdict
-            j = find(_PRE, j + 1, end - 1)
+            j = find(_PRE, j + 1, end)
         return ACCEPT
 
     def _judge_chain(self, buf: bytearray, p: int, end: int, n: int, patient: bool, anchored: bool) -> int:
@@ -431,9 +432,14 @@ class FrameReader:
                 break
             bad_cs = (adler32(buf[i + 1 : end]) - 1) & 0xFF if end - i <= 257 else sum(buf[i + 1 : end]) & 0xFF
             verdict = ACCEPT
-            if not bad_cs and find(_PRE, i + hdr, end - 1) >= 0:
+            if not bad_cs and find(_PRE, i + hdr, end) >= 0:
                 anchored = base + i == anchor
-                patient = self._patient and not final and not anchored
+                # A patient reader (a file, ``limbd decode``) waits for the evidence even for an
+                # anchored candidate: the verdict must not depend on how the bytes were chunked
+                # (a bogus header at the very start of a stream, fed byte by byte, was accepted
+                # where the whole buffer rejected it). A live reader cannot wait: the next frame
+                # is 10 ms away, and an anchored frame of a clean stream never loses the walk.
+                patient = self._patient and not final
                 verdict = self._judge(buf, i, i + hdr, end, n, patient, anchored)
                 if verdict == WAIT:
                     break
