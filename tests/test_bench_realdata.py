@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
+from conftest import require_data, shared_path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 import bench_realdata as br  # noqa: E402
 import realdata  # noqa: E402
 
-WALKS = ROOT / ".." / "shared" / "datasets" / "real_foot_walks"
+WALKS = shared_path("datasets", "real_foot_walks")
 
 
 def test_stream_round_trip_is_bit_exact() -> None:
@@ -63,8 +63,8 @@ def test_foot_config_is_foot_only_without_magnetometer(tmp_path: Path) -> None:
     assert cfg.estimator.move_gyro == 0.4
 
 
-@pytest.mark.skipif(not (WALKS / "vicon").is_dir(), reason="real_foot_walks dataset not available")
 def test_convert_cli_gives_a_file_limbd_process_reads(tmp_path: Path) -> None:
+    require_data(WALKS / "vicon", "the real foot-IMU walks")
     out, truth = tmp_path / "v01.mtb", tmp_path / "v01.json"
     p = subprocess.run(
         [
