@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from _e2e import readline
+from _e2e import readline, wait_until
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -151,12 +151,7 @@ class Tap:
             return [(t, kind) for t, k, kind in self.tokens if k == f"{prefix}/alive"]
 
     def wait_for(self, pred: Any, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if pred():
-                return True
-            time.sleep(0.05)
-        return bool(pred())
+        return wait_until(pred, timeout, 0.05)
 
     def close(self) -> None:
         for s in self._subs:
