@@ -298,12 +298,7 @@ class Subscriber:
         self.session.put(key, payload)
 
     def wait_for(self, predicate: Callable[[Received], bool], timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if predicate(self.received):
-                return True
-            time.sleep(0.05)
-        return predicate(self.received)
+        return wait_until(lambda: predicate(self.received), timeout, 0.05)
 
     def close(self) -> None:
         for s in self._subs:

@@ -124,6 +124,29 @@ def unused_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+@pytest.fixture
+def publisher(request: pytest.FixtureRequest) -> Iterator[object]:
+    """A ``ZenohPublisher`` listening on a port the OS picked (``endpoint`` is where), under the
+    test module's ``PREFIX``, with its ``PUBLISHER_STATUS`` (default ``{}``) as the static status."""
+    from limbd.config import ZenohConfig
+    from limbd.sinks.zenoh_publisher import ZenohPublisher
+
+    prefix = request.module.PREFIX
+    status = getattr(request.module, "PUBLISHER_STATUS", {})
+    pub, ep = open_listening(lambda ep: ZenohPublisher(ZenohConfig(listen=(ep,)), prefix, status))
+    pub.test_endpoint = ep  # type: ignore[attr-defined]
+    yield pub
+    pub.close()
+
+
+@pytest.fixture
+def endpoint(request: pytest.FixtureRequest) -> str:
+    """The publisher's endpoint when the test has one; else one nobody listens on (yet)."""
+    if "publisher" in request.fixturenames:
+        return request.getfixturevalue("publisher").test_endpoint
+    return unused_endpoint()
+
+
 # ---------------------------------------------------------------------------- emulator
 
 

@@ -13,14 +13,11 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import open_listening, unused_endpoint
 
 from limbd.client import Client
-from limbd.config import ZenohConfig
 from limbd.sinks import messages as m
 from limbd.sinks.mcap_recorder import McapRecorder
 from limbd.sinks.zenoh_publisher import ZenohPublisher
@@ -32,21 +29,6 @@ PREFIX = "limbd/clitest/right_leg"
 LIMBD = [sys.executable, "-m", "limbd"]
 
 
-@pytest.fixture
-def publisher() -> Iterator[ZenohPublisher]:
-    """A publisher listening on a port the OS picked (``endpoint`` is where)."""
-    pub, ep = open_listening(lambda ep: ZenohPublisher(ZenohConfig(listen=(ep,)), PREFIX, {}))
-    pub.test_endpoint = ep  # type: ignore[attr-defined]
-    yield pub
-    pub.close()
-
-
-@pytest.fixture
-def endpoint(request: pytest.FixtureRequest) -> str:
-    """The publisher's endpoint when the test has one; else one nobody listens on (yet)."""
-    if "publisher" in request.fixturenames:
-        return request.getfixturevalue("publisher").test_endpoint
-    return unused_endpoint()
 
 
 def keep_publishing(pub: ZenohPublisher, proc: subprocess.Popen, limit_s: float = 10) -> None:

@@ -11,11 +11,9 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import open_listening, unused_endpoint
 
 import limbd.client
 from limbd.client import Client, Pose, Status, Stride
@@ -26,23 +24,9 @@ sys.path.insert(0, str(Path(__file__).parent))  # the sample messages live in _s
 from _samples import sample_pose, sample_status, sample_stride
 
 PREFIX = "limbd/clienttest/left_leg"
+PUBLISHER_STATUS = {"devices": []}  # the static status its publisher fixture (conftest) serves
 
 
-@pytest.fixture
-def publisher() -> Iterator[ZenohPublisher]:
-    """A publisher listening on a port the OS picked (``endpoint`` is where)."""
-    pub, ep = open_listening(lambda ep: ZenohPublisher(ZenohConfig(listen=(ep,)), PREFIX, {"devices": []}))
-    pub.test_endpoint = ep  # type: ignore[attr-defined]
-    yield pub
-    pub.close()
-
-
-@pytest.fixture
-def endpoint(request: pytest.FixtureRequest) -> str:
-    """The publisher's endpoint when the test has one; else one nobody listens on (yet)."""
-    if "publisher" in request.fixturenames:
-        return request.getfixturevalue("publisher").test_endpoint
-    return unused_endpoint()
 
 
 def feed(pub: ZenohPublisher, stop: threading.Event, kind: str = "pose") -> threading.Thread:

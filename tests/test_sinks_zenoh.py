@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 from _e2e import wait_until
-from conftest import open_listening, unused_endpoint
+from conftest import open_listening
 
 from limbd.client import Client
 from limbd.config import ZenohConfig
@@ -31,6 +31,7 @@ from limbd.sinks.zenoh_session import build_config, close_session, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
 PREFIX = "limbd/testhost/right_leg"
+PUBLISHER_STATUS = {"devices": [{"bid": 1}]}  # the static status its publisher fixture (conftest) serves
 
 
 def pose(i: int) -> dict:
@@ -48,21 +49,6 @@ def pose(i: int) -> dict:
     }
 
 
-@pytest.fixture
-def publisher() -> Iterator[ZenohPublisher]:
-    """A publisher listening on a port the OS picked (``endpoint`` is where)."""
-    pub, ep = open_listening(lambda ep: ZenohPublisher(ZenohConfig(listen=(ep,)), PREFIX, {"devices": [{"bid": 1}]}))
-    pub.test_endpoint = ep  # type: ignore[attr-defined]
-    yield pub
-    pub.close()
-
-
-@pytest.fixture
-def endpoint(request: pytest.FixtureRequest) -> str:
-    """The publisher's endpoint when the test has one; else one nobody listens on (yet)."""
-    if "publisher" in request.fixturenames:
-        return request.getfixturevalue("publisher").test_endpoint
-    return unused_endpoint()
 
 
 @pytest.fixture
