@@ -1103,6 +1103,8 @@ class LimbEstimator:
                 t_start = self._t_ho  # after a standstill the stride starts when the foot leaves
             length = math.hypot(end[0] - start[0], end[1] - start[1])
             reason = self._validity.verdict(onset - self._t_ho, length, onset - t_start)
+            if not reason and self._stance.missed:  # the detector saw the foot move past a stance
+                reason = "stance_missed"
             if reason:
                 pass  # an invalid stride must not define the world frame
             elif not self._first_stride_done:

@@ -13,9 +13,57 @@ rebuilt from the buffer every 4096 samples so rounding cannot accumulate over a 
 Decisions: enter stance when both statistics are below λ; leave when either exceeds
 ``hysteresis`` × λ; a stance counts (ZUPT applied, stride boundary) only after it lasted
 ``min_stance_s``; a swing shorter than ``min_swing_s`` is a glitch inside one stance (no new stride).
+
+Running (the swing-relative path). A running foot is flat for 40-150 ms, and even then rotates
+at 0.3-1.3 rad/s and feels 1-5 m/s² of impact ringing (real Vicon trials, bench/realdata.py): the
+fixed thresholds above, set for a walking foot that stands still, see almost no stance, and the
+strapdown then integrates through several strides. The swing before such a stance is violent
+(peak ‖ω‖ 7-14 rad/s), so the stillness that matters is relative: a trailing-window RMS rate
+below ``RUN_RATIO`` × the peak rate of the swing just flown, with the window's mean ‖a‖ within
+``RUN_ACC_DEV`` g of 1 g, a landing impact (‖a‖ ≥ ``RUN_IMPACT_G`` g after the swing's peak)
+within ``RUN_IMPACT_S``, and at least ``RUN_SWING_S`` after the last stance. A gyro sample at the
+sensor's range only raises the peak: saturation is swing evidence, never stance evidence.
+
+That path is *engaged* only while the gait is fast: by a landing impact ≥ ``RUN_ENGAGE_G`` g
+after a fast swing (peak ≥ ``RUN_PEAK_MIN``), or by the foot moving ``RUN_ENGAGE_S`` without a
+stance after one (then a stance was missed, and ``missed`` tells the caller that the stride the
+next stance closes spans it). It is released when the fixed thresholds hold for
+``RUN_RELEASE_S`` (a foot that stands like a walker's), so a walking foot keeps the fixed path
+and its figures. Either path may enter a stance; once in, either keeps it. The cost is a few
+comparisons a sample.
 """
 
 from __future__ import annotations
+
+# --- the swing-relative (running) path. Chosen where noted by cross-validation on the real set
+# (``python bench/bench_stance_running.py --sweep RUN_RATIO=0,0.08,0.1,0.13,0.16 --sweep
+# RUN_ENGAGE_G=5,6``: chosen on the Vicon half, confirmed on gcp, and the other way round); the
+# others from physics and the truth stances.
+# RMS rate over the trailing window / the swing's peak rate below which a fast foot is flat:
+# running stances reach 0.04-0.11 (90th percentile, Vicon), walking swings dip to 0.09-0.1;
+# 0.10 chosen on both halves (0.08 misses half the running stances, 0.13 splits a walk stride)
+RUN_RATIO = 0.10
+# g: |window mean of ‖a‖/g − 1| in such a stance is 0.13-0.3 (impact ringing); a free swing's
+# 2-5 g is far beyond; 0.5 leaves room (0.35 and 0.5 measured alike)
+RUN_ACC_DEV = 0.5
+# rad/s: a swing below this is a walker's (slow-walk swings peak at 4.5-6 rad/s)
+RUN_PEAK_MIN = 6.0
+# s: two samples at 200 Hz: the valley lasts 10-30 samples, the trailing window already smooths it
+RUN_MIN_STANCE_S = 0.01
+# g and s: a running stance follows its landing impact (2.8-9.4 g, 1st-95th percentile) by
+# 50-150 ms; a walking foot's terminal swing also slows its rotation near 1 g, but without one
+RUN_IMPACT_G = 2.0
+RUN_IMPACT_S = 0.2
+# s: a running swing lasts 0.45-0.6 s; this keeps a push-off roll out of the path
+RUN_SWING_S = 0.35
+# s: walking moves ≤ 1.05 s between stances (clean Vicon walks, fixed path); a missed running
+# stance leaves ≥ 1.4 s (two swings and a stance)
+RUN_ENGAGE_S = 1.3
+# g: running lands at 5-10 g (25th-95th percentile), walking at 1.5-4.7 g (1st-95th): chosen
+# 5 on Vicon, confirmed on gcp (6 chosen on gcp: within 0.03 cm of it on the walks)
+RUN_ENGAGE_G = 5.0
+# s: a walking foot-flat satisfies the fixed thresholds for 0.3-0.6 s, a running one never as long
+RUN_RELEASE_S = 0.2
 
 
 class RunningWindow:
@@ -80,8 +128,15 @@ class StanceDetector:
     __slots__ = (
         "_acc",
         "_cand_since",
+        "_fast",
+        "_fixed_since",
         "_gyr",
         "_in_cand",
+        "_peak2",
+        "_run",
+        "_run_min2",
+        "_run_r2",
+        "_t_imp",
         "e_gyro",
         "g",
         "hyst",
@@ -91,6 +146,7 @@ class StanceDetector:
         "last_end_t",
         "min_stance",
         "min_swing",
+        "missed",
         "onset_delay",
         "stance",
         "var_acc",
@@ -128,6 +184,16 @@ class StanceDetector:
         self.last_end_t = -1e9
         self.var_acc = 0.0
         self.e_gyro = 0.0
+        self._run_r2 = RUN_RATIO * RUN_RATIO
+        self._run_min2 = RUN_PEAK_MIN * RUN_PEAK_MIN
+        self._peak2 = 0.0  # peak ‖ω‖² since the last stance ended
+        self._run = False  # the current candidate was entered by the swing-relative path
+        self._t_imp = -1e9  # last landing impact
+        self._fast = False  # the swing-relative path is engaged
+        self._fixed_since = -1.0  # the fixed thresholds hold since (< 0: they do not)
+        # the foot moved RUN_ENGAGE_S after a fast swing without a stance: the stride that the next
+        # stance closes spans a missed one (the caller reads it at that stance, ``update`` == 1)
+        self.missed = False
 
     def update(self, t: float, a_norm: float, w2: float) -> int:
         """Feed ‖a‖ (m/s²) and ‖ω‖² ((rad/s)²) of one sample.
@@ -141,19 +207,51 @@ class StanceDetector:
         acc.push(a_norm / self.g - 1.0)
         gyr.push(w2)
         va = acc.var()
-        eg = gyr.s / gyr.count * self.inv_sigma2
+        mw2 = gyr.s / gyr.count
+        eg = mw2 * self.inv_sigma2
         self.var_acc = va
         self.e_gyro = eg
+        if w2 > self._peak2:
+            self._peak2 = w2
+            self._t_imp = -1e9  # the landing impact comes after the swing's peak
+        elif a_norm >= RUN_IMPACT_G * self.g:
+            self._t_imp = t
+            if a_norm >= RUN_ENGAGE_G * self.g and self._peak2 >= self._run_min2:
+                self._fast = True
+        fixed = acc.full and va < self.lambda_acc and eg < self.lambda_gyro
+        if fixed:
+            if self._fixed_since < 0.0:
+                self._fixed_since = t
+            elif self._fast and t - self._fixed_since >= RUN_RELEASE_S:
+                self._fast = False
+        else:
+            self._fixed_since = -1.0
         if self._in_cand:
             h = self.hyst
-            still = va < h * self.lambda_acc and eg < h * self.lambda_gyro
+            still = (va < h * self.lambda_acc and eg < h * self.lambda_gyro) or (
+                self._run and mw2 < h * self._run_r2 * self._peak2 and abs(acc.s / acc.count) < RUN_ACC_DEV
+            )
         else:
-            still = acc.full and va < self.lambda_acc and eg < self.lambda_gyro
+            still = fixed
+            self._run = False
+            dt_end = t - self.last_end_t
+            if not still and self._peak2 >= self._run_min2:
+                if dt_end >= RUN_ENGAGE_S and not self.stance:
+                    self._fast = self.missed = True
+                if (
+                    self._fast
+                    and mw2 < self._run_r2 * self._peak2
+                    and acc.full
+                    and abs(acc.s / acc.count) < RUN_ACC_DEV
+                    and dt_end >= RUN_SWING_S
+                    and t - self._t_imp <= RUN_IMPACT_S
+                ):
+                    still = self._run = True
         if still:
             if not self._in_cand:
                 self._in_cand = True
                 self._cand_since = t
-            if not self.stance and t - self._cand_since >= self.min_stance:
+            if not self.stance and t - self._cand_since >= (RUN_MIN_STANCE_S if self._run else self.min_stance):
                 self.stance = True
                 if self._cand_since - self.onset_delay - self.last_end_t < self.min_swing:
                     return 3
@@ -163,6 +261,8 @@ class StanceDetector:
         if self.stance:
             self.stance = False
             self.last_end_t = t
+            self._peak2 = 0.0
+            self.missed = False
             return 2
         return 0
 
