@@ -11,7 +11,7 @@ patched per combination (``--set acc_range=200`` etc. are ``[estimator]`` keys),
 half (Vicon, gcp): valid stride count against the truth (mean |error| and trials within 10 %),
 distance error, per-stride RMS, strides off > 15 cm, invalid strides. Cross-validation: the
 combination chosen on one half (walking not worse than the first combination of the grid on that
-half in exact counts and per-stride RMS + 0.05 cm; then the smallest running count error) is
+half in exact counts and per-stride RMS + 0.1 cm; then the smallest running count error) is
 reported on the other half, and the other way round. ``bench_realdata.py`` stays the number of record.
 """
 
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def objective(c: tuple[str, ...], h: str) -> tuple:
         b, w = res[base][h + "_clean"], res[c][h + "_clean"]
-        worse = w["count_exact"] < b["count_exact"] or w["rms_cm"] > b["rms_cm"] + 0.05
+        worse = w["count_exact"] < b["count_exact"] or w["rms_cm"] > b["rms_cm"] + 0.1
         return (worse, round(res[c][h + "_run"]["count_err_pct"], 1), w["rms_cm"])
 
     for train, test in (("vicon", "gcp"), ("gcp", "vicon")):

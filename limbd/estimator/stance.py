@@ -18,11 +18,13 @@ Running (the swing-relative path). A running foot is flat for 40-150 ms, and eve
 at 0.3-1.3 rad/s and feels 1-5 m/s² of impact ringing (real Vicon trials, bench/realdata.py): the
 fixed thresholds above, set for a walking foot that stands still, see almost no stance, and the
 strapdown then integrates through several strides. The swing before such a stance is violent
-(peak ‖ω‖ 7-14 rad/s), so the stillness that matters is relative: a trailing-window RMS rate
-below ``RUN_RATIO`` × the peak rate of the swing just flown, with the window's mean ‖a‖ within
-``RUN_ACC_DEV`` g of 1 g, a landing impact (‖a‖ ≥ ``RUN_IMPACT_G`` g after the swing's peak)
-within ``RUN_IMPACT_S``, and at least ``RUN_SWING_S`` after the last stance. A gyro sample at the
-sensor's range only raises the peak: saturation is swing evidence, never stance evidence.
+(peak ‖ω‖ 7-14 rad/s), so the stillness that matters is relative: the RMS rate over a short
+trailing window (``RUN_WINDOW_S``) below ``RUN_RATIO`` × the peak rate of the swing just flown,
+with the fixed window's mean ‖a‖ within ``RUN_ACC_DEV`` g of 1 g, a landing impact (‖a‖ ≥
+``RUN_IMPACT_G`` g late in the swing) within ``RUN_IMPACT_S``, and at least ``RUN_SWING_S``
+after the last stance. A gyro sample at the sensor's range only raises the peak: saturation is
+swing evidence, never stance evidence. Such a stance's onset is back-dated by half the short
+window.
 
 That path is *engaged* only while the gait is fast: by a landing impact ≥ ``RUN_ENGAGE_G`` g
 after a fast swing (peak ≥ ``RUN_PEAK_MIN``), or by the foot moving ``RUN_ENGAGE_S`` without a
@@ -35,23 +37,30 @@ comparisons a sample.
 
 from __future__ import annotations
 
-# --- the swing-relative (running) path. Chosen where noted by cross-validation on the real set
-# (``python bench/bench_stance_running.py --sweep RUN_RATIO=0,0.08,0.1,0.13,0.16 --sweep
-# RUN_ENGAGE_G=5,6``: chosen on the Vicon half, confirmed on gcp, and the other way round); the
-# others from physics and the truth stances.
-# RMS rate over the trailing window / the swing's peak rate below which a fast foot is flat:
-# running stances reach 0.04-0.11 (90th percentile, Vicon), walking swings dip to 0.09-0.1;
-# 0.10 chosen on both halves (0.08 misses half the running stances, 0.13 splits a walk stride)
+# --- the swing-relative (running) path. RUN_RATIO, RUN_WINDOW_S and RUN_ENGAGE_G are chosen by
+# cross-validation on the real set (``python bench/bench_stance_running.py --set acc_range=200
+# --sweep RUN_RATIO=0,0.1,0.13 --sweep RUN_WINDOW_S=0.01,0.02,0.05`` and ``... --sweep
+# RUN_RATIO=0,0.1,0.13 --sweep RUN_ENGAGE_G=5,6``: chosen on one half, Vicon or gcp, reported on
+# the other); the others come from physics and the truth stances of the real trials.
+# RMS rate over RUN_WINDOW_S / the swing's peak rate below which a fast foot is flat: running
+# stances reach 0.04-0.11 (90th percentile, Vicon), walking swings dip to 0.09-0.1. 0.10 chosen
+# on gcp (Vicon running count |error| 89 -> 10 %, Vicon walks unchanged: RMS 3.30 cm, 18/18
+# counts); chosen on Vicon it is 0.13 (gcp running count |error| 62 -> 14 %), which splits more
+# fast-walk strides (walks: 3 invalid instead of 2)
 RUN_RATIO = 0.10
-# g: |window mean of ‖a‖/g − 1| in such a stance is 0.13-0.3 (impact ringing); a free swing's
-# 2-5 g is far beyond; 0.5 leaves room (0.35 and 0.5 measured alike)
+# s: the valley of a running stance lasts 10-30 samples at 200 Hz, and the fixed 50 ms window mixes
+# its edges in; 0.02 chosen on both halves (0.05: running count |error| 15 % instead of 10 %)
+RUN_WINDOW_S = 0.02
+# g: |mean ‖a‖/g − 1| over the fixed window in such a stance is 0.13-0.3 (impact ringing); a free
+# swing's 2-5 g is far beyond; 0.5 leaves room (0.35 and 0.5 measured alike)
 RUN_ACC_DEV = 0.5
 # rad/s: a swing below this is a walker's (slow-walk swings peak at 4.5-6 rad/s)
 RUN_PEAK_MIN = 6.0
-# s: two samples at 200 Hz: the valley lasts 10-30 samples, the trailing window already smooths it
+# s: two samples at 200 Hz: the trailing window already smooths the valley
 RUN_MIN_STANCE_S = 0.01
 # g and s: a running stance follows its landing impact (2.8-9.4 g, 1st-95th percentile) by
-# 50-150 ms; a walking foot's terminal swing also slows its rotation near 1 g, but without one
+# 50-150 ms; a walking foot's terminal swing also slows its rotation near 1 g, but without one.
+# Impacts count from RUN_SWING_S - RUN_IMPACT_S after the last stance (not the push-off's)
 RUN_IMPACT_G = 2.0
 RUN_IMPACT_S = 0.2
 # s: a running swing lasts 0.45-0.6 s; this keeps a push-off roll out of the path
@@ -59,8 +68,8 @@ RUN_SWING_S = 0.35
 # s: walking moves ≤ 1.05 s between stances (clean Vicon walks, fixed path); a missed running
 # stance leaves ≥ 1.4 s (two swings and a stance)
 RUN_ENGAGE_S = 1.3
-# g: running lands at 5-10 g (25th-95th percentile), walking at 1.5-4.7 g (1st-95th): chosen
-# 5 on Vicon, confirmed on gcp (6 chosen on gcp: within 0.03 cm of it on the walks)
+# g: running lands at 5-10 g (25th-95th percentile), walking at 1.5-4.7 g (1st-95th): 5 chosen on
+# both halves with RUN_RATIO = 0.10 (6: running count |error| 11 % instead of 10 %)
 RUN_ENGAGE_G = 5.0
 # s: a walking foot-flat satisfies the fixed thresholds for 0.3-0.6 s, a running one never as long
 RUN_RELEASE_S = 0.2
@@ -131,9 +140,11 @@ class StanceDetector:
         "_fast",
         "_fixed_since",
         "_gyr",
+        "_gyr_run",
         "_in_cand",
         "_peak2",
         "_run",
+        "_run_delay",
         "_run_min2",
         "_run_r2",
         "_t_imp",
@@ -185,6 +196,9 @@ class StanceDetector:
         self.var_acc = 0.0
         self.e_gyro = 0.0
         self._run_r2 = RUN_RATIO * RUN_RATIO
+        self._gyr_run = RunningWindow(max(1, round(RUN_WINDOW_S * rate_hz)))
+        # a stance the swing-relative path entered was seen this late (half its own window)
+        self._run_delay = 0.5 * (self._gyr_run.n - 1) / rate_hz
         self._run_min2 = RUN_PEAK_MIN * RUN_PEAK_MIN
         self._peak2 = 0.0  # peak ‖ω‖² since the last stance ended
         self._run = False  # the current candidate was entered by the swing-relative path
@@ -207,14 +221,15 @@ class StanceDetector:
         acc.push(a_norm / self.g - 1.0)
         gyr.push(w2)
         va = acc.var()
-        mw2 = gyr.s / gyr.count
-        eg = mw2 * self.inv_sigma2
+        eg = gyr.s / gyr.count * self.inv_sigma2
+        gr = self._gyr_run
+        gr.push(w2)
+        mw2 = gr.s / gr.count
         self.var_acc = va
         self.e_gyro = eg
         if w2 > self._peak2:
             self._peak2 = w2
-            self._t_imp = -1e9  # the landing impact comes after the swing's peak
-        elif a_norm >= RUN_IMPACT_G * self.g:
+        if a_norm >= RUN_IMPACT_G * self.g and t - self.last_end_t >= RUN_SWING_S - RUN_IMPACT_S:
             self._t_imp = t
             if a_norm >= RUN_ENGAGE_G * self.g and self._peak2 >= self._run_min2:
                 self._fast = True
@@ -253,7 +268,7 @@ class StanceDetector:
                 self._cand_since = t
             if not self.stance and t - self._cand_since >= (RUN_MIN_STANCE_S if self._run else self.min_stance):
                 self.stance = True
-                if self._cand_since - self.onset_delay - self.last_end_t < self.min_swing:
+                if self.onset - self.last_end_t < self.min_swing:
                     return 3
                 return 1
             return 0
@@ -269,4 +284,4 @@ class StanceDetector:
     @property
     def onset(self) -> float:
         """Back-dated start time of the current (candidate) stance."""
-        return self._cand_since - self.onset_delay
+        return self._cand_since - (self._run_delay if self._run else self.onset_delay)
