@@ -48,7 +48,7 @@ def time_ours(rec, rows, to_message: bool) -> float:
     # warm up through the alignment standstill and the joint-centre calibration, first solve and
     # refinement (timed separately below), so that steady-state tracking is what gets timed
     k = 0
-    while (est.state == "aligning" or not est.calibration or est._jbuf is not None) and k < len(rows) // 2:
+    while (est.state == "aligning" or not est.calibration or est._chain.jbuf is not None) and k < len(rows) // 2:
         est.update(t[k], rows[k])
         k += 1
     upd = est.update
@@ -68,7 +68,7 @@ def time_calibration(rec, rows) -> float:
     est = LimbEstimator(EstimatorConfig(), SEGS, rec.rate_hz)
     t = rec.t.tolist()
     k = 0
-    while est._jbuf is not None and est._jbuf.n < est._jbuf.need - 1 and k < len(rows) - 1:
+    while est._chain.jbuf is not None and est._chain.jbuf.n < est._chain.jbuf.need - 1 and k < len(rows) - 1:
         est.update(t[k], rows[k])
         k += 1
     t0 = time.thread_time()

@@ -38,7 +38,7 @@ def patch(fn: Callable[[], None]) -> Callable[[], None]:
 
 @patch
 def lookback_400ms() -> None:
-    """The look-back buffer of ``_reintegrate`` holds 0.4 s instead of 2·window + 4 samples (120 ms at
+    """The look-back buffer of ``FootTrajectory._reintegrate`` holds 0.4 s instead of 2·window + 4 samples (120 ms at
     200 Hz): a heel-off roll longer than the buffer is then re-integrated too."""
     from collections import deque
 
@@ -46,7 +46,8 @@ def lookback_400ms() -> None:
 
     def init(self, *a, **k) -> None:
         orig(self, *a, **k)
-        self._lookback = deque(maxlen=max(self._lookback.maxlen or 0, round(0.4 * self.rate_hz)))
+        tr = self._traj
+        tr.lookback = deque(maxlen=max(tr.lookback.maxlen or 0, round(0.4 * self.rate_hz)))
 
     LimbEstimator.__init__ = init  # type: ignore[method-assign]
 

@@ -6,12 +6,12 @@ means of acc, gyr and mag are accumulated. After ``align_time_s`` of uninterrupt
 * roll/pitch from the mean gravity reading (eq. 1), yaw from the tilt-compensated magnetometer
   (eq. 1) when the field is usable, else 0 (the sensor's own x heading);
 * the gyro bias is the mean rate (the subject is still); gravity is the configured local g, and
-  each accelerometer's bias along gravity is ‖mean a‖ − g (``LimbEstimator._acc_bias``; with
+  each accelerometer's bias along gravity is ‖mean a‖ − g (``orientation.acc_bias_along_gravity``; with
   ``gravity = 0`` g is the foot's mean ‖a‖ instead, which hides that bias at rest but not in swing);
 * the segment's long axis in its sensor frame is the gravity direction (shank and thigh are
   vertical while standing); the misplacement is removed by defining each segment's anatomical
   frame to coincide with the world frame at this instant (R_trans of eq. 2, applied as a fixed
-  mounting rotation, see ``limb.py``).
+  mounting rotation, see ``chain.py``).
 """
 
 from __future__ import annotations

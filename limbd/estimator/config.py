@@ -37,7 +37,7 @@ class EstimatorConfig:
     # average out in the sensor frame: ~2° of shank tilt mid-walk, 1.7 cm at the knee, even with
     # perfect sensors); they are corrected while the foot is flat instead (beta_chain)
     beta_chain_swing: float = 0.0
-    swing_tilt_correction: bool = True  # remove ε × Δp, the tilt error's lever on each stride (see limb.py)
+    swing_tilt_correction: bool = True  # remove ε × Δp, the tilt error's lever on each stride (see strapdown.py)
     max_tilt_correction_deg: float = 0.5  # ... only for a tilt a levelling error can make (else: not a tilt)
     stance_end_attitude: bool = True  # re-integrate the attitude of the late-detected push-off samples by the gyro
     beta_stance: float = 0.1  # foot gain while the foot is flat (stance-gated gain; 0 in swing)
@@ -201,13 +201,13 @@ class EstimatorConfig:
 GROUPS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     # component: (user keys, expert keys)
     "sensor": (("acc_range", "gyro_range_dps", "sigma_omega"), ()),
-    "orientation (madgwick.py, limb.py _orient)": (
+    "orientation (orientation.py, madgwick.py)": (
         ("use_magnetometer", "gravity"),
         ("beta_marg", "beta_imu", "beta_stance", "beta_chain", "beta_chain_swing", "acc_reject",
          "stance_end_attitude"),
     ),
-    "gyro bias (limb.py _orient)": ((), ("bias_still_s", "bias_memory_s", "bias_gyro_max")),
-    "magnetometer gating and hard-iron fit (limb.py)": (
+    "gyro bias (orientation.py)": ((), ("bias_still_s", "bias_memory_s", "bias_gyro_max")),
+    "magnetometer gating and hard-iron fit (orientation.py, hardiron.py)": (
         (),
         ("mag_every", "mag_norm_tol", "mag_dip_tol_deg", "mag_heading_tol_deg", "mag_recover_s",
          "mag_calib", "mag_prefit_turn_deg", "mag_calib_spread"),
@@ -218,14 +218,17 @@ GROUPS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
         ("window_m", "window_n", "hysteresis", "move_gyro", "move_acc"),
     ),
     "gait phase (phase.py)": ((), ("phase_gyro_threshold",)),
-    "foot trajectory filter (trajectory.py)": (
+    "foot trajectory filter (strapdown.py, trajectory.py)": (
         ("max_gap_s",),
         ("sigma_acc", "sigma_acc_rel", "sigma_zupt", "zupt_gyro_max", "zupt_var_max", "zupt_lever_m",
          "swing_tilt_correction", "max_tilt_correction_deg"),
     ),
-    "strides and their validity (validity.py)": (("max_swing_s", "max_speed_mps", "max_foot_flat_s"), ()),
-    "world frame": (("forward", "forward_strides"), ()),
-    "kinematic chain and joint calibration (joints.py)": (("ankle_offset_m", "joint_calib_s"), ("joint_refine_s",)),
+    "strides and their validity (strides.py, validity.py)": (("max_swing_s", "max_speed_mps", "max_foot_flat_s"), ()),
+    "world frame (frame.py)": (("forward", "forward_strides"), ()),
+    "kinematic chain and joint calibration (chain.py, joints.py)": (
+        ("ankle_offset_m", "joint_calib_s"),
+        ("joint_refine_s",),
+    ),
 }
 USER_KEYS: tuple[str, ...] = tuple(k for user, _ in GROUPS.values() for k in user)
 EXPERT_KEYS: tuple[str, ...] = tuple(k for _, expert in GROUPS.values() for k in expert)

@@ -6,12 +6,19 @@ so after every turn the foot's heading — and the whole trajectory — is rotat
 error. In every foot-flat the foot has the same tilt, so each stance's mean field, levelled by that
 tilt and with the heading removed, lies on a circle of the horizontal earth field around the
 offset's horizontal part: |v|² = 2 c·v + k, a 3-parameter linear least-squares problem whose
-normal equations are 9 running sums. ``LimbEstimator`` levels the points and applies the result.
+normal equations are 9 running sums. ``FootHardIron`` turns each stance's gated foot field into
+one levelled point and applies the fitted offset to the foot's ``SegmentOrientation``.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
+
+from limbd.estimator.quat import IDENTITY, Quat, qmul, qrot, qz, yaw_of
+
+if TYPE_CHECKING:
+    from limbd.estimator.orientation import SegmentOrientation
 
 # a stance's levelled field scatters by ~0.3 % of the field (its tilt, ~0.15°, times the vertical
 # field): the rows' noise
@@ -20,6 +27,10 @@ ROW_NOISE = 0.003
 OFFSET_STD = 0.003
 # prior: a hard iron is within ~2 % of the field (regularises the first few points): its variance
 PRIOR_VAR = 0.0004  # (2 %)²
+# a stance gives a fit point only with at least this long of gated field samples (s; at least
+# MIN_STANCE_POINTS samples): shorter, its mean still carries the heel-strike ringing
+MIN_STANCE_S = 0.1
+MIN_STANCE_POINTS = 3
 # an offset above 10 % of the field is not a hard iron: something else is wrong, do not apply
 OFFSET_MAX2 = 0.01  # (10 %)²
 
@@ -86,3 +97,92 @@ class HardIronFit:
         if cx * cx + cy * cy > OFFSET_MAX2 * rr:
             return None
         return cx, cy
+
+
+class FootHardIron:
+    """The foot's hard-iron fit, wired to the foot's orientation: stance sums in, offset out.
+
+    Why: see the module docstring. Per stance, the gated foot field (``add``) is summed while the
+    foot is flat; at heel-off (``heel_off``) the stance's mean, levelled by the foot's attitude
+    with the heading removed, is one point of ``HardIronFit``. Once it solves, the offset is
+    subtracted from the foot's field and the foot's nav frame re-defined (x = the corrected field
+    at alignment): ``heel_off`` returns that nav rotation for the caller to apply to the rest of
+    the foot's state (trajectory, world frame), so the world frame is kept.
+    """
+
+    __slots__ = ("done", "fit", "min_points", "prefit_turn", "q", "spread", "sum")
+
+    def __init__(self, spread: float, prefit_turn_deg: float, rate_hz: float, mag_every: int) -> None:
+        self.spread = spread
+        self.prefit_turn = math.radians(prefit_turn_deg)  # 0: the field is used at any heading
+        self.min_points = max(MIN_STANCE_POINTS, round(MIN_STANCE_S * rate_hz / mag_every))
+        self.fit: HardIronFit | None = None
+        self.sum = [0.0, 0.0, 0.0, 0.0]
+        self.q: Quat = IDENTITY  # the foot's attitude at the stance's last summed sample
+        self.done = False  # an offset has been fitted
+
+    def start(self, foot: SegmentOrientation, enabled: bool) -> None:
+        """At alignment: fit (``enabled``: every sensor has a field, ``mag_calib``) or not."""
+        self.fit = HardIronFit(self.spread) if enabled else None
+        self.sum = [0.0, 0.0, 0.0, 0.0]
+        foot.prefit_turn = self.prefit_turn if enabled and not self.done else 0.0
+
+    def add(self, m: tuple[float, float, float], q: Quat) -> None:
+        """One gated foot-flat field sample (raw, sensor frame) at the foot attitude ``q``."""
+        hs = self.sum
+        hs[0] += m[0]
+        hs[1] += m[1]
+        hs[2] += m[2]
+        hs[3] += 1.0
+        self.q = q
+
+    def heel_off(self, foot: SegmentOrientation) -> float:
+        """The stance ended: its point (if it had enough samples), a fit, the offset applied.
+
+        Returns the rotation ``d`` (rad about z) of the foot's nav frame (nav' = Rz(−d) nav) that
+        the caller must apply to the foot's other nav-frame state; 0.0 when nothing turned.
+        """
+        d = 0.0
+        if self.fit is not None and self.sum[3] >= self.min_points:
+            d = self._point(foot)
+        self.sum = [0.0, 0.0, 0.0, 0.0]
+        return d
+
+    def _point(self, foot: SegmentOrientation) -> float:
+        hs = self.sum
+        hi = self.fit
+        assert hi is not None
+        n = hs[3]
+        mx, my, mz = hs[0] / n, hs[1] / n, hs[2] / n
+        w, x, y, z = self.q
+        hx = (1.0 - 2.0 * (y * y + z * z)) * mx + 2.0 * (x * y - w * z) * my + 2.0 * (x * z + w * y) * mz
+        hy = 2.0 * (x * y + w * z) * mx + (1.0 - 2.0 * (x * x + z * z)) * my + 2.0 * (y * z - w * x) * mz
+        psi = yaw_of(self.q)
+        cp, sp = math.cos(psi), math.sin(psi)
+        vx, vy = cp * hx + sp * hy, -sp * hx + cp * hy  # levelled, heading removed
+        hi.add(vx, vy)
+        fit = hi.solve(foot.mag_norm)
+        if fit is None:
+            return 0.0
+        cx, cy = fit
+        # levelled frame -> sensor frame (vertical part 0): R(q)ᵀ Rz(psi) (cx, cy, 0)
+        ux, uy = cp * cx - sp * cy, sp * cx + cp * cy
+        b = qrot((w, -x, -y, -z), (ux, uy, 0.0))
+        foot.mb = b
+        self.done = True
+        foot.prefit_turn = 0.0
+        m0 = foot.m0
+        if m0 is None:
+            return 0.0
+        c0 = (m0[0] - b[0], m0[1] - b[1], m0[2] - b[2])
+        h0 = qrot(foot.q0, c0)
+        d = math.atan2(h0[1], h0[0])  # the corrected alignment field's direction in nav
+        mn = math.sqrt(c0[0] * c0[0] + c0[1] * c0[1] + c0[2] * c0[2])
+        foot.mag_norm = mn
+        foot.mag_dip_sin = h0[2] / mn
+        if d == 0.0:
+            return 0.0
+        rz = qz(-d)
+        foot.q = qmul(rz, foot.q)
+        foot.q0 = qmul(rz, foot.q0)
+        return d

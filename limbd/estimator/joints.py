@@ -13,7 +13,7 @@ Samples are buffered while the leg moves and solved once by least squares (numpy
 per calibration: amortised O(1)). For a hinge the position along the hinge axis is not observable;
 the minimum-norm solution is taken (Seel's choice: between the two sensors).
 
-Results used by ``LimbEstimator``: the ankle offset in the foot sensor frame, the shank long axis
+Results used by ``chain.KinematicChain``: the ankle offset in the foot sensor frame, the shank long axis
 ``o_knee − o_ankle`` in the shank sensor frame (and its length, a check of L1), the knee in the
 thigh sensor frame.
 """
@@ -21,6 +21,17 @@ thigh sensor frame.
 from __future__ import annotations
 
 import numpy as np
+
+
+def mean_quat(q: np.ndarray) -> tuple[float, float, float, float]:
+    """A representative orientation of a buffered block of quaternions (N, 4): the sign-aligned
+    mean, normalised (q and −q are the same rotation, so each row is flipped to the middle row's
+    hemisphere first). Why not a proper average: the block spans ≤ a few seconds of one segment's
+    motion and only an axis is carried through it."""
+    ref = q[len(q) // 2]
+    qq = np.where((q @ ref)[:, None] < 0, -q, q).mean(axis=0)
+    qq /= np.linalg.norm(qq)
+    return (float(qq[0]), float(qq[1]), float(qq[2]), float(qq[3]))
 
 
 def _rotmats(q: np.ndarray) -> np.ndarray:

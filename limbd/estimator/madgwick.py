@@ -8,7 +8,7 @@ it). Deliberate differences from ``ahrs``, both because a daemon must not fail s
   apply the gravity/magnetic correction: a perfectly still, bias-compensated gyro is exactly
   when the accelerometer is most trustworthy.
 * ``ahrs.updateMARG`` silently falls back to the IMU update when ‖mag‖ = 0. We never call the
-  MARG step with an unusable field; the caller (``SegmentFilter``) decides and reports
+  MARG step with an unusable field; the caller (``orientation.SegmentOrientation``) decides and reports
   ``mag_used`` in the pose.
 
 Why scalar: numpy calls on 3- and 4-vectors cost ~1 µs each; this step is ~2 µs in total.

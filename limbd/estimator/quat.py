@@ -58,6 +58,28 @@ def qrot_inv(q: Quat, v: Vec3) -> Vec3:
     return qrot((q[0], -q[1], -q[2], -q[3]), v)
 
 
+def qturn(q: Quat, ix: float, iy: float, iz: float) -> Quat:
+    """``q`` turned by the rotation vector (ix, iy, iz) in its own (body) frame, exactly
+    (q ⊗ exp(i/2)); a rotation below 1e-12 rad leaves ``q`` as it is."""
+    a = math.sqrt(ix * ix + iy * iy + iz * iz)
+    if a < 1e-12:
+        return q
+    s = math.sin(0.5 * a) / a
+    return qmul(q, (math.cos(0.5 * a), ix * s, iy * s, iz * s))
+
+
+def qcol_x(q: Quat) -> Vec3:
+    """First column of R(q): the body x axis in the world frame."""
+    w, x, y, z = q
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y))
+
+
+def qrow_z(q: Quat) -> Vec3:
+    """Third row of R(q): the world z axis expressed in the body frame."""
+    w, x, y, z = q
+    return (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
 def qz(angle: float) -> Quat:
     """Rotation by ``angle`` rad about the world z axis."""
     return (math.cos(0.5 * angle), 0.0, 0.0, math.sin(0.5 * angle))

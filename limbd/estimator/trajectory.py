@@ -10,9 +10,9 @@ position. For a velocity error that grew during the swing (tilt error leaking gr
 the first ZUPT of the next stance moves the position by K_p·(−v) ≈ −v·T/2 — the per-stride
 linear velocity de-drift, applied causally at the stance onset, so every completed stride is
 corrected. Attitude is *not* a filter state here: the foot's tilt is re-estimated from gravity by
-the stance-gated Madgwick filter at every foot-flat (see ``limb.py``); this keeps the filter
+the stance-gated Madgwick filter at every foot-flat (``orientation.py``); this keeps the filter
 O(1) and tiny. What an attitude state would add — the tilt error's lever on the stride, ε × Δp,
-which leaves no velocity at landing — ``LimbEstimator`` removes once per stride from the
+which leaves no velocity at landing — ``strapdown.FootTrajectory`` removes once per stride from the
 velocity the swing left (``swing_tilt_correction``).
 No level-walking assumption: z is treated exactly like x and y (stairs are 3-D).
 """

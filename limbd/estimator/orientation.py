@@ -1,0 +1,363 @@
+"""Segment orientation: one sensor's attitude with its gyro bias and its magnetometer gates.
+
+One ``SegmentOrientation`` per worn sensor (thigh, shank, foot), like Fusion's ``FusionAhrs`` with
+its ``FusionBias`` beside it. Per sample (``step``), O(1), scalar:
+
+* the gyro bias (and the accelerometer's bias along gravity) is re-estimated while the sensor is
+  perfectly still, merged by weight with what earlier standstills found (fading with
+  ``bias_memory_s``), so a short still run cannot overwrite a long one;
+* the rotation over the sample interval is the trapezoidal mean of two rates plus the coning term;
+* the magnetometer is used only when its norm, its dip and its heading agree with the reference
+  field seen at alignment (a rejection timeout trusts a steady field again, as Fusion does), and
+  on every ``mag_every``-th sample;
+* one Madgwick step (``madgwick.py``: THE step) with the gain the caller gives: the foot's
+  stance gate, the chain-compensated gain of a shank/thigh while the foot is flat, or the
+  shank/thigh schedule.
+
+The segment knows nothing of the other segments; ``LimbEstimator`` wires them (the foot's
+hard-iron fit, ``hardiron.FootHardIron``, switches this segment's pre-fit heading gate).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from limbd.estimator.alignment import initial_orientation
+from limbd.estimator.madgwick import madgwick_step
+from limbd.estimator.quat import IDENTITY, Quat, Vec3, qmul, qrow_z, qz, yaw_of
+from limbd.estimator.types import ImuReading
+
+# |‖a‖/g − 1| below this (with ‖ω‖ < bias_gyro_max) is "perfectly still" for the bias estimate:
+# 0.02 g = 0.2 m/s², 10× the MTx accelerometer's noise at 100 Hz (0.002 m/s²/√Hz, datasheet),
+# while a foot or leg that moves at all changes ‖a‖ by ≥ 1 m/s²
+STILL_ACC_DEV = 0.02
+# tan(a/2)/(a/2) by its series below this a² (a = 0.4 rad per sample): the series' error < 1e-7 there
+TAN_SERIES_MAX2 = 0.16
+# beyond 3 rad per sample (tan(a/2) diverges at π) the first-order step is left unscaled
+TAN_SCALE_MAX = 3.0
+# floor of the dip gate (rad of sin(dip)): near a vertical field cos(dip) → 0 would close the gate
+DIP_TOL_MIN = 1e-3
+
+
+def acc_bias_along_gravity(acc: tuple[float, ...], g: float) -> Vec3:
+    """Accelerometer bias along gravity from a still mean reading: ‖a‖ − g along a/‖a‖.
+
+    Why: with g taken from the same reading (``gravity = 0``) this bias vanishes from the
+    vertical channel at rest, but not when the foot pitches in swing: there it turns into the
+    horizontal (b·sin θ forward at push-off, backward at heel strike, zero net velocity so the
+    ZUPT cannot see it) and shortens or lengthens every stride by ~2 mm per 0.03 m/s² (the
+    −0.1…−0.3 % distance bias of the synthetic walks). Only a known g (``g`` > 0) separates it;
+    the horizontal bias components stay unobservable (absorbed in the levelling).
+    """
+    an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
+    if g <= 0.0 or an <= 0.0:
+        return (0.0, 0.0, 0.0)
+    k = (an - g) / an
+    return (k * acc[0], k * acc[1], k * acc[2])
+
+
+@dataclass(frozen=True)
+class OrientationConfig:
+    """A segment's orientation settings (the ``[estimator]`` keys of the same names).
+
+    ``beta_marg`` / ``beta_imu`` are the gains of the shank/thigh schedule (``step`` with a
+    negative gate): with a foot worn the estimator passes ``beta_chain_swing`` for both.
+    """
+
+    beta_marg: float = 0.01
+    beta_imu: float = 0.01
+    acc_reject: float = 0.15
+    use_magnetometer: bool = True
+    mag_every: int = 6
+    mag_norm_tol: float = 0.15
+    mag_dip_tol_deg: float = 8.0
+    mag_heading_tol_deg: float = 5.0
+    mag_recover_s: float = 10.0
+    bias_still_s: float = 1.0
+    bias_memory_s: float = 300.0
+    bias_gyro_max: float = 0.05
+    gravity: float = 9.81  # the known local g (0: unknown, no accelerometer bias is estimated)
+
+    @classmethod
+    def of(cls, config: object, with_foot: bool) -> OrientationConfig:
+        """The orientation slice of an ``EstimatorConfig`` (shank/thigh gains per ``with_foot``)."""
+        c = config
+        if with_foot:
+            bm = bi = c.beta_chain_swing  # type: ignore[attr-defined]
+        else:
+            bm, bi = c.beta_marg, c.beta_imu  # type: ignore[attr-defined]
+        return cls(
+            bm,
+            bi,
+            c.acc_reject,  # type: ignore[attr-defined]
+            c.use_magnetometer,  # type: ignore[attr-defined]
+            c.mag_every,  # type: ignore[attr-defined]
+            c.mag_norm_tol,  # type: ignore[attr-defined]
+            c.mag_dip_tol_deg,  # type: ignore[attr-defined]
+            c.mag_heading_tol_deg,  # type: ignore[attr-defined]
+            c.mag_recover_s,  # type: ignore[attr-defined]
+            c.bias_still_s,  # type: ignore[attr-defined]
+            c.bias_memory_s,  # type: ignore[attr-defined]
+            c.bias_gyro_max,  # type: ignore[attr-defined]
+            c.gravity,  # type: ignore[attr-defined]
+        )
+
+
+class SegmentOrientation:
+    """Orientation state of one sensor (sensor → nav) with its biases and magnetometer gates.
+
+    Nav frame: z up; x = magnetic north when every sensor used its magnetometer at alignment
+    (``mag_nav``), else this sensor's own x heading at alignment. The settings are copied into
+    slots (the per-sample path reads them as plain attributes).
+    """
+
+    __slots__ = (
+        "ab",
+        "acc_reject",
+        "b_base",
+        "beta_imu",
+        "beta_marg",
+        "bias_fade",
+        "bias_n",
+        "bias_t",
+        "bias_w",
+        "bias_w2",
+        "bx",
+        "by",
+        "bz",
+        "dip_tol_deg",
+        "g_known",
+        "hi_ok",
+        "inv_g",
+        "m0",
+        "mag_dip_sin",
+        "mag_dip_tol",
+        "mag_every",
+        "mag_head_tan",
+        "mag_k",
+        "mag_nav",
+        "mag_norm",
+        "mag_recover_n",
+        "mag_rej",
+        "mag_tol",
+        "mag_used",
+        "mb",
+        "name",
+        "prefit_turn",
+        "q",
+        "q0",
+        "rate_prev",
+        "rate_prev2",
+        "rot_inc",
+        "still_a",
+        "still_n",
+        "still_s",
+        "use_mag",
+    )
+
+    def __init__(self, name: str, config: OrientationConfig, rate_hz: float) -> None:
+        c = config
+        self.name = name
+        self.q: Quat = IDENTITY  # sensor -> nav
+        self.q0: Quat = IDENTITY  # sensor -> nav at alignment
+        self.bx = self.by = self.bz = 0.0
+        # accelerometer bias along gravity (sensor frame): ‖a‖ at rest minus the known local g
+        self.ab = (0.0, 0.0, 0.0)
+        # the biases' weight (samples of still data behind them, fading with bias_memory_s) and
+        # when they were last estimated; b_base: (bias, ab, weight) when this still run began
+        self.bias_w = 0.0
+        self.bias_t = 0.0
+        self.b_base: tuple[float, ...] = (0.0,) * 7
+        self.mag_norm = 0.0  # 0: no usable reference field
+        self.mag_dip_sin = 0.0
+        self.mag_dip_tol = 0.0
+        self.mag_used = False
+        self.mag_nav = False  # all sensors share a magnetic nav frame (set at alignment)
+        self.mb = (0.0, 0.0, 0.0)  # magnetometer hard-iron offset (sensor frame), subtracted
+        self.m0: tuple[float, ...] | None = None  # raw mean field at alignment (sensor frame)
+        self.mag_k = 0
+        self.mag_rej = 0
+        # > 0: before the hard-iron fit, use the field only this close (rad) to the alignment
+        # heading (``FootHardIron`` sets it on the foot); hi_ok: this sample's field passed the gates
+        self.prefit_turn = 0.0
+        self.hi_ok = False
+        self.still_n = 0
+        self.still_s = [0.0, 0.0, 0.0]
+        self.still_a = [0.0, 0.0, 0.0]
+        self.rate_prev: Vec3 | None = None  # bias-corrected rate, last sample
+        self.rate_prev2: Vec3 | None = None  # ... and the one before (ω̇, chain compensation)
+        self.rot_inc = (0.0, 0.0, 0.0)  # rotation vector of the last sample interval (sensor frame)
+        # settings, as slots
+        self.beta_marg, self.beta_imu = c.beta_marg, c.beta_imu
+        self.acc_reject, self.mag_tol = c.acc_reject, c.mag_norm_tol
+        self.use_mag = c.use_magnetometer
+        self.mag_every = c.mag_every
+        self.mag_head_tan = math.tan(math.radians(c.mag_heading_tol_deg))
+        self.mag_recover_n = max(1, round(c.mag_recover_s * rate_hz / c.mag_every))
+        self.dip_tol_deg = c.mag_dip_tol_deg
+        self.bias_n = max(2, round(c.bias_still_s * rate_hz))
+        self.bias_w2 = c.bias_gyro_max * c.bias_gyro_max
+        self.bias_fade = 1.0 / c.bias_memory_s if c.bias_memory_s > 0 else 1e12
+        self.g_known = c.gravity
+        self.inv_g = 1.0 / 9.81  # the estimator's g, set at alignment
+
+    def align(
+        self, acc: tuple[float, ...], gyr: tuple[float, ...], mag: tuple[float, ...] | None, n: int, t: float
+    ) -> bool:
+        """Initial orientation from a still mean reading (``n`` samples, ending at ``t``); the
+        gyro bias is the mean rate. Returns whether the magnetometer gave the heading."""
+        q, used = initial_orientation(acc, mag, self.use_mag)
+        self.q = self.q0 = q
+        self.bx, self.by, self.bz = gyr
+        self.bias_w, self.bias_t = float(n), t
+        self.ab = acc_bias_along_gravity(acc, self.g_known)
+        self.mag_norm = 0.0
+        self.mb = (0.0, 0.0, 0.0)
+        self.m0 = mag
+        if mag is not None and self.use_mag:
+            mn = math.sqrt(sum(v * v for v in mag))
+            if mn > 0.0:
+                self.mag_norm = mn
+                rz = qrow_z(q)
+                sin_dip = (rz[0] * mag[0] + rz[1] * mag[1] + rz[2] * mag[2]) / mn
+                self.mag_dip_sin = sin_dip
+                dip = math.asin(max(-1.0, min(1.0, sin_dip)))
+                self.mag_dip_tol = max(DIP_TOL_MIN, math.cos(dip) * math.radians(self.dip_tol_deg))
+        return used
+
+    def level(self, acc: tuple[float, ...]) -> None:
+        """Orientation from gravity alone, heading = the sensor's x (no common magnetic nav frame)."""
+        q, _ = initial_orientation(acc, None, False)
+        self.q = self.q0 = q
+
+    def relevel(self, acc: tuple[float, ...], gyr: tuple[float, ...], n: int, t: float) -> None:
+        """Re-level at a later standstill, keeping the heading; the biases are re-estimated."""
+        yaw = yaw_of(self.q)
+        q, _ = initial_orientation(acc, None, False)
+        self.q = qmul(qz(yaw - yaw_of(q)), q)
+        self.bx, self.by, self.bz = gyr
+        self.bias_w, self.bias_t = float(n), t
+        self.ab = acc_bias_along_gravity(acc, self.g_known)
+
+    def step(self, r: ImuReading, t: float, dt: float, beta_gate: float) -> Vec3:
+        """One orientation step at sample time ``t`` (bias removal, gain schedule, mag gating).
+
+        ``beta_gate`` < 0: shank/thigh schedule (β_marg/β_imu, 0 when |‖a‖/g − 1| > acc_reject);
+        ≥ 0: that gain (the foot's stance gate, the chain gain). Returns the bias-corrected rate.
+        """
+        rg = r.gyr
+        gx = rg[0] - self.bx
+        gy = rg[1] - self.by
+        gz = rg[2] - self.bz
+        ra = r.acc
+        ab = self.ab
+        ax, ay, az = ra[0] - ab[0], ra[1] - ab[1], ra[2] - ab[2]
+        dev = math.sqrt(ax * ax + ay * ay + az * az) * self.inv_g - 1.0
+        if dev < 0.0:
+            dev = -dev
+        w2 = gx * gx + gy * gy + gz * gz
+        # gyro bias re-estimation while perfectly still
+        if w2 < self.bias_w2 and dev < STILL_ACC_DEV:
+            st = self.still_s
+            st[0] += rg[0]
+            st[1] += rg[1]
+            st[2] += rg[2]
+            sa = self.still_a
+            sa[0] += ra[0]
+            sa[1] += ra[1]
+            sa[2] += ra[2]
+            self.still_n += 1
+            n = self.still_n
+            if n == 1:
+                # a still run begins: what we know so far, its weight faded by its age
+                w0 = self.bias_w * math.exp(-max(0.0, t - self.bias_t) * self.bias_fade)
+                self.b_base = (self.bx, self.by, self.bz, *self.ab, w0)
+            if n >= self.bias_n and n % self.bias_n == 0:
+                # this run's mean, merged with the earlier estimate by weight: a short still run
+                # (noise breaks a standstill often) must not overwrite a long one's estimate
+                b = self.b_base
+                w0 = b[6]
+                k0, k1 = w0 / (w0 + n), n / (w0 + n)  # weights of the earlier estimate and this run's
+                self.bx = k0 * b[0] + k1 * st[0] / n
+                self.by = k0 * b[1] + k1 * st[1] / n
+                self.bz = k0 * b[2] + k1 * st[2] / n
+                ab_run = acc_bias_along_gravity((sa[0] / n, sa[1] / n, sa[2] / n), self.g_known)
+                self.ab = (k0 * b[3] + k1 * ab_run[0], k0 * b[4] + k1 * ab_run[1], k0 * b[5] + k1 * ab_run[2])
+                self.bias_w = w0 + n
+                self.bias_t = t or 0.0
+        elif self.still_n:
+            self.still_n = 0
+            st = self.still_s
+            st[0] = st[1] = st[2] = 0.0
+            sa = self.still_a
+            sa[0] = sa[1] = sa[2] = 0.0
+        if beta_gate < 0.0:
+            marg_b, imu_b = (self.beta_marg, self.beta_imu) if dev < self.acc_reject else (0.0, 0.0)
+        else:
+            marg_b = imu_b = beta_gate
+        m = r.mag
+        used = False
+        self.mag_k += 1
+        if m is not None and marg_b > 0.0 and self.mag_norm > 0.0 and self.mag_nav and self.mag_k >= self.mag_every:
+            self.mag_k = 0
+            mb = self.mb
+            mx, my, mz = m[0] - mb[0], m[1] - mb[1], m[2] - mb[2]
+            mn = math.sqrt(mx * mx + my * my + mz * mz)
+            if mn > 0.0 and abs(mn / self.mag_norm - 1.0) < self.mag_tol:
+                w, x, y, z = self.q
+                sd = (2.0 * (x * z - w * y) * mx + 2.0 * (y * z + w * x) * my + (1.0 - 2.0 * (x * x + y * y)) * mz) / mn
+                if abs(sd - self.mag_dip_sin) < self.mag_dip_tol:
+                    # heading innovation: the field in the nav frame must point (nearly) to +x;
+                    # a disturbance that keeps norm and dip still turns the horizontal field
+                    hx = (1.0 - 2.0 * (y * y + z * z)) * mx + 2.0 * (x * y - w * z) * my + 2.0 * (x * z + w * y) * mz
+                    hy = 2.0 * (x * y + w * z) * mx + (1.0 - 2.0 * (x * x + z * z)) * my + 2.0 * (y * z - w * x) * mz
+                    used = hx > 0.0 and abs(hy) < self.mag_head_tan * hx
+                    if used:
+                        self.mag_rej = 0
+                    else:
+                        # norm and dip fine but heading off for long: our heading drifted, not
+                        # the field (rejection timeout, like Fusion's): trust the field again
+                        self.mag_rej += 1
+                        used = self.mag_rej > self.mag_recover_n
+            if used and self.prefit_turn > 0.0:
+                # before the hard-iron fit the field's heading is off by up to 2·|offset|/H·
+                # sin(Δψ/2) after a turn Δψ from the alignment heading (zero there by definition):
+                # beyond mag_prefit_turn_deg the gyro alone is the better heading
+                self.hi_ok = True  # still a point for the fit
+                used = abs(math.remainder(yaw_of(self.q) - yaw_of(self.q0), 2.0 * math.pi)) < self.prefit_turn
+        # Rotation over the sample interval: the mean of the previous and the current rate
+        # (trapezoidal, like eq. 15) plus the coning term, scaled so that the filter's
+        # first-order step q + ½ q⊗ω dt (then normalised) rotates by exactly that angle (eq. 6 is
+        # the exact exponential). The right-endpoint rate leads the attitude by ω·dt/2 (~3° at a
+        # 10 rad/s swing at 100 Hz) and tilts the swing acceleration into the vertical.
+        rp = self.rate_prev
+        self.rate_prev2 = rp
+        self.rate_prev = (gx, gy, gz)
+        if rp is not None:
+            px, py, pz = rp
+            h = 0.5 * dt
+            k = dt * dt / 12.0
+            ix = (px + gx) * h + k * (py * gz - pz * gy)
+            iy = (py + gy) * h + k * (pz * gx - px * gz)
+            iz = (pz + gz) * h + k * (px * gy - py * gx)
+        else:
+            ix, iy, iz = gx * dt, gy * dt, gz * dt
+        self.rot_inc = (ix, iy, iz)  # kept for the push-off re-integration (strapdown.py)
+        a2 = ix * ix + iy * iy + iz * iz
+        if a2 < TAN_SERIES_MAX2:  # tan(a/2)/(a/2) by its series
+            f = (1.0 + a2 * (1.0 / 12.0 + a2 * (1.0 / 120.0 + a2 * (17.0 / 20160.0)))) / dt
+        else:
+            ang = math.sqrt(a2)
+            f = (math.tan(0.5 * ang) / (0.5 * ang) if ang < TAN_SCALE_MAX else 1.0) / dt
+        ix *= f
+        iy *= f
+        iz *= f
+        # one Madgwick step: with the field when it passed the gates, gravity only, or (gain 0:
+        # swing) the gyro integration alone
+        if used:
+            self.q = madgwick_step(self.q, ix, iy, iz, ax, ay, az, marg_b, dt, (mx, my, mz))
+        else:
+            self.q = madgwick_step(self.q, ix, iy, iz, ax, ay, az, imu_b, dt)
+        self.mag_used = used
+        return gx, gy, gz
