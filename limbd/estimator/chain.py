@@ -30,16 +30,17 @@ from limbd.estimator.orientation import SegmentOrientation
 from limbd.estimator.quat import IDENTITY, Quat, Vec3, qconj, qmul, qrot, qz, yaw_of
 from limbd.estimator.types import ImuReading
 
-# samples: the joint-centre solve needs at least this many (0.5 s at 100 Hz: two unknown 3-vectors
-# from ≥ 150 equations, several flexion cycles' worth at lower rates too)
+# samples: the joint-centre solve needs at least this many whatever joint_calib_s and the rate:
+# 3 equations per sample for 6 unknowns (two 3-vectors), 150 equations against noise
 JOINT_MIN_SAMPLES = 50
 # m: an ankle centre farther than this from the foot sensor is a failed solve (the foot is
 # ~25 cm long; the sensor sits on the instep)
 ANKLE_OFFSET_MAX_M = 0.3
-# m: a solved knee-to-ankle distance outside this range is not a shank (adult shanks 0.35-0.5 m,
-# anthropometric tables): keep the standing axis then
+# m: a solved knee-to-ankle distance outside this range is not a shank (Winter's anthropometry:
+# shank = 0.246 × height, 0.37-0.49 m for adults of 1.5-2.0 m): keep the standing axis then
 SHANK_LENGTH_RANGE_M = (0.2, 0.7)
-# unit-vector change of a long axis over a swing below which its direction is noise (≈ 3°)
+# unit-vector change of a long axis since heel-off below which its direction is noise (≈ 3°; a
+# shank or thigh swings by tens of degrees in every stride)
 SWING_AXIS_MIN = 0.05
 
 
@@ -116,6 +117,9 @@ class KinematicChain:
         self.o_as: Vec3 | None = None  # ankle in the shank sensor frame
         self.ak_s: Vec3 | None = None  # ankle -> knee, shank sensor frame
         self.o_kt: Vec3 | None = None  # knee in the thigh sensor frame
+        # joint centres located from the motion (o_as known); a foot alone has no joint: True.
+        # A plain attribute, not a property: every pose reads it
+        self.calibrated = self.shank is None and self.thigh is None
         # joint-centre solves: a first one early (the knee is off by the standing lean until
         # then), a refined one on all the motion buffered so far (see _calibrate_joints)
         self.jneed_first = max(JOINT_MIN_SAMPLES, round(c.joint_calib_s * rate_hz))
@@ -124,10 +128,6 @@ class KinematicChain:
         calib = c.joint_calib_s > 0 and "foot" in names and "shank" in names
         self.jbuf: JointBuffer | None = JointBuffer(names, self.jneed_first) if calib else None
 
-    @property
-    def calibrated(self) -> bool:
-        """Joint centres located from the motion; a foot alone has no joint to calibrate: True."""
-        return self.o_as is not None or (self.shank is None and self.thigh is None)
 
     # ------------------------------------------------------------------ frames
     def align_segment(self, name: str, acc: tuple[float, ...]) -> None:
@@ -370,6 +370,7 @@ class KinematicChain:
         self.off = qrot(qconj(foot.q_post), (float(o_af[0]), float(o_af[1]), float(o_af[2])))
         self.ankle_sensor = (float(o_af[0]), float(o_af[1]), float(o_af[2]))
         self.o_as = (float(o_as[0]), float(o_as[1]), float(o_as[2]))
+        self.calibrated = True
         if thigh is not None:
             ak = o_ks - o_as
             self.ak_s = (float(ak[0]), float(ak[1]), float(ak[2]))

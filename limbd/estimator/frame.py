@@ -19,14 +19,16 @@ from dataclasses import dataclass
 from limbd.estimator.chain import KinematicChain
 from limbd.estimator.quat import Quat, Vec3, qcol_x, yaw_of
 
-# m: a first "stride" shorter than this is a shuffle, not a walking direction (the synthetic and
-# real walks' shortest strides are ≥ 0.5 m; a weight shift moves the foot by a few cm)
+# m: a first "stride" shorter than this does not define the walking direction (the next one does):
+# a weight shift or shuffle moves the foot by cm, and over 0.3 m a few mm of lateral error are
+# already ~1°. Real first steps can be shorter (truth strides of the real set: 0.22 m in the
+# clean walk v22, 0.15 m in the crawl v56), so this is a floor for the direction, not for a stride
 STRIDE_MIN_M = 0.3
-# deg: a stride that turns more than this from the average so far ends the averaging (a turn, not
-# the first straight strides' scatter, which is a few degrees)
+# deg: a stride that turns more than this from the average so far ends the averaging: straight
+# strides scatter by a few degrees in direction, a turn shows as tens of degrees per stride
 FORWARD_TURN_MAX_DEG = 15.0
-# the foot sensor's x axis must have this horizontal part (cos of its pitch) to give a heading;
-# an x axis within ~70° of vertical (a sensor mounted upright) gives none: ψ = 0 then
+# the foot sensor's x axis must have this horizontal part (cos of its pitch) to give a heading:
+# an x axis within 17° of the vertical (a sensor worn upright on its x axis) gives none, ψ = 0
 HEADING_MIN_HORIZONTAL = 0.3
 
 

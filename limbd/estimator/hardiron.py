@@ -27,8 +27,9 @@ ROW_NOISE = 0.003
 OFFSET_STD = 0.003
 # prior: a hard iron is within ~2 % of the field (regularises the first few points): its variance
 PRIOR_VAR = 0.0004  # (2 %)²
-# a stance gives a fit point only with at least this long of gated field samples (s; at least
-# MIN_STANCE_POINTS samples): shorter, its mean still carries the heel-strike ringing
+# a stance gives a fit point only with at least this long of gated field samples (s, counting
+# every mag_every-th sample; at least MIN_STANCE_POINTS): the point's own noise (field noise
+# 0.1 % per sample, limbd.sim.imu's MTx model, over √n) then stays below ROW_NOISE
 MIN_STANCE_S = 0.1
 MIN_STANCE_POINTS = 3
 # an offset above 10 % of the field is not a hard iron: something else is wrong, do not apply

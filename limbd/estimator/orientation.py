@@ -29,8 +29,8 @@ from limbd.estimator.quat import IDENTITY, Quat, Vec3, qmul, qrow_z, qz, yaw_of
 from limbd.estimator.types import ImuReading
 
 # |‖a‖/g − 1| below this (with ‖ω‖ < bias_gyro_max) is "perfectly still" for the bias estimate:
-# 0.02 g = 0.2 m/s², 10× the MTx accelerometer's noise at 100 Hz (0.002 m/s²/√Hz, datasheet),
-# while a foot or leg that moves at all changes ‖a‖ by ≥ 1 m/s²
+# 0.02 g = 0.2 m/s², 10× the accelerometer's per-sample noise (0.02 m/s² rms, the paper's Table I,
+# as limbd.sim.imu models the MTx), while a foot or leg that moves at all changes ‖a‖ by ≥ 1 m/s²
 STILL_ACC_DEV = 0.02
 # tan(a/2)/(a/2) by its series below this a² (a = 0.4 rad per sample): the series' error < 1e-7 there
 TAN_SERIES_MAX2 = 0.16

@@ -15,6 +15,7 @@ L1·shank axis, hip = knee + L2·thigh axis (world frame).
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 from typing import TYPE_CHECKING
 
 from limbd.estimator.quat import Quat
@@ -32,12 +33,13 @@ _RAD2DEG = 180.0 / math.pi
 # below this horizontal length of the thigh's x axis (the thigh horizontal, sideways) its
 # sagittal plane is undefined: no hip angle
 _HORIZONTAL_MIN = 1e-9
+_MAG_USED = attrgetter("mag_used")
 
 
 class PoseAssembler:
     """Builds the ``LimbPose`` of the current state (see the module docstring)."""
 
-    __slots__ = ("chain", "frame", "gait", "kf", "mounts", "names", "stance", "strides")
+    __slots__ = ("chain", "frame", "gait", "kf", "mounts", "names", "orients", "stance", "strides")
 
     def __init__(
         self,
@@ -50,7 +52,8 @@ class PoseAssembler:
         names: tuple[str, ...],
     ) -> None:
         self.chain = chain
-        self.mounts = chain.mount_list
+        self.mounts = tuple((m, m.o) for m in chain.mount_list)
+        self.orients = tuple(m.o for m in chain.mount_list)
         self.kf = traj.kf if traj is not None else None
         self.frame = frame
         self.gait = gait
@@ -61,10 +64,10 @@ class PoseAssembler:
     def build(self, t: float, missing: int, stamp_ns: int | None, seq: int) -> LimbPose:
         """The pose at sample time ``t`` with sequence number ``seq``."""
         segments: dict[str, Quat] = {}
-        for m in self.mounts:
+        for m, o in self.mounts:
             # q_pre is a pure z rotation (c, 0, 0, s): its product costs 8 multiplications
             c, s_ = m.q_pre[0], m.q_pre[3]
-            bw, bx, by, bz = m.o.q
+            bw, bx, by, bz = o.q
             tw, tx, ty, tz = c * bw - s_ * bz, c * bx - s_ * by, c * by + s_ * bx, c * bz + s_ * bw
             cw, cx, cy, cz = m.q_post
             w = tw * cw - tx * cx - ty * cy - tz * cz
@@ -131,7 +134,7 @@ class PoseAssembler:
             self.stance.stance if with_foot else False,
             sb.index if sb is not None else 0,
             missing,
-            [m.o.mag_used for m in self.mounts],
+            list(map(_MAG_USED, self.orients)),
             self.frame.provisional,
             self.names,
             chain.calibrated,
