@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from limbd.estimator.config import EstimatorConfig
 from limbd.estimator.joints import JointBuffer, hinge_axis, mean_quat, solve_joint
 from limbd.estimator.orientation import SegmentOrientation
 from limbd.estimator.quat import IDENTITY, Quat, Vec3, qconj, qmul, qrot, qz, yaw_of
@@ -39,6 +40,9 @@ ANKLE_OFFSET_MAX_M = 0.3
 # m: a solved knee-to-ankle distance outside this range is not a shank (Winter's anthropometry:
 # shank = 0.246 × height, 0.37-0.49 m for adults of 1.5-2.0 m): keep the standing axis then
 SHANK_LENGTH_RANGE_M = (0.2, 0.7)
+# the compensated reading is built with tuple.__new__ (NamedTuple._make without its Python frame):
+# one per leg sample while the foot is flat
+_record = tuple.__new__
 # unit-vector change of a long axis since heel-off below which its direction is noise (≈ 3°; a
 # shank or thigh swings by tens of degrees in every stride)
 SWING_AXIS_MIN = 0.05
@@ -56,16 +60,12 @@ class ChainConfig:
     thigh_length_m: float = 0.52
 
     @classmethod
-    def of(cls, config: object, shank_length_m: float, thigh_length_m: float) -> ChainConfig:
+    def of(cls, config: EstimatorConfig, shank_length_m: float, thigh_length_m: float) -> ChainConfig:
+        """The chain slice of an ``EstimatorConfig`` plus the ``[body]`` segment lengths."""
         c = config
-        return cls(
-            c.beta_chain,  # type: ignore[attr-defined]
-            tuple(float(v) for v in c.ankle_offset_m),  # type: ignore[attr-defined]
-            c.joint_calib_s,  # type: ignore[attr-defined]
-            c.joint_refine_s,  # type: ignore[attr-defined]
-            float(shank_length_m),
-            float(thigh_length_m),
-        )
+        offset = tuple(float(v) for v in c.ankle_offset_m)
+        lengths = float(shank_length_m), float(thigh_length_m)
+        return cls(c.beta_chain, offset, c.joint_calib_s, c.joint_refine_s, *lengths)
 
 
 class Mount:
@@ -295,7 +295,7 @@ class KinematicChain:
             kt = qrot((w, -x, -y, -z), knee_acc)  # -> thigh sensor frame
             gk = rigid_acc(gx, gy, gz, dx, dy, dz, self.o_kt)
             acc = (ax - kt[0] + gk[0], ay - kt[1] + gk[1], az - kt[2] + gk[2])
-        return ImuReading(acc, r.gyr, r.mag), knee_acc
+        return _record(ImuReading, (acc, r.gyr, r.mag)), knee_acc
 
     def feed_joints(
         self,

@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 from limbd.estimator.chain import KinematicChain
+from limbd.estimator.config import EstimatorConfig
 from limbd.estimator.quat import Quat, Vec3, qcol_x, yaw_of
 
 # m: a first "stride" shorter than this does not define the walking direction (the next one does):
@@ -40,8 +41,9 @@ class FrameConfig:
     forward_strides: int = 6
 
     @classmethod
-    def of(cls, config: object) -> FrameConfig:
-        return cls(config.forward, config.forward_strides)  # type: ignore[attr-defined]
+    def of(cls, config: EstimatorConfig) -> FrameConfig:
+        """The world-frame slice of an ``EstimatorConfig``."""
+        return cls(config.forward, config.forward_strides)
 
 
 class WorldFrame:

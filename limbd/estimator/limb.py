@@ -60,6 +60,9 @@ TIMESTAMP_TOL = 0.5
 TIMESTAMP_MAX_STEPS = 10.0
 # the alignment standstill needs at least this many samples (a mean of one is no mean)
 ALIGN_MIN_SAMPLES = 2
+# ``Update`` records are built with tuple.__new__ (NamedTuple._make without its Python frame): one
+# per sample
+_record = tuple.__new__
 
 
 class LimbEstimator:
@@ -320,9 +323,9 @@ class LimbEstimator:
         seq = self._seq
         self._seq = seq + 1
         if self._build_pose:
-            return Update(self._poser.build(t, missing, stamp_ns, seq), stride)
+            return _record(Update, (self._poser.build(t, missing, stamp_ns, seq), stride))
         self._deferred = (t, missing, stamp_ns, seq)
-        return Update(None, stride)
+        return _record(Update, (None, stride))
 
     def _track_foot(self, t: float, fr: ImuReading, dt: float, missing: int) -> Stride | None:
         """The foot's sample: stance detection, orientation, strapdown + ZUPT, gait phase, strides."""
@@ -352,11 +355,10 @@ class LimbEstimator:
         val.gyro(rg)
         if missing and (not stance or dt > self._max_gap_s):
             val.lost(dt - self.dt)
-        frame = self._frame
-        if not stance and frame.fwd_live and traj.has_stance:
+        if not stance and self._frame.fwd_live and traj.has_stance:
             d = traj.swing_offset()
             if d is not None:
-                frame.follow_swing(*d)
+                self._frame.follow_swing(*d)
         # gait phase from the peaks of the foot's sagittal rate (anatomical y), see phase.py
         stride: Stride | None = None
         if event == 1 or event == 3:
@@ -367,6 +369,7 @@ class LimbEstimator:
             self._gait.stance_ended()
             traj.heel_off(t)
             turn = hi.heel_off(foot)
+            frame = self._frame
             if turn:  # the hard-iron fit re-defined the foot's nav frame: keep the world frame
                 traj.rotate_nav(turn)
                 frame.rotate_nav(turn)

@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 
 from limbd.estimator.alignment import initial_orientation
+from limbd.estimator.config import EstimatorConfig
 from limbd.estimator.madgwick import madgwick_step
 from limbd.estimator.quat import IDENTITY, Quat, Vec3, qmul, qrow_z, qz, yaw_of
 from limbd.estimator.types import ImuReading
@@ -80,27 +81,24 @@ class OrientationConfig:
     gravity: float = 9.81  # the known local g (0: unknown, no accelerometer bias is estimated)
 
     @classmethod
-    def of(cls, config: object, with_foot: bool) -> OrientationConfig:
+    def of(cls, config: EstimatorConfig, with_foot: bool) -> OrientationConfig:
         """The orientation slice of an ``EstimatorConfig`` (shank/thigh gains per ``with_foot``)."""
         c = config
-        if with_foot:
-            bm = bi = c.beta_chain_swing  # type: ignore[attr-defined]
-        else:
-            bm, bi = c.beta_marg, c.beta_imu  # type: ignore[attr-defined]
+        bm, bi = (c.beta_chain_swing, c.beta_chain_swing) if with_foot else (c.beta_marg, c.beta_imu)
         return cls(
             bm,
             bi,
-            c.acc_reject,  # type: ignore[attr-defined]
-            c.use_magnetometer,  # type: ignore[attr-defined]
-            c.mag_every,  # type: ignore[attr-defined]
-            c.mag_norm_tol,  # type: ignore[attr-defined]
-            c.mag_dip_tol_deg,  # type: ignore[attr-defined]
-            c.mag_heading_tol_deg,  # type: ignore[attr-defined]
-            c.mag_recover_s,  # type: ignore[attr-defined]
-            c.bias_still_s,  # type: ignore[attr-defined]
-            c.bias_memory_s,  # type: ignore[attr-defined]
-            c.bias_gyro_max,  # type: ignore[attr-defined]
-            c.gravity,  # type: ignore[attr-defined]
+            c.acc_reject,
+            c.use_magnetometer,
+            c.mag_every,
+            c.mag_norm_tol,
+            c.mag_dip_tol_deg,
+            c.mag_heading_tol_deg,
+            c.mag_recover_s,
+            c.bias_still_s,
+            c.bias_memory_s,
+            c.bias_gyro_max,
+            c.gravity,
         )
 
 

@@ -39,22 +39,40 @@ _MAG_USED = attrgetter("mag_used")
 class PoseAssembler:
     """Builds the ``LimbPose`` of the current state (see the module docstring)."""
 
-    __slots__ = ("chain", "frame", "gait", "kf", "mounts", "names", "orients", "stance", "strides")
+    __slots__ = (
+        "chain",
+        "foot",
+        "frame",
+        "gait",
+        "kf",
+        "l1",
+        "l2",
+        "mounts",
+        "names",
+        "orients",
+        "shank",
+        "stance",
+        "strides",
+        "thigh",
+    )
 
     def __init__(
         self,
         chain: KinematicChain,
-        traj: FootTrajectory | None,
+        traj: FootTrajectory,
         frame: WorldFrame,
         gait: GaitPhaseDetector,
         stance: StanceDetector,
-        strides: StrideBuilder | None,
+        strides: StrideBuilder,
         names: tuple[str, ...],
     ) -> None:
         self.chain = chain
         self.mounts = tuple((m, m.o) for m in chain.mount_list)
         self.orients = tuple(m.o for m in chain.mount_list)
-        self.kf = traj.kf if traj is not None else None
+        self.kf = traj.kf
+        # fixed for the estimator's life: bound once (the pose is built for every sample)
+        self.foot, self.shank, self.thigh = chain.foot, chain.shank, chain.thigh
+        self.l1, self.l2 = chain.l1, chain.l2
         self.frame = frame
         self.gait = gait
         self.stance = stance
@@ -78,10 +96,9 @@ class PoseAssembler:
             m.w = q
             segments[m.name] = q
         ankle = knee = hip = fp = fv = None
-        chain = self.chain
-        foot = chain.foot
-        kf = self.kf
-        if foot is not None and kf is not None:
+        foot = self.foot
+        if foot is not None:
+            kf = self.kf
             fr = self.frame
             cw_, sw_ = fr.cw, fr.sw
             px, py, vx, vy = kf.px, kf.py, kf.vx, kf.vy
@@ -91,19 +108,19 @@ class PoseAssembler:
             xf0, xf1, xf2 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
             yf0, yf1, yf2 = 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)
             zf0, zf1, zf2 = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
-            ox, oy, oz = chain.off
+            ox, oy, oz = self.chain.off
             ankle = (
                 fp[0] + xf0 * ox + yf0 * oy + zf0 * oz,
                 fp[1] + xf1 * ox + yf1 * oy + zf1 * oz,
                 fp[2] + xf2 * ox + yf2 * oy + zf2 * oz,
             )
         hf = kn = ad = None
-        sh, th = chain.shank, chain.thigh
+        sh, th = self.shank, self.thigh
         if sh is not None:
             w, x, y, z = sh.w
             zs0, zs1, zs2 = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
             if ankle is not None:
-                l1 = chain.l1
+                l1 = self.l1
                 knee = (ankle[0] + l1 * zs0, ankle[1] + l1 * zs1, ankle[2] + l1 * zs2)
                 xs0, xs1, xs2 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
                 ad = _RAD2DEG * math.atan2(zs0 * xf0 + zs1 * xf1 + zs2 * xf2, xs0 * xf0 + xs1 * xf1 + xs2 * xf2)
@@ -112,7 +129,7 @@ class PoseAssembler:
             zt0, zt1, zt2 = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
             xt0, xt1, xt2 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
             if knee is not None:
-                l2 = chain.l2
+                l2 = self.l2
                 hip = (knee[0] + l2 * zt0, knee[1] + l2 * zt1, knee[2] + l2 * zt2)
             hn = math.sqrt(xt0 * xt0 + xt1 * xt1)
             if hn > _HORIZONTAL_MIN:
@@ -120,7 +137,6 @@ class PoseAssembler:
             if sh is not None:
                 kn = _RAD2DEG * math.atan2(xt0 * zs0 + xt1 * zs1 + xt2 * zs2, zt0 * zs0 + zt1 * zs1 + zt2 * zs2)
         with_foot = foot is not None
-        sb = self.strides
         return LimbPose(
             t,
             seq,
@@ -132,10 +148,10 @@ class PoseAssembler:
             (hf, kn, ad),
             self.gait.phase if with_foot else None,
             self.stance.stance if with_foot else False,
-            sb.index if sb is not None else 0,
+            self.strides.index,
             missing,
             list(map(_MAG_USED, self.orients)),
             self.frame.provisional,
             self.names,
-            chain.calibrated,
+            self.chain.calibrated,
         )

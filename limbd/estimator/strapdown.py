@@ -19,6 +19,8 @@ from collections import deque
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from limbd.estimator.config import EstimatorConfig
+from limbd.estimator.orientation import SegmentOrientation
 from limbd.estimator.quat import Quat, Vec3, qrot, qturn
 from limbd.estimator.trajectory import ZuptKalman
 from limbd.estimator.validity import StrideValidity
@@ -38,6 +40,11 @@ TILT_SWING_MIN_S = 0.1
 TILT_SWING_EXTRA_S = 3.0
 # m² (10 cm): a first swing this long gives a better provisional forward than the sensor's x axis
 FOLLOW_SWING_MIN_M2 = 0.01
+
+
+# records are built with tuple.__new__ (what NamedTuple._make does, without its Python frame):
+# one per stance / swing sample, so the named record costs no more than the bare tuple it was
+_record = tuple.__new__
 
 
 class LookBack(NamedTuple):
@@ -81,7 +88,7 @@ class TrajectoryConfig:
     max_foot_flat_s: float = 1.5
 
     @classmethod
-    def of(cls, config: object) -> TrajectoryConfig:
+    def of(cls, config: EstimatorConfig) -> TrajectoryConfig:
         """The trajectory slice of an ``EstimatorConfig`` (or anything with these fields)."""
         return cls(**{k: getattr(config, k) for k in cls.__dataclass_fields__})
 
@@ -119,10 +126,16 @@ class FootTrajectory:
     )
 
     def __init__(
-        self, config: TrajectoryConfig, foot: object, validity: StrideValidity, rate_hz: float, window: int
+        self,
+        config: TrajectoryConfig,
+        foot: SegmentOrientation | None,
+        validity: StrideValidity,
+        rate_hz: float,
+        window: int,
     ) -> None:
-        """``foot``: the foot's ``SegmentOrientation`` (its attitude is read, and re-integrated);
-        ``window``: the stance detector's longest window (samples), the look-back's minimum."""
+        """``foot``: the foot's orientation (its attitude is read, and re-integrated; ``None``
+        without a foot sensor: then nothing is ever stepped); ``window``: the stance detector's
+        longest window (samples), the look-back's minimum."""
         c = config
         self.cfg = c
         self.foot = foot
@@ -177,7 +190,7 @@ class FootTrajectory:
         ``var_acc`` from the stance detector. Returns the position before this sample's ZUPT in
         stance (for the clearance of a stride that ends here), else None."""
         # strapdown: nav-frame specific force minus gravity (eq. 14), trapezoidal (eq. 15)
-        w, x, y, z = self.foot.q  # type: ignore[attr-defined]
+        w, x, y, z = self.foot.q  # type: ignore[union-attr]
         anx = (1.0 - 2.0 * (y * y + z * z)) * ax + 2.0 * (x * y - w * z) * ay + 2.0 * (x * z + w * y) * az
         any_ = 2.0 * (x * y + w * z) * ax + (1.0 - 2.0 * (x * x + z * z)) * ay + 2.0 * (y * z - w * x) * az
         anz = 2.0 * (x * z - w * y) * ax + 2.0 * (y * z + w * x) * ay + (1.0 - 2.0 * (x * x + y * y)) * az - self.g
@@ -209,15 +222,14 @@ class FootTrajectory:
             an = math.sqrt(ax * ax + ay * ay + az * az)
             moving = w2 > self.move_w2 or abs(an - self.g) > self.move_acc
             foot = self.foot
-            self.lookback.append(
-                LookBack((anx, any_, anz), dt, moving, (kf.px, kf.py, kf.pz), foot.q, foot.rot_inc, (ax, ay, az))  # type: ignore[attr-defined]
-            )
+            rec = ((anx, any_, anz), dt, moving, (kf.px, kf.py, kf.pz), foot.q, foot.rot_inc, (ax, ay, az))  # type: ignore[union-attr]
+            self.lookback.append(_record(LookBack, rec))
             return p_before
         if len(self.swing_buf) < self.swing_cap:
-            self.swing_buf.append(SwingPoint(t, kf.px, kf.py, kf.pz))
+            self.swing_buf.append(_record(SwingPoint, (t, kf.px, kf.py, kf.pz)))
         if event == 2:  # the stance just ended: this sample closes the look-back (heel_off)
             foot = self.foot
-            self.leaving = LookBack((anx, any_, anz), dt, True, (0.0, 0.0, 0.0), foot.q, foot.rot_inc, (ax, ay, az))  # type: ignore[attr-defined]
+            self.leaving = LookBack((anx, any_, anz), dt, True, (0.0, 0.0, 0.0), foot.q, foot.rot_inc, (ax, ay, az))  # type: ignore[union-attr]
         return None
 
     def heel_off(self, t: float) -> None:
@@ -316,7 +328,7 @@ class FootTrajectory:
             kf.px, kf.py, kf.pz = px, py, pz
             kf.vx, kf.vy, kf.vz = vx, vy, vz
             if redo:
-                self.foot.q = q  # type: ignore[attr-defined]
+                self.foot.q = q  # type: ignore[union-attr]
                 self.a_prev = (a0x, a0y, a0z)
             self.p_still = base.p
             moved -= current.dt
