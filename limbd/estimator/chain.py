@@ -128,7 +128,6 @@ class KinematicChain:
         calib = c.joint_calib_s > 0 and "foot" in names and "shank" in names
         self.jbuf: JointBuffer | None = JointBuffer(names, self.jneed_first) if calib else None
 
-
     # ------------------------------------------------------------------ frames
     def align_segment(self, name: str, acc: tuple[float, ...]) -> None:
         """At alignment: the long axis is the gravity direction of the still mean ``acc``."""
@@ -255,9 +254,7 @@ class KinematicChain:
                     if rates is not None:
                         rates[m.name] = w
 
-    def _compensated(
-        self, m: Mount, r: ImuReading, dt: float, knee_acc: Vec3 | None
-    ) -> tuple[ImuReading, Vec3 | None]:
+    def _compensated(self, m: Mount, r: ImuReading, dt: float, knee_acc: Vec3 | None) -> tuple[ImuReading, Vec3 | None]:
         """Gravity seen by a shank/thigh sensor while the foot is flat (rigid rotation about the
         fixed ankle; the thigh about the knee, whose acceleration the shank gives)."""
         seg = m.o

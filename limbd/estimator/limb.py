@@ -124,9 +124,7 @@ class LimbEstimator:
             c.max_foot_flat_s, self._validity, self._stance, self._gait, self._traj, self._frame
         )
         self._hi = FootHardIron(c.mag_calib_spread, c.mag_prefit_turn_deg, self.rate_hz, c.mag_every)
-        self._poser = PoseAssembler(
-            self._chain, self._traj, self._frame, self._gait, self._stance, self._strides, segs
-        )
+        self._poser = PoseAssembler(self._chain, self._traj, self._frame, self._gait, self._stance, self._strides, segs)
         self._runs = {s: StillRun(c.align_gyro_max, c.align_acc_dev) for s in segs}
         self._align_n = max(ALIGN_MIN_SAMPLES, round(c.align_time_s * self.rate_hz))
         self._beta_stance = c.beta_stance
