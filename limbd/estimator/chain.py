@@ -110,6 +110,8 @@ class KinematicChain:
         self.foot = self.mounts.get("foot")
         self.shank = self.mounts.get("shank")
         self.thigh = self.mounts.get("thigh")
+        self.legs = tuple(m for m in (self.shank, self.thigh) if m is not None)  # shank first: the knee
+        self.beta_chain = c.beta_chain
         self.lat: Vec3 = (0.0, 1.0, 0.0)  # foot lateral axis in the foot sensor frame
         self.off: Vec3 = c.ankle_offset_m  # type: ignore[assignment]  # ankle in the foot's anatomical frame
         self.calibration: dict[str, float] = {}
@@ -236,23 +238,22 @@ class KinematicChain:
         """Shank and thigh orientation steps (chain-compensated gravity while the foot is flat)."""
         flat = foot_flat and self.o_as is not None and not missing
         knee_acc = None
-        for m in (self.shank, self.thigh):
-            if m is not None:
-                r = readings.get(m.name)
-                if r is not None:
-                    o = m.o
-                    if flat:
-                        # foot flat: the ankle is fixed, so the shank's (and through the knee the
-                        # thigh's) sensor acceleration is known from its rotation: remove it and
-                        # correct the tilt against true gravity with the stance gain
-                        r, knee_acc = self._compensated(m, r, dt, knee_acc)
-                        w = o.step(r, t, dt, self.cfg.beta_chain)
-                    else:
-                        w = o.step(r, t, dt, -1.0)
-                        if missing:
-                            o.rate_prev2 = None  # ω̇ must not span the gap
-                    if rates is not None:
-                        rates[m.name] = w
+        for m in self.legs:
+            r = readings.get(m.name)
+            if r is not None:
+                o = m.o
+                if flat:
+                    # foot flat: the ankle is fixed, so the shank's (and through the knee the
+                    # thigh's) sensor acceleration is known from its rotation: remove it and
+                    # correct the tilt against true gravity with the stance gain
+                    r, knee_acc = self._compensated(m, r, dt, knee_acc)
+                    w = o.step(r, t, dt, self.beta_chain)
+                else:
+                    w = o.step(r, t, dt, -1.0)
+                    if missing:
+                        o.rate_prev2 = None  # ω̇ must not span the gap
+                if rates is not None:
+                    rates[m.name] = w
 
     def _compensated(self, m: Mount, r: ImuReading, dt: float, knee_acc: Vec3 | None) -> tuple[ImuReading, Vec3 | None]:
         """Gravity seen by a shank/thigh sensor while the foot is flat (rigid rotation about the
