@@ -99,6 +99,31 @@ def rigid_acc(gx: float, gy: float, gz: float, dx: float, dy: float, dz: float, 
 class KinematicChain:
     """Mountings of the worn segments, the leg's orientation steps, and the joint calibration."""
 
+    __slots__ = (
+        "ak_s",
+        "ankle_sensor",
+        "beta_chain",
+        "calibrated",
+        "calibration",
+        "cfg",
+        "dt",
+        "foot",
+        "jbuf",
+        "jneed_first",
+        "jneed_last",
+        "l1",
+        "l2",
+        "lat",
+        "legs",
+        "mount_list",
+        "mounts",
+        "o_as",
+        "o_kt",
+        "off",
+        "shank",
+        "thigh",
+    )
+
     def __init__(self, config: ChainConfig, segments: Mapping[str, SegmentOrientation], rate_hz: float) -> None:
         c = config
         self.cfg = c
