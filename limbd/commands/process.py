@@ -141,11 +141,13 @@ def process_file(
     full: bool = False,
     is_mcap: bool | None = None,
     size: int = 0,
+    writer: str | None = None,
 ) -> dict[str, Any]:
     """Run the pipeline over ``src`` and return the summary (also used by tests and benchmarks).
 
     ``out`` is written in the recording layout of ``config.recording`` (``imu``: its ``imu`` key
-    unless given); ``full``: every pose, its /tf and the IMU samples (the limbd 0.1 layout)."""
+    unless given); ``full``: every pose, its /tf and the IMU samples (the limbd 0.1 layout);
+    ``writer``: the MCAP writer (``"foxglove"`` or ``"mcap"``; default: the compiled one if installed)."""
     if imu is None:
         imu = full or config.recording.imu
     from limbd.progress import Progress
@@ -162,7 +164,7 @@ def process_file(
         from limbd.outputs import RecorderSink
 
         out_path = Path(out)
-        recorder = _OneFileRecorder(out_path, config, src, full=full)
+        recorder = _OneFileRecorder(out_path, config, src, full=full, writer=writer)
         sinks.append(RecorderSink(recorder.recorder, live=False, imu=imu, start_ns=start_ns))
     pipeline = Pipeline(config, Fanout(sinks) if sinks else None, publish_imu=imu and out is not None,
                         session_start_ns=start_ns)
@@ -248,8 +250,9 @@ def session_start_ns(src: Path) -> int:
 class _OneFileRecorder:
     """An McapRecorder that writes exactly one file at ``path`` (no rotation, no .part left)."""
 
-    def __init__(self, path: Path, config: Config, src: Path, *, full: bool = False) -> None:
+    def __init__(self, path: Path, config: Config, src: Path, *, full: bool = False, writer: str | None = None) -> None:
         from limbd.sinks.mcap_recorder import McapRecorder, layout_kwargs
+        from limbd.sinks.mcap_writer import foxglove_available
 
         self.path = path
         tmpdir = path.parent / f".{path.name}.tmp"
@@ -266,6 +269,8 @@ class _OneFileRecorder:
             flush_s=3600.0,
             fsync_s=3600.0,
             **{**layout_kwargs(config.recording), **({"pose_period_s": 0.0, "scene_period_s": 1.0} if full else {})},
+            # the compiled writer when foxglove-sdk is there (4x cheaper a message; mcap_writer.py)
+            writer=writer or ("foxglove" if foxglove_available() else "mcap"),
         )
         if not self.recorder.ok:
             error = self.recorder.error

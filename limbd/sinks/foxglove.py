@@ -70,7 +70,52 @@ def chain(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
 
     A segment needs its orientation and the position of its proximal joint (the foot falls back
     to the foot sensor's position when the ankle is unknown, e.g. a foot-only setup).
+
+    The quaternion algebra is ``qrot(qconj(p), d)`` and ``qmul(qconj(p), q)`` written out inline
+    (the same operations in the same order, so the same bits): it runs for every recorded pose,
+    and the helper calls and their tuples were two thirds of its cost (16 µs of 23 µs a pose).
     """
+    segs = pose.get("segments") or {}
+    joints = pose.get("joints") or {}
+    foot = pose.get("foot") or {}
+    foot_sensor = foot.get("position")
+    out: list[tuple[str, str, Vec, Vec, Vec]] = []
+    parent = WORLD
+    px = py = pz = 0.0
+    pw, pqx, pqy, pqz = 1.0, 0.0, 0.0, 0.0
+    for seg, proximal, _distal in CHAIN:
+        s = segs.get(seg)
+        q = s.get("q") if s else None
+        pos = joints.get(proximal) or (foot_sensor if seg == "foot" else None)
+        if q is None or pos is None:
+            continue
+        qw, qx, qy, qz = q
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)  # _norm
+        if n > 1e-12:
+            qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
+        else:
+            qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
+        # inv = qconj(parent); translation = qrot(inv, pos - parent_pos)
+        w, x, y, z = pw, -pqx, -pqy, -pqz
+        vx, vy, vz = pos[0] - px, pos[1] - py, pos[2] - pz
+        tx = 2.0 * (y * vz - z * vy)
+        ty = 2.0 * (z * vx - x * vz)
+        tz = 2.0 * (x * vy - y * vx)
+        translation = (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
+        rotation = (  # qmul(inv, q)
+            w * qw - x * qx - y * qy - z * qz,
+            w * qx + x * qw + y * qz - z * qy,
+            w * qy - x * qz + y * qw + z * qx,
+            w * qz + x * qy - y * qx + z * qw,
+        )
+        out.append((parent, seg, translation, rotation, pos))
+        parent, px, py, pz = seg, pos[0], pos[1], pos[2]
+        pw, pqx, pqy, pqz = qw, qx, qy, qz
+    return out
+
+
+def _chain_reference(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
+    """:func:`chain` with the helper functions (what it was): the tests hold the two equal."""
     segs = pose.get("segments") or {}
     origins = _origins(pose)
     out: list[tuple[str, str, Vec, Vec, Vec]] = []

@@ -28,6 +28,12 @@ Why it is built this way (ecosystem.md §2):
   take the queue, it is bounded (``max_pending`` messages; beyond that new ones are dropped and
   counted in ``dropped``). Without it (``limbd process``, the tests) the caller flushes in
   :meth:`poll`, as before.
+- ``writer="foxglove"`` (``limbd process --out``): foxglove-sdk's compiled MCAP writer
+  (``mcap_writer.FoxgloveWriter``) instead of the ``mcap`` library's, and no queue: in the
+  foreground each write goes straight into the writer (the batching above is for the live
+  daemon's cold wake-ups; an offline run is one hot loop). The compiled writer sets no
+  ``publish_time`` or ``sequence`` of its own (both follow ``log_time`` and a per-channel count), so
+  the live recorder keeps the ``mcap`` writer.
 """
 
 from __future__ import annotations
@@ -53,6 +59,7 @@ from limbd import __version__
 from limbd.sinks import foxglove as fx
 from limbd.sinks import messages as m
 from limbd.sinks import raw_frames
+from limbd.sinks.mcap_writer import FoxgloveWriter
 
 log = logging.getLogger(__name__)
 
@@ -116,8 +123,17 @@ class McapRecorder:
         max_pending: int = 50_000,
         pose_period_s: float = POSE_PERIOD_S,
         scene_period_s: float = SCENE_PERIOD_S,
+        writer: str = "mcap",
     ) -> None:
         self.directory = Path(directory)
+        if writer not in ("mcap", "foxglove"):
+            raise ValueError(f"writer must be 'mcap' or 'foxglove', not {writer!r}")
+        if writer == "foxglove" and background:
+            raise ValueError("the foxglove writer is for the foreground (offline) recorder only")
+        self._writer_kind = writer
+        #: foreground + compiled writer: topic -> the channel's bare ``log(data, log_time=)``
+        self._direct: dict[str, Any] | None = None
+        self._direct_raw: Any = None
         #: record one pose (and its /tf) per period of its stamp (0: every pose); the rest are not
         #: stored: ``limbd process`` rebuilds every pose from /xbus/raw (docs/recording-layout.md)
         self._pose_period_ns = max(0, round(pose_period_s * 1e9))
@@ -130,6 +146,7 @@ class McapRecorder:
         self.foxglove = foxglove
         self._name = name
         self._chunk_size = chunk_size
+        self._compression_name = compression
         self._compression = {
             "zstd": CompressionType.ZSTD,
             "lz4": CompressionType.LZ4,
@@ -157,7 +174,7 @@ class McapRecorder:
         self.files: list[Path] = []  # finished files
         self.gaps = 0
         self.last_gap: dict[str, Any] | None = None
-        self._writer: Writer | None = None
+        self._writer: Writer | FoxgloveWriter | None = None
         self._file: Any = None
         self._path: Path | None = None
         self._channels: dict[str, int] = {}
@@ -245,6 +262,13 @@ class McapRecorder:
         t = log_time_ns if log_time_ns is not None else stamp
         seq = int(msg.get("seq", 0))
         data = payload if payload is not None else m.encode(msg)
+        direct = self._direct
+        if direct is not None:  # offline, compiled writer: straight in, /tf and /leg/scene with it
+            direct["/limb/pose"](data, log_time=t)
+            self.messages += 1
+            if self.foxglove:
+                self.messages += self._derived(msg, t, stamp, seq)
+            return
         with self._lock:
             if self.state != OK or self._closed or not self._room(2):
                 return
@@ -476,6 +500,16 @@ class McapRecorder:
         """
         if self.state != OK:
             return
+        direct = self._direct
+        if direct is not None:  # offline, compiled writer: straight in (no lock: one thread)
+            if topic == RAW_TOPIC:
+                self._direct_raw(raw_frames.encode(data), log_time=log_time)
+            else:
+                direct[topic](data, log_time=log_time)
+            self.messages += 1
+            if not self.messages & 1023:
+                self._check_direct()
+            return
         with self._lock:
             if self._closed or self.state != OK or not self._room(1):
                 return
@@ -483,6 +517,13 @@ class McapRecorder:
             self.messages += 1
         if not self._background:
             self._foreground_due()
+
+    def _check_direct(self) -> None:
+        """A failed write of the compiled writer (it does not raise at ``log``) stops the recording."""
+        w = self._writer
+        failed = w.failed if isinstance(w, FoxgloveWriter) else None
+        if failed is not None:
+            self._fail(failed)
 
     def _foreground_due(self) -> None:
         """Foreground mode (``limbd process --out``): flush when due, and write the queue out every
@@ -627,7 +668,11 @@ class McapRecorder:
             self._path = path
             # Held while writing: recover() in another daemon instance must not take a live file.
             fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            w = Writer(self._file, chunk_size=self._chunk_size, compression=self._compression)
+            w: Writer | FoxgloveWriter
+            if self._writer_kind == "foxglove":
+                w = FoxgloveWriter(self._file, chunk_size=self._chunk_size, compression=self._compression_name)
+            else:
+                w = Writer(self._file, chunk_size=self._chunk_size, compression=self._compression)
             w.start(profile="", library=f"limbd/{__version__}")
             self._channels = {}
             sid = w.register_schema(raw_frames.SCHEMA_NAME, raw_frames.SCHEMA_ENCODING, raw_frames.DESCRIPTOR_SET)
@@ -658,6 +703,9 @@ class McapRecorder:
                 if key != "limbd":
                     w.add_metadata(key, value)
             self._writer = w
+            if isinstance(w, FoxgloveWriter) and not self._background:
+                self._direct = {topic: w.logger(ch) for topic, ch in self._channels.items()}
+                self._direct_raw = self._direct[RAW_TOPIC]
             self._writer.flush()  # header, schemas, channels, metadata on disk at once
             self._bytes = self._file.tell()
         except Exception as exc:
@@ -689,7 +737,7 @@ class McapRecorder:
         except Exception as exc:
             self._fail(exc)
             return
-        self._writer, self._file, self._path = None, None, None
+        self._writer, self._file, self._path, self._direct = None, None, None, None
         self.files.append(final)
         log.info("recording finished: %s", final)
 
@@ -711,7 +759,7 @@ class McapRecorder:
         with self._lock:
             self._pending = []
         f = self._file
-        self._writer, self._file = None, None
+        self._writer, self._file, self._direct = None, None, None
         if f is not None:
             with contextlib.suppress(Exception):
                 f.close()

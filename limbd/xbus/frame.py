@@ -107,9 +107,11 @@ def encode_frame(bid: int, mid: int, data: bytes = b"") -> bytes:
     n = len(data)
     if not (0 <= bid <= 0xFF and 0 <= mid <= 0xFF):
         raise ValueError(f"bid/mid out of range: {bid!r}/{mid!r}")
-    if n <= MAX_SHORT_LEN:
-        head = bytes((bid, mid, n))
-    elif n <= MAX_LEN:
+    if n <= MAX_SHORT_LEN:  # every MTData frame: the data sum from Adler-32's A, as _cs_bad does
+        # (``limbd process --out`` and the recorder re-encode each received frame: 2x cheaper)
+        cs = (1 - bid - mid - n - adler32(data)) & 0xFF
+        return bytes((0xFA, bid, mid, n)) + bytes(data) + bytes((cs,))
+    if n <= MAX_LEN:
         head = bytes((bid, mid, EXT_LEN, n >> 8, n & 0xFF))
     else:
         raise ValueError(f"payload of {n} bytes exceeds the 65535-byte extended length")
