@@ -29,6 +29,7 @@ class RecorderSink(Sink):
         self.recorder = recorder
         self.live = live
         self.imu_enabled = imu
+        self.wants_imu = imu  # [recording] imu = false (the default): the Fanout skips this sink for IMU
         self._last_stamp_ns = start_ns
 
     def _log_time(self, stamp_ns: int | None = None) -> int:
@@ -85,6 +86,7 @@ class EstimatorLogSink(Sink):
     wants_payload = False
     wants_poses = False
     wants_raw = False
+    wants_imu = False
 
     def imu_wanted(self, segment: str) -> bool:
         return False  # (a sink that does not say so would make the pipeline build every ImuSample)

@@ -43,12 +43,15 @@ class Sink:
     """Receives what the pipeline produces. Subclasses override what they need; all no-ops here.
 
     ``wants_payload = False``: no JSON is encoded for this sink (it receives ``b""``);
-    ``wants_poses = False``: no per-sample pose is built; ``wants_raw = False``: no frame bytes.
+    ``wants_poses = False``: no per-sample pose is built; ``wants_raw = False``: no frame bytes;
+    ``wants_imu = False``: never an ``ImuSample`` (a :class:`Fanout` then neither asks this sink's
+    ``imu_wanted`` nor calls its ``imu``: two Python calls per segment per sample saved).
     """
 
     wants_payload = True
     wants_poses = True  # False: the pipeline keeps only the last pose (``Pipeline.last_pose``)
     wants_raw = True
+    wants_imu = True
 
     def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
         """Every checksum-valid frame as it arrived (so a session can be re-processed exactly)."""
@@ -98,19 +101,23 @@ class Fanout(Sink):
         self.wants_payload = any(s.wants_payload for s in self.sinks)
         self.wants_poses = any(s.wants_poses for s in self.sinks)
         self.wants_raw = any(s.wants_raw for s in self.sinks)
+        imu_sinks = [s for s in self.sinks if s.wants_imu]
+        self.wants_imu = bool(imu_sinks)
         for name in ("raw", "pose", "stride", "imu", "event"):
-            targets = _overriding(self.sinks, name)
+            targets = _overriding(imu_sinks if name == "imu" else self.sinks, name)
             if len(targets) == 1:
                 setattr(self, name, targets[0])
             elif not targets:
                 setattr(self, name, _ignore)
             else:
                 setattr(self, f"_{name}", targets)
-        asks = _overriding(self.sinks, "imu_wanted")
-        if len(asks) < len(self.sinks):  # a sink that does not override it wants every segment
+        asks = _overriding(imu_sinks, "imu_wanted")
+        if len(asks) < len(imu_sinks):  # a sink that does not override it wants every segment
             self.imu_wanted = _always  # type: ignore[method-assign]
         elif len(asks) == 1:
             self.imu_wanted = asks[0]  # type: ignore[method-assign]
+        elif not asks:  # no sink takes IMU samples at all
+            self.imu_wanted = _never  # type: ignore[method-assign]
         self._imu_wanted = asks
         posers = [s for s in self.sinks if s.wants_poses]
         filters = _overriding(posers, "pose_wanted")
@@ -165,6 +172,10 @@ def _ignore(*args: Any) -> None:
 
 def _always(arg: Any) -> bool:
     return True
+
+
+def _never(arg: Any) -> bool:
+    return False
 
 
 @dataclass

@@ -153,3 +153,34 @@ def test_the_recorder_sink_writes_the_recorders_own_topics() -> None:
 
     assert outputs.RAW_TOPIC == mcap_recorder.RAW_TOPIC
     assert outputs.IMU_TOPIC in mcap_recorder.JSON_TOPICS
+
+
+class NoImu(CountImu):
+    """A sink that says it never takes IMU samples: it must be neither asked nor handed one."""
+
+    wants_imu = False
+
+    def imu_wanted(self, segment: str) -> bool:
+        raise AssertionError("a sink with wants_imu = False was asked imu_wanted")
+
+    def imu(self, segment, msg, payload) -> None:
+        raise AssertionError("a sink with wants_imu = False was handed an ImuSample")
+
+
+def test_a_sink_that_wants_no_imu_is_left_out_of_the_imu_path(walk) -> None:
+    """The daemon's set (publisher, recorder with ``imu = false``, log sink): the Fanout's ``imu``
+    and ``imu_wanted`` are the one IMU sink's own bound methods, no loop over the others."""
+    from limbd.outputs import EstimatorLogSink, RecorderSink
+    from limbd.sinks.mcap_recorder import DisabledRecorder
+
+    frames = mtb_frames(walk)
+    on, off = CountImu(True), NoImu(True)
+    rec = RecorderSink(DisabledRecorder(), imu=False)
+    fan = Fanout([on, off, rec, EstimatorLogSink()])
+    assert fan.imu == on.imu and fan.imu_wanted == on.imu_wanted
+    p = Pipeline(Config(), fan)
+    for f in frames:
+        p.feed(f)
+    assert on.imus == 3 * p.stats.samples and off.imus == 0 and off.poses == on.poses > 0
+    nobody = Fanout([off, EstimatorLogSink()])
+    assert not nobody.wants_imu and nobody.imu_wanted("foot") is False

@@ -42,6 +42,7 @@ class FoxgloveLiveSink(Sink):
     protocol on ``host:port`` (port 0: any free port; :attr:`port` tells which)."""
 
     wants_raw = False
+    wants_imu = False  # serves no /limb/imu: without this the pipeline built every ImuSample for it
 
     def __init__(self, host: str, port: int, *, name: str = "limbd") -> None:
         import foxglove  # the optional dependency, imported only when the view is on
