@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine_info, machine_line, median, timed_subprocess, write_json, write_long_mtb
 
 TARGET_RT = 300.0
+OUT_OVERHEAD_GOAL = 0.20  # what --out may add over the same run without it (CPU)
 
 
 def cache_dir() -> Path:
@@ -155,6 +156,9 @@ def run(seconds: float = 600.0, runs: int = 3, ahrs_samples: int = 3000) -> dict
     print(f"  target >= {TARGET_RT:g}x real time (subprocess, cpu): {'met' if met else 'MISSED'} "
           f"({rt_cpu['sub']:.0f}x; wall {rt_wall['sub']:.0f}x; with --out {rt_cpu['sub_out']:.0f}x); "
           f"--out file {out_size / 1e6:.1f} MB")
+    adds = {k: median(cpu[f"{k}_out"]) / median(cpu[k]) - 1.0 for k in ("sub", "inproc")}
+    print(f"  writing (--out) adds {adds['sub'] * 100:.0f} % CPU over no --out (subprocess), "
+          f"{adds['inproc'] * 100:.0f} % in-process (goal <= {OUT_OVERHEAD_GOAL * 100:g} %)")
     return {
         "bench": "process",
         "machine": machine_info(),
@@ -169,6 +173,7 @@ def run(seconds: float = 600.0, runs: int = 3, ahrs_samples: int = 3000) -> dict
         "target_rt": TARGET_RT,
         "met": met,
         "out_mb": round(out_size / 1e6, 2),
+        "out_adds_cpu": {k: round(v, 3) for k, v in adds.items()},
         "runs": {"wall_s": wall, "cpu_s": cpu, "loop_s": loop_s, "ahrs_us": ahrs},
     }
 
