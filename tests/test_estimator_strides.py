@@ -26,9 +26,10 @@ DT = 1.0 / RATE
 
 
 class _Onset:
-    """Stands in for ``StanceDetector``: the builder reads only ``onset``."""
+    """Stands in for ``StanceDetector``: the builder reads only ``onset`` and ``missed``."""
 
     onset = 0.0
+    missed = False
 
 
 def _builder(forward_strides: int = 6) -> tuple[StrideBuilder, FootTrajectory, WorldFrame, _Onset, GaitPhaseDetector]:
@@ -77,6 +78,16 @@ def test_an_implausible_stride_is_flagged_and_defines_nothing() -> None:
     s = _land(sb, traj, det, t_ho=0.6, onset=1.3, end=(20.0, 0.0, 0.0))
     assert s is not None and not s.valid and s.reason == "implausible_length"
     assert not frame.first_stride_done and frame.psi == 0.0 and frame.provisional
+
+
+def test_a_stride_over_a_stance_the_detector_missed_is_flagged_and_defines_nothing() -> None:
+    """1.2 m in 1.3 s is a plausible stride by itself; the detector saying the foot moved past a
+    stance (its running path's ``missed``) makes it ``stance_missed`` all the same."""
+    sb, traj, frame, det, _ = _builder()
+    det.missed = True
+    s = _land(sb, traj, det, t_ho=0.6, onset=1.3, end=(1.2, 0.0, 0.0))
+    assert s is not None and not s.valid and s.reason == "stance_missed"
+    assert not frame.first_stride_done
 
 
 def test_after_a_standstill_the_stride_starts_at_heel_off() -> None:
