@@ -46,7 +46,9 @@ class EstimatorConfig:
     # MARG step on every n-th sample (IMU step between): heading is slow and MARG costs 2x; and
     # the gyro's heading is better than the field's over a turn (a hard-iron offset turns the
     # measured heading by 1-2.5°, heading-dependent, until the foot's fit has seen enough turns):
-    # 2 -> 6 cut the turn-heavy synthetic walks' foot RMSE 11-14 -> 4.6-6.6 cm (seed 2)
+    # 2 -> 6 cut the turn-heavy synthetic walks' foot RMSE; re-measured 2026-12-20 on held-out
+    # seeds 5-9 (bench_accuracy.py --scenarios rectangle,figure8,mixed --seeds 5-9 --set mag_every=2|6):
+    # 2.08/2.25, 1.91/1.65, 4.47/2.72 cm (2/6). The real set has no magnetometer: synthetic only
     mag_every: int = 6
     acc_reject: float = 0.15  # skip the gravity correction when |‖a‖/g - 1| exceeds this (swing)
     mag_norm_tol: float = 0.15  # field disturbed if ‖m‖ deviates from the aligned norm by this fraction
