@@ -147,6 +147,25 @@ def endpoint(request: pytest.FixtureRequest) -> str:
     return unused_endpoint()
 
 
+class FullAfter:
+    """A file object that fails like a full disk after ``budget`` bytes (``OSError`` ENOSPC inside
+    ``write``, as a real full disk does): the fallback where no small tmpfs can be mounted, and a
+    check that a failure inside ``write`` (not just at flush) is caught."""
+
+    def __init__(self, path: Path, budget: int) -> None:
+        self._f = open(path, "wb")  # noqa: SIM115
+        self._left = budget
+
+    def write(self, b: bytes) -> int:
+        if len(b) > self._left:
+            raise OSError(28, "No space left on device")
+        self._left -= len(b)
+        return self._f.write(b)
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._f, name)
+
+
 # ---------------------------------------------------------------------------- emulator
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import FullAfter
 from mcap.reader import make_reader
 
 from limbd.commands.process import process_file
@@ -107,21 +108,6 @@ def test_the_cli_uses_the_compiled_writer(tmp_path: Path) -> None:
     assert _read(out)["library"].startswith("foxglove-sdk")
 
 
-class _FullAfter:
-    """A file failing like a full disk after ``budget`` bytes (inside ``write``, as ENOSPC does)."""
-
-    def __init__(self, path: Path, budget: int) -> None:
-        self._f = open(path, "wb")  # noqa: SIM115
-        self._left = budget
-
-    def write(self, b: bytes) -> int:
-        if len(b) > self._left:
-            raise OSError(28, "No space left on device")
-        self._left -= len(b)
-        return self._f.write(b)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._f, name)
 
 
 def test_a_full_disk_stops_the_compiled_writer_with_one_line(
@@ -132,7 +118,7 @@ def test_a_full_disk_stops_the_compiled_writer_with_one_line(
     real_open = open
     monkeypatch.setattr(
         mod, "open",
-        lambda p, mode="r", *a, **k: _FullAfter(Path(p), 200_000) if "w" in mode else real_open(p, mode, *a, **k),
+        lambda p, mode="r", *a, **k: FullAfter(Path(p), 200_000) if "w" in mode else real_open(p, mode, *a, **k),
         raising=False,
     )
     caplog.set_level(logging.WARNING)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pytest
 from _e2e import wait_until
+from conftest import FullAfter
 from mcap.reader import make_reader
 
 from limbd.config import RecordingConfig, ZenohConfig
@@ -413,22 +414,6 @@ def test_full_disk_stops_recording_and_live_publishing_goes_on(
         assert read_summary(copy)["poses"] > 0
 
 
-class _FullAfter:
-    """A file object that fails like a full disk after ``budget`` bytes: the fallback when no
-    tmpfs can be mounted, and a check that a failure inside ``write`` (not just flush) is caught."""
-
-    def __init__(self, path: Path, budget: int) -> None:
-        self._f = open(path, "wb")  # noqa: SIM115
-        self._left = budget
-
-    def write(self, b: bytes) -> int:
-        if len(b) > self._left:
-            raise OSError(28, "No space left on device")
-        self._left -= len(b)
-        return self._f.write(b)
-
-    def __getattr__(self, name: str):
-        return getattr(self._f, name)
 
 
 def test_enospc_on_write_stops_recording(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, clock: FakeClock) -> None:
@@ -438,7 +423,7 @@ def test_enospc_on_write_stops_recording(tmp_path: Path, monkeypatch: pytest.Mon
     monkeypatch.setattr(
         mod,
         "open",
-        lambda p, mode="r", *a, **k: _FullAfter(Path(p), 60_000) if "w" in mode else real_open(p, mode, *a, **k),
+        lambda p, mode="r", *a, **k: FullAfter(Path(p), 60_000) if "w" in mode else real_open(p, mode, *a, **k),
         raising=False,
     )
     rec = McapRecorder(tmp_path, monotonic=clock, compression="none")
