@@ -7,6 +7,7 @@ Each case runs in a fresh interpreter (the threshold is process-wide) and calls 
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -42,7 +43,10 @@ print(libc.mallinfo2().hblks - before)
 
 
 def _mmapped_after_a_large_free(mode: str) -> int:
-    out = subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, timeout=60)
+    # one BLAS thread: hblks counts the whole process's mmapped blocks, and a thread pool that
+    # numpy's import starts may map its buffers between the two readings (seen once, under load)
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, timeout=60, env=env)
     out.stdout = out.stdout.splitlines()[-1] if out.stdout.strip() else ""  # after any --help text
     if "mallinfo2" in out.stderr:  # not glibc >= 2.33: the property cannot be observed here
         pytest.skip("this C library has no mallinfo2")
