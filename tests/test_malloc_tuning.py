@@ -33,11 +33,14 @@ elif sys.argv[1].startswith("cli-"):  # the command line as started: `limbd VERB
         main([sys.argv[1][4:], "--help"])
     except SystemExit:
         pass
-# a recorder flush: a megabyte-sized buffer freed (glibc then raises its threshold to 1 MiB) ...
-libc.free(libc.malloc(1 << 20))
+# a recorder flush frees a megabyte-sized buffer, and glibc then raises its threshold to that
+# size (up to 32 MiB). Shown here with 16 MiB freed, then 12 MiB asked for: the same mechanism,
+# but no free chunk left in the heap by the imports is ever that large, so a heap block can only
+# mean a raised threshold (a 600 KiB block was once served from such a free chunk, under load)
+libc.free(libc.malloc(16 << 20))
 before = libc.mallinfo2().hblks
-# ... and the next 600 KiB buffer: mmapped (returned to the kernel on free) or from the heap?
-block = libc.malloc(600 << 10)
+# ... and the next large buffer: mmapped (returned to the kernel on free) or from the heap?
+block = libc.malloc(12 << 20)
 print(libc.mallinfo2().hblks - before)
 """
 
