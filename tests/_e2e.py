@@ -301,12 +301,18 @@ class Subscriber:
         return wait_until(lambda: predicate(self.received), timeout, 0.05)
 
     def close(self) -> None:
-        for s in self._subs:
-            with contextlib.suppress(Exception):
-                s.undeclare()
+        close_zenoh(self.session, self._subs)
         self._subs = []
+
+
+def close_zenoh(session: Any, subscribers: list[Any]) -> None:
+    """Undeclare a test peer's subscribers and close its session, whatever state each is in (a
+    finalizer's job: a left-open callback subscriber can hang the interpreter at exit)."""
+    for s in subscribers:
         with contextlib.suppress(Exception):
-            self.session.close()
+            s.undeclare()
+    with contextlib.suppress(Exception):
+        session.close()
 
 
 def _json_or_text(b: bytes) -> Any:

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from _e2e import readline, wait_until
+from _e2e import close_zenoh, readline, wait_until
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -154,12 +154,8 @@ class Tap:
         return wait_until(pred, timeout, 0.05)
 
     def close(self) -> None:
-        for s in self._subs:
-            with contextlib.suppress(Exception):
-                s.undeclare()
+        close_zenoh(self.session, self._subs)
         self._subs = []
-        with contextlib.suppress(Exception):
-            self.session.close()
 
     def kill(self) -> None:  # the name processes() calls
         self.close()

@@ -7,7 +7,6 @@ peer binds to), so only a live session and a subscriber in another process prove
 from __future__ import annotations
 
 import json
-import os
 import re
 import signal
 import socket
@@ -27,7 +26,7 @@ from limbd.client import Client
 from limbd.config import ZenohConfig
 from limbd.sinks import messages as m
 from limbd.sinks.zenoh_publisher import ZenohPublisher
-from limbd.sinks.zenoh_session import build_config, close_session, open_session
+from limbd.sinks.zenoh_session import build_config, close_session, open_session, socket_inodes
 
 ROOT = Path(__file__).resolve().parents[1]
 PREFIX = "limbd/testhost/right_leg"
@@ -197,18 +196,6 @@ def test_commands_absent_by_default_and_only_documented_when_enabled(
         pub2.close()
 
 
-def _own_sockets() -> set[str]:
-    inodes = set()
-    for fd in os.listdir("/proc/self/fd"):
-        try:
-            target = os.readlink(f"/proc/self/fd/{fd}")
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    return inodes
-
-
 def _bound(proto: str, inodes: set[str]) -> list[tuple[str, int, str]]:
     """(local address hex, port, state) of this process's sockets in /proc/net/<proto>."""
     out = []
@@ -242,7 +229,7 @@ def test_default_config_is_loopback_only_without_multicast(publisher: ZenohPubli
     assert json.loads(cfg.get_json("mode")) == "peer"
 
     port = int(endpoint.rsplit(":", 1)[1])
-    inodes = _own_sockets()
+    inodes = socket_inodes()
     listening = [(a, p) for a, p, st in _bound("tcp", inodes) + _bound("tcp6", inodes) if st == "0A"]
     assert ("0100007F", port) in listening  # 127.0.0.1, little-endian hex
     assert all(a == "0100007F" for a, _ in listening), listening  # nothing on 0.0.0.0 / [::]
@@ -258,10 +245,10 @@ def test_default_config_is_loopback_only_without_multicast(publisher: ZenohPubli
 
 def test_empty_listen_listens_nowhere() -> None:
     """A client-side peer must not fall back to Zenoh's default tcp/[::]:0 on every interface."""
-    before = _own_sockets()
+    before = socket_inodes()
     s = open_session(build_config(listen=()), "test")
     try:
-        new = _own_sockets() - before
+        new = socket_inodes() - before
         assert [x for x in _bound("tcp", new) + _bound("tcp6", new) if x[2] == "0A"] == []
     finally:
         close_session(s)

@@ -130,6 +130,24 @@ def in_use(exc: BaseException) -> bool:
     return "in use" in str(exc).lower()
 
 
+def socket_inodes(pid: int | str = "self") -> set[str]:
+    """The inodes of the sockets process ``pid`` holds open (its fds ``socket:[INODE]`` in
+    ``/proc``; empty where that cannot be read): the key into ``/proc/<pid>/net/*``."""
+    inodes: set[str] = set()
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return inodes
+    for fd in fds:
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    return inodes
+
+
 def listening_tcp_ports(pid: int | str = "self") -> set[int]:
     """The TCP ports process ``pid`` listens on, read from ``/proc`` (Linux; empty elsewhere).
 
@@ -138,18 +156,9 @@ def listening_tcp_ports(pid: int | str = "self") -> set[int]:
     ``/proc/<pid>/net/tcp{,6}`` in state 0A (LISTEN). So a listener can take a port the OS picks,
     free by construction, instead of guessing one (bind-then-close races with anyone else).
     """
-    inodes: set[str] = set()
-    try:
-        fds = os.listdir(f"/proc/{pid}/fd")
-    except OSError:
+    inodes = socket_inodes(pid)
+    if not inodes:
         return set()
-    for fd in fds:
-        try:
-            target = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
     ports: set[int] = set()
     for table in ("tcp", "tcp6"):
         try:
