@@ -212,6 +212,29 @@ def test_out_that_cannot_be_written_is_one_line_and_leaves_nothing(tmp_path, whe
         assert not (tmp_path / "no").exists()
 
 
+@pytest.mark.parametrize("writer", ["foxglove", "mcap"])
+def test_a_disk_that_fills_during_out_is_one_line_and_leaves_nothing(tmp_path, writer):
+    """A real 300 KiB tmpfs (its own mount namespace) fills while the output is written, through
+    either writer: one line that says disk full, no SDK or recorder lines, no traceback, nothing
+    left. Was: the recorder's "recording stopped, disk full ...; live publishing continues" (a
+    daemon's line) and then the command's own "recording failed" line."""
+    full = tmp_path / "full"
+    full.mkdir()
+    out = full / "out.mcap"
+    left = tmp_path / "left.txt"  # what is on the full disk afterwards, listed inside the namespace
+    script = (f'mount -t tmpfs -o size=300k tmpfs "{full}" || exit 9; '
+              f'"$0" "$@"; rc=$?; ls -A "{full}" > "{left}"; exit $rc')
+    prefix = ["unshare", "-rm", "sh", "-c", script]
+    code = (  # the CLI with its writer chosen (it takes the compiled one when foxglove-sdk is installed)
+        "import sys; from limbd.commands import process as p; from limbd.cli import main; "
+        f"p._OneFileRecorder.__init__.__kwdefaults__['writer'] = {writer!r}; sys.exit(main(sys.argv[1:]))"
+    )
+    cmd = [*prefix, sys.executable, "-c", code, "process", str(FIXTURES / "straight.mtb"), "--out", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    _one_error_line(r, str(out), "disk full", "No space left on device")
+    assert left.read_text() == ""  # no partial output, no temp folder
+
+
 def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 

@@ -133,39 +133,6 @@ def test_a_full_disk_stops_the_compiled_writer_with_one_line(
     assert len(lines) == 1, lines  # none of the SDK's per-message lines
 
 
-def _limit_file_size() -> None:
-    """preexec_fn of the fallback: no file of the process may grow past 256 KiB (EFBIG, which the
-    recorder treats as a full disk; CPython ignores SIGXFSZ)."""
-    import resource
-
-    resource.setrlimit(resource.RLIMIT_FSIZE, (256 * 1024, 256 * 1024))
-
-
-def test_process_out_onto_a_full_disk_is_one_line_and_leaves_nothing(tmp_path: Path) -> None:
-    """A real 256 KiB tmpfs where one can be mounted (root), else a 256 KiB RLIMIT_FSIZE on the
-    process: ``limbd process --out`` through the compiled writer fails with one line, no SDK
-    lines, no traceback, and leaves no file behind."""
-    small = tmp_path / "small"
-    small.mkdir()
-    m = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "limbd-test", str(small)],
-                       capture_output=True, text=True, timeout=10)
-    how = "tmpfs" if m.returncode == 0 else "rlimit"
-    try:
-        r = subprocess.run([sys.executable, "-m", "limbd", "process", str(SRC), "--out", str(small / "o.mcap"),
-                            "--summary", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=120,
-                           preexec_fn=_limit_file_size if how == "rlimit" else None)
-        print(f"full disk by {how}")
-        assert r.returncode != 0
-        lines = [x for x in r.stderr.splitlines() if x.strip()]
-        assert lines[-1].startswith("limbd process: --out") and "recording failed" in lines[-1], r.stderr
-        assert "Traceback" not in r.stderr and "FoxgloveError" not in r.stderr, r.stderr
-        assert "error logging message" not in r.stderr and len(lines) <= 2, r.stderr  # + the recorder's log line
-        assert list(small.iterdir()) == []
-    finally:
-        if how == "tmpfs":
-            subprocess.run(["umount", "-l", str(small)], capture_output=True, timeout=10)
-
-
 def test_inline_chain_is_the_helper_algebra_bit_for_bit() -> None:
     """``foxglove.chain`` writes qrot/qmul out inline for speed; on every pose of a real walk it
     gives the same floats as the helper version it replaced."""

@@ -271,6 +271,7 @@ class _OneFileRecorder:
             **{**layout_kwargs(config.recording), **({"pose_period_s": 0.0, "scene_period_s": 1.0} if full else {})},
             # the compiled writer when foxglove-sdk is there (4x cheaper a message; mcap_writer.py)
             writer=writer or ("foxglove" if foxglove_available() else "mcap"),
+            log_failure=False,  # close() says it, in the command's one line
         )
         if not self.recorder.ok:
             error = self.recorder.error
@@ -282,7 +283,10 @@ class _OneFileRecorder:
         files = list(self.recorder.files)
         try:
             if not files:
-                raise UsageError(f"--out {self.path}: recording failed: {self.recorder.error}")
+                from limbd.sinks.mcap_recorder import DISK_FULL
+
+                what = "disk full" if self.recorder.state == DISK_FULL else "recording failed"
+                raise UsageError(f"--out {self.path}: {what}: {self.recorder.error}")
             try:
                 os.replace(files[-1], self.path)
             except OSError as exc:

@@ -124,8 +124,12 @@ class McapRecorder:
         pose_period_s: float = POSE_PERIOD_S,
         scene_period_s: float = SCENE_PERIOD_S,
         writer: str = "mcap",
+        log_failure: bool = True,
     ) -> None:
         self.directory = Path(directory)
+        #: log a failure as it happens (the daemon: its publishing goes on); False where the owner
+        #: reports it in its own one line (``limbd process --out``), from :meth:`status`
+        self._log_failure = log_failure
         if writer not in ("mcap", "foxglove"):
             raise ValueError(f"writer must be 'mcap' or 'foxglove', not {writer!r}")
         if writer == "foxglove" and background:
@@ -748,9 +752,9 @@ class McapRecorder:
         self.state = DISK_FULL if full else ERROR
         self.error = f"{type(exc).__name__}: {exc}"
         where = self._path or self.directory
-        if full:
+        if self._log_failure and full:
             log.error("recording stopped, disk full: %s (%s); live publishing continues", where, exc)
-        else:
+        elif self._log_failure:
             log.error("recording stopped: %s: %s; live publishing continues", where, self.error)
         self._drop_file()
 
