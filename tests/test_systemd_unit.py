@@ -22,6 +22,12 @@ UNIT = REPO / "systemd" / "limbd.service"
 
 
 
+def _verify(unit: Path) -> subprocess.CompletedProcess[str]:
+    """``systemd-analyze verify`` of one unit file (dependencies not followed)."""
+    return subprocess.run([systemd_analyze(), "verify", "--recursive-errors=no", str(unit)],
+                          capture_output=True, text=True, timeout=60)
+
+
 def _unit_for_here(tmp_path: Path) -> Path:
     limbd = Path(sys.executable).with_name("limbd")
     exec_start = f"{limbd} run --config /etc/limbd/limbd.toml"
@@ -37,8 +43,7 @@ def _unit_for_here(tmp_path: Path) -> Path:
 
 def test_unit_verifies_without_warnings(tmp_path):
     unit = _unit_for_here(tmp_path)
-    r = subprocess.run([systemd_analyze(), "verify", "--recursive-errors=no", str(unit)],
-                       capture_output=True, text=True, timeout=60)
+    r = _verify(unit)
     assert r.returncode == 0, r.stderr + r.stdout
     assert "limbd.service" not in r.stderr, r.stderr  # any line about our unit is a warning
 
@@ -47,8 +52,7 @@ def test_a_typo_in_the_unit_fails_the_same_check(tmp_path):
     """The gate itself must bite: the check above is only worth something if this fails."""
     unit = _unit_for_here(tmp_path)
     unit.write_text(unit.read_text().replace("ProtectSystem=strict", "ProtectSytem=strict"))
-    r = subprocess.run([systemd_analyze(), "verify", "--recursive-errors=no", str(unit)],
-                       capture_output=True, text=True, timeout=60)
+    r = _verify(unit)
     assert r.returncode != 0 and "ProtectSytem" in r.stderr
 
 
@@ -132,13 +136,11 @@ def _rfcomm_for_here(tmp_path: Path, text: str | None = None) -> Path:
 
 def test_rfcomm_unit_verifies_without_warnings(tmp_path):
     unit = _rfcomm_for_here(tmp_path)
-    r = subprocess.run([systemd_analyze(), "verify", "--recursive-errors=no", str(unit)],
-                       capture_output=True, text=True, timeout=60)
+    r = _verify(unit)
     assert r.returncode == 0, r.stderr + r.stdout
     assert "limbd-rfcomm" not in r.stderr, r.stderr
     broken = _rfcomm_for_here(tmp_path, RFCOMM.read_text().replace("RemainAfterExit=", "RemainAfterExt="))
-    r = subprocess.run([systemd_analyze(), "verify", "--recursive-errors=no", str(broken)],
-                       capture_output=True, text=True, timeout=60)
+    r = _verify(broken)
     assert r.returncode != 0 and "RemainAfterExt" in r.stderr  # the same check bites on this unit
 
 
