@@ -6,22 +6,18 @@ real MTw log in the shared captures is the outside evidence for it.
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import pytest
+from conftest import require_data, shared_path
 
 from limbd.xbus.config import DeviceSetup
 from limbd.xbus.frame import Frame, FrameReader
 from limbd.xbus.messages import parse_configuration
 
-SHARED = Path(os.environ.get("LIMBD_SHARED") or Path(__file__).resolve().parents[1].parent / "shared")
-CAPTURE = SHARED / "captures" / "MT_01200627-000_mtw_awinda.mtb"
+CAPTURE = shared_path("captures", "MT_01200627-000_mtw_awinda.mtb")
 
 
 def test_a_real_configuration_reports_data_length_0() -> None:
-    if not CAPTURE.exists():
-        pytest.skip(f"shared capture missing: {CAPTURE} (set LIMBD_SHARED)")
+    require_data(CAPTURE, "the real MTw Awinda log")
     r = FrameReader(patient=True)
     frames = [e for e in r.feed(CAPTURE.read_bytes()) + r.close() if isinstance(e, Frame)]
     cfg = parse_configuration(next(f for f in frames if f.mid == 0x0D).data)

@@ -15,16 +15,16 @@ samples (120 ms at 200 Hz): a longer roll was not undone at all, and every strid
 from __future__ import annotations
 
 import itertools
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_data, shared_path
 
 from limbd.estimator import EstimatorConfig, ImuReading, LimbEstimator
 
 REPO = Path(__file__).resolve().parents[1]
-WALKS = Path(os.environ.get("LIMBD_SHARED") or REPO.parent / "shared") / "datasets" / "real_foot_walks"
+WALKS = shared_path("datasets", "real_foot_walks")
 
 
 def _truth_distance(gt: np.ndarray, ts: np.ndarray) -> float:
@@ -47,9 +47,9 @@ def _truth_distance(gt: np.ndarray, ts: np.ndarray) -> float:
 
 
 def test_real_walk_strides_are_not_shortened_by_the_heel_off_roll() -> None:
+    require_data(WALKS / "vicon", "the Vicon trials")
     files = sorted((WALKS / "vicon").glob("*.mat"))
-    if len(files) < 56:
-        pytest.skip(f"real data missing: {WALKS / 'vicon'} (set LIMBD_SHARED)")
+    assert len(files) == 56, f"{WALKS / 'vicon'}: {len(files)} trials, the dataset has 56"
     sio = pytest.importorskip("scipy.io")
     d = sio.loadmat(str(files[1]))  # v02
     imu = d["imu"].astype(np.float32)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 from dataclasses import replace
@@ -20,21 +19,21 @@ import numpy as np
 import pytest
 from _walks import run as run_walk
 from _walks import walk
+from conftest import require_data, shared_path
 
 from limbd.estimator import EstimatorConfig, ImuReading, LimbEstimator
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("LIMBD_SHARED") or REPO.parent / "shared")
-WALKS = SHARED / "datasets" / "real_foot_walks"
+WALKS = shared_path("datasets", "real_foot_walks")
 # the dataset author's manual stride counts (README), for the trials used here
 MANUAL = {14: 34, 18: 15, 19: 10, 54: 16}
 REAL = EstimatorConfig(use_magnetometer=False)
 
 
 def _vicon(i: int) -> tuple[np.ndarray, np.ndarray]:
+    require_data(WALKS / "vicon", "the Vicon trials")
     files = sorted((WALKS / "vicon").glob("*.mat"))
-    if len(files) < 56:
-        pytest.skip(f"real data missing: {WALKS / 'vicon'} (set LIMBD_SHARED)")
+    assert len(files) == 56, f"{WALKS / 'vicon'}: {len(files)} trials, the dataset has 56"
     sio = pytest.importorskip("scipy.io")
     imu = sio.loadmat(str(files[i - 1]))["imu"].astype(np.float32)  # float32, as an Xbus stream carries
     return imu[:, :3], imu[:, 3:]

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import re
 import shutil
 import subprocess
@@ -20,7 +19,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import require_browser
+from conftest import require_browser, require_data, shared_path
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = REPO / "fixtures"
@@ -40,11 +39,6 @@ side = "right"
 [estimator]
 use_magnetometer = false
 """
-
-
-def _shared() -> Path:
-    env = os.environ.get("LIMBD_SHARED")
-    return Path(env) if env else REPO.parent / "shared"
 
 
 def _limbd(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -146,9 +140,11 @@ def test_demo_session_report_agrees_with_process_and_renders(demo_recording, tmp
 
 def test_real_foot_only_session_report(tmp_path):
     # v01: clean Vicon-room walking with turns (22 strides by hand), through the bench's converter
+    walks = shared_path("datasets", "real_foot_walks")
+    require_data(walks / "vicon", "the Vicon trials")
     mtb = tmp_path / "v01.mtb"
     conv = subprocess.run([sys.executable, str(REPO / "bench" / "realdata.py"), "convert",
-                           str(_shared() / "datasets" / "real_foot_walks"), "v01", str(mtb)],
+                           str(walks), "v01", str(mtb)],
                           capture_output=True, text=True, timeout=300, cwd=str(REPO))
     assert conv.returncode == 0, conv.stderr[-2000:]
     cfg = tmp_path / "foot.toml"
