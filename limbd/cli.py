@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from limbd import __version__
+from limbd.blas_threads import use_one_blas_thread
 from limbd.errors import LimbdError
 from limbd.malloc_tuning import fix_mmap_threshold
 
@@ -71,6 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Only build the sub-parser of the verb asked for: importing every verb would load zenoh
     # and mcap for a plain `limbd decode`.
     chosen = next((a for a in argv if a in VERBS), None)
+    use_one_blas_thread()  # before any verb imports numpy (limbd.blas_threads says why)
     if chosen in LONG_RUNNING:  # before the verb's imports: what they allocate stays for hours
         fix_mmap_threshold()
     parser = build_parser([chosen] if chosen else [])

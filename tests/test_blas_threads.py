@@ -1,0 +1,51 @@
+"""The CLI runs numpy with one BLAS thread (``limbd.blas_threads``), unless the user says otherwise.
+
+Each case is a fresh interpreter (the pool is sized once, at numpy's import) that runs the CLI
+for real (``limbd process`` of the bundled ``.mtb`` fixture, which imports numpy and runs the
+estimator) and then counts its own threads in ``/proc/self/task``: OpenBLAS's workers are
+threads of the process, so a pool of N shows as N - 1 threads more than one that has none.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "rectangle.mtb"
+
+PROBE = r"""
+import os, sys
+from limbd.cli import main
+code = main(["process", sys.argv[1], "--summary", sys.argv[2]])
+import numpy  # already imported by the estimator: this only names it
+print(code, len(os.listdir("/proc/self/task")), os.environ.get("OPENBLAS_NUM_THREADS"))
+"""
+
+
+def _threads_after_process(tmp_path: Path, **env: str) -> tuple[int, int, str]:
+    clean = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
+                                                                "MKL_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", PROBE, str(FIXTURE), str(tmp_path / "s.json")],
+                         capture_output=True, text=True, timeout=120, env={**clean, **env})
+    assert out.returncode == 0, out.stderr
+    code, threads, value = out.stdout.split()
+    return int(code), int(threads), value
+
+
+def test_cli_runs_numpy_with_one_blas_thread(tmp_path: Path) -> None:
+    code, threads, value = _threads_after_process(tmp_path)
+    assert code == 0
+    assert value == "1"
+    assert threads == 1, f"{threads} threads after `limbd process`: a BLAS pool was started"
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="a one-core machine has no BLAS worker to see")
+def test_a_users_own_setting_is_kept(tmp_path: Path) -> None:
+    code, threads, value = _threads_after_process(tmp_path, OPENBLAS_NUM_THREADS="2")
+    assert code == 0
+    assert value == "2"
+    assert threads == 2, "OPENBLAS_NUM_THREADS=2 asked for one worker beside the main thread"
