@@ -158,6 +158,30 @@ def proc_rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def proc_threads(pid: int) -> dict[int, tuple[str, float, int]]:
+    """Per thread of ``pid``: ``tid -> (name, utime + stime s, context switches)`` from
+    ``/proc/PID/task`` (switches = voluntary + involuntary: how often the thread slept or was
+    preempted, i.e. its wake-ups). Threads that end while being read are left out."""
+    out: dict[int, tuple[str, float, int]] = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        base = f"/proc/{pid}/task/{tid}"
+        try:
+            with open(f"{base}/stat") as f:
+                text = f.read()
+            with open(f"{base}/status") as f:
+                switches = sum(int(line.split()[1]) for line in f if "ctxt_switches" in line)
+        except OSError:
+            continue
+        fields = text[text.rindex(")") + 2:].split()
+        name = text[text.index("(") + 1:text.rindex(")")]
+        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / CLK_TCK, switches)
+    return out
+
+
 def slope(xs: Sequence[float], ys: Sequence[float]) -> float:
     """Least-squares slope dy/dx (no numpy needed)."""
     n = len(xs)

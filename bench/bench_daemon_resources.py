@@ -57,6 +57,7 @@ from _common import (
     median,
     proc_cpu_s,
     proc_rss_mb,
+    proc_threads,
     slope,
     write_json,
 )
@@ -169,8 +170,13 @@ def role_ahrs(path: str, seconds: float, init: list[bytes]) -> int:
 PEER_PREFIX = "benchpeer/zput"
 
 
-def role_count(endpoint: str, seconds: float) -> int:
-    """A plain zenoh subscriber on ``limbd/**`` (and the zenoh peer's keys) that only counts.
+#: what the counting subscriber takes from limbd (``--subscribe``): everything, or what a pose
+#: viewer takes (no IMU: limbd then builds and sends no ImuSample, ``ZenohPublisher.imu_wanted``)
+SUBSCRIBE = {"all": ("limbd/**",), "pose": ("limbd/**/pose", "limbd/**/stride", "limbd/**/status")}
+
+
+def role_count(endpoint: str, seconds: float, keys: tuple[str, ...] = SUBSCRIBE["all"]) -> int:
+    """A plain zenoh subscriber on ``keys`` (and the zenoh peer's keys) that only counts.
 
     ``endpoint`` may list several, comma-separated: the daemon's and the zenoh peer's.
     """
@@ -191,7 +197,7 @@ def role_count(endpoint: str, seconds: float) -> int:
         counts[k] = counts.get(k, 0) + 1
 
     with zenoh.open(conf) as session:
-        subs = [session.declare_subscriber(k, on_sample) for k in ("limbd/**", f"{PEER_PREFIX}/**")]
+        subs = [session.declare_subscriber(k, on_sample) for k in (*keys, f"{PEER_PREFIX}/**")]
         print("ready", flush=True)
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -279,15 +285,22 @@ def _stop(p: subprocess.Popen[str], *, term: bool = True) -> str:
 
 
 def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0, daemon_args: str = "",
-        subscriber: bool = True) -> dict[str, Any]:
+        subscriber: bool = True, subscribe: str = "all") -> dict[str, Any]:
     print(machine_line(), flush=True)
+    print(f"subscriber: {'none' if not subscriber else ', '.join(SUBSCRIBE[subscribe])} from limbd", flush=True)
     env = dict(os.environ)
     env.setdefault("PYTHONPATH", str(REPO))
+    # the peers get the one-thread BLAS pool limbd's CLI gives itself (limbd.blas_threads): an
+    # idle OpenBLAS worker of numpy's import must not be counted against (or for) either side
+    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(name, "1")
     seconds = minutes * 60.0
     procs: list[subprocess.Popen[str]] = []
     counter: subprocess.Popen[str] | None = None
     peers: dict[str, subprocess.Popen[str]] = {}
     samples: dict[str, list[tuple[float, float, float]]] = {}
+    threads0: dict[int, tuple[str, float, int]] = {}
+    threads1: dict[int, tuple[str, float, int]] = {}
     with tempfile.TemporaryDirectory(prefix="limbd-bench-res-") as t:
         tmp = Path(t)
         try:
@@ -307,7 +320,7 @@ def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0, daem
                                      str(horizon)], env=env, stdin=True)
             if subscriber:
                 counter = _spawn([str(HERE), "--role", "count", "--endpoint", f"{endpoint},{peer_endpoint}",
-                                  "--seconds", str(horizon)], env=env, stdin=True)
+                                  "--seconds", str(horizon), "--subscribe", subscribe], env=env, stdin=True)
                 procs.append(counter)
             init = ",".join(c.hex() for c in init_commands())
             for role, link in (("read", links[1]), ("ahrs", links[2])):
@@ -326,6 +339,7 @@ def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0, daem
                 err = (tmp / "daemon.err").read_text()[-2000:]
                 raise SystemExit(f"bench_daemon_resources: limbd run exited: {err}")
             t0 = time.monotonic()
+            threads0 = proc_threads(daemon.pid)
             samples.update({k: [] for k in watched})
             end = t0 + seconds
             next_report = t0 + 60.0
@@ -335,6 +349,7 @@ def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0, daem
                     with contextlib.suppress(OSError):
                         samples[k].append((now - t0, proc_cpu_s(p.pid), proc_rss_mb(p.pid)))
                 if now >= end:
+                    threads1 = proc_threads(daemon.pid)
                     break
                 if now >= next_report:
                     next_report += 60.0
@@ -352,7 +367,20 @@ def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0, daem
         got = {k: _last_json(outs.get(p.pid, "")) for k, p in roles.items() if p is not None}
         rec = sorted((tmp / "rec").glob("*.mcap"))
         summary = session_summary(rec)
-    return _report(samples, seconds, interval, got, summary)
+    return _report(samples, seconds, interval, got, summary, thread_split(threads0, threads1, seconds))
+
+
+def thread_split(before: dict[int, tuple[str, float, int]], after: dict[int, tuple[str, float, int]],
+                 seconds: float) -> list[dict[str, Any]]:
+    """The daemon's CPU by thread over the window: % of a core and wake-ups per second, busiest
+    first. Python's threads are all called "python"; Zenoh's runtime threads carry their names
+    (tx-0 = its transmit task, net-0, rx-N, acc-0, app-0)."""
+    rows = []
+    for tid, (name, cpu, switches) in after.items():
+        _, cpu0, switches0 = before.get(tid, (name, 0.0, 0))
+        rows.append({"tid": tid, "name": name, "cpu_pct": round(100.0 * (cpu - cpu0) / seconds, 2),
+                     "wakeups_per_s": round((switches - switches0) / seconds, 1)})
+    return sorted(rows, key=lambda r: -r["cpu_pct"])
 
 
 def session_summary(files: list[Path]) -> dict[str, Any]:
@@ -379,7 +407,8 @@ def _last_json(out: str) -> dict[str, Any]:
 
 
 def _report(samples: dict[str, list[tuple[float, float, float]]], seconds: float, interval: float,
-            got: dict[str, dict[str, Any]], summary: dict[str, Any]) -> dict[str, Any]:
+            got: dict[str, dict[str, Any]], summary: dict[str, Any],
+            threads: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     res: dict[str, Any] = {}
     for k, s in samples.items():
         if len(s) < 2:
@@ -411,8 +440,16 @@ def _report(samples: dict[str, list[tuple[float, float, float]]], seconds: float
     lim = res.get("limbd", {})
     for k in ("read", "ahrs", "zenoh"):
         if k in res and lim and res[k]["cpu_pct"] > 0:
-            print(f"  limbd / peer {k}: cpu {lim['cpu_pct'] / res[k]['cpu_pct']:.1f}x, "
+            print(f"  limbd / peer {k}: cpu {lim['cpu_pct'] / res[k]['cpu_pct']:.2f}x, "
                   f"rss {lim['rss_end_mb'] / res[k]['rss_end_mb']:.1f}x")
+    if "ahrs" in res and "zenoh" in res and lim:
+        both = res["ahrs"]["cpu_pct"] + res["zenoh"]["cpu_pct"]
+        print(f"  limbd / (peer ahrs + peer zenoh: orientation plus limbd's puts, two processes): "
+              f"cpu {lim['cpu_pct'] / both:.2f}x")
+    busy = [t for t in threads or [] if t["cpu_pct"] >= 0.05]
+    if busy:
+        print("  limbd by thread (% of a core, wake-ups/s): " + ", ".join(
+            f"{t['name']}[{t['tid']}] {t['cpu_pct']:.2f} % {t['wakeups_per_s']:.0f}/s" for t in busy))
     print(f"  delivered: limbd recorded {summary.get('frames')} frames in {summary.get('files')} file(s), "
           f"{summary.get('poses')} poses, "
           f"lost {summary.get('lost_samples')}; subscriber got {got.get('count')}; peers {got.get('read')} "
@@ -427,8 +464,9 @@ def _report(samples: dict[str, list[tuple[float, float, float]]], seconds: float
           f"memory flat (|slope| x 60 min <= 1 % of start + 1 MB): whole window {'met' if flat else 'MISSED'}, "
           f"from minute 1 {'met' if flat_settled else 'MISSED' if settled is not None else 'n/a (run too short)'}")
     return {"bench": "daemon_resources", "machine": machine_info(), "minutes": seconds / 60, "interval_s": interval,
-            "processes": res, "delivered": {"summary": {k: summary.get(k) for k in ("files", "frames", "poses",
-                                                                                  "lost_samples", "duration_s")},
+            "processes": res, "limbd_threads": threads or [],
+            "delivered": {"summary": {k: summary.get(k) for k in ("files", "frames", "poses", "lost_samples",
+                                                                  "duration_s")},
                                             "subscriber": got.get("count"), "read": got.get("read"),
                                             "ahrs": got.get("ahrs"), "zenoh": got.get("zenoh")},
             "target_cpu_pct": TARGET_CPU_PCT, "met_cpu": met_cpu, "met_flat": flat, "met_flat_settled": flat_settled}
@@ -442,6 +480,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--daemon-args", default="", metavar="ARGS",
                     help="extra `limbd run` arguments, e.g. --daemon-args=--no-record (A/B: what recording costs)")
     ap.add_argument("--no-subscriber", action="store_true", help="no zenoh subscriber connected to the daemon")
+    ap.add_argument("--subscribe", choices=tuple(SUBSCRIBE), default="all",
+                    help="what the subscriber takes from limbd: all (default; IMU too) or pose (+ stride, status)")
     ap.add_argument("--json", metavar="OUT.json")
     ap.add_argument("--role", choices=("bench", "read", "ahrs", "count", "zput"), default="bench",
                     help=argparse.SUPPRESS)
@@ -456,10 +496,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.role == "ahrs":
         return role_ahrs(args.port, args.seconds, init)
     if args.role == "count":
-        return role_count(args.endpoint, args.seconds)
+        return role_count(args.endpoint, args.seconds, SUBSCRIBE[args.subscribe])
     if args.role == "zput":
         return role_zput(args.endpoint, args.seconds)
-    write_json(args.json, run(args.minutes, args.interval, args.warmup, args.daemon_args, not args.no_subscriber))
+    write_json(args.json, run(args.minutes, args.interval, args.warmup, args.daemon_args, not args.no_subscriber,
+                               args.subscribe))
     return 0
 
 

@@ -1,7 +1,7 @@
 """End-to-end latency: last byte of an MTData frame written to the pty → its pose received by a
 subscriber in another process, at 100 Hz; beside plain zenoh pub → sub in the same run.
 
-    python bench/bench_latency.py [--seconds 30] [--json OUT.json]
+    python bench/bench_latency.py [--seconds 30] [--repeats 1] [--json OUT.json]
 
 Three processes, one clock. Everything runs on this host, so ``time.monotonic_ns()``
 (CLOCK_MONOTONIC, system-wide) read in different processes is directly comparable:
@@ -47,7 +47,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import REPO, free_port, machine_info, machine_line, percentile, write_json
+from _common import REPO, free_port, machine_info, machine_line, median, percentile, write_json
 
 HERE = Path(__file__).resolve()
 TARGET_P99_MS = 2.0
@@ -361,7 +361,29 @@ def measure_zenoh(tmp: Path, seconds: float, size: int) -> dict[str, Any]:
     return res
 
 
-def run(seconds: float = 30.0) -> dict[str, Any]:
+def run(seconds: float = 30.0, repeats: int = 1) -> dict[str, Any]:
+    """``repeats`` pairs (limbd, then the zenoh peer), each reported; then the medians.
+
+    Why repeat: this VM's paced tail moves with its host (a quiet minute gives the zenoh floor a
+    p99 near 1 ms, a busy one 5-10 ms, for limbd and the peer alike), so one pair says little.
+    """
+    runs = [run_once(seconds) for _ in range(max(1, repeats))]
+    if len(runs) == 1:
+        return runs[0]
+    ours = [r["limbd"]["p99"] for r in runs if r["limbd"].get("n")]
+    peer = [r["zenoh"]["p99"] for r in runs if r["zenoh"].get("n")]
+    met = sum(1 for x in ours if x <= TARGET_P99_MS)
+    floor_ok = sum(1 for x in peer if x <= TARGET_P99_MS)
+    print(f"{len(runs)} pairs: limbd p99 {', '.join(f'{x:.2f}' for x in ours)} ms (median {median(ours):.2f}); "
+          f"zenoh peer p99 {', '.join(f'{x:.2f}' for x in peer)} ms (median {median(peer):.2f})")
+    print(f"  limbd p99 <= {TARGET_P99_MS:g} ms in {met} of {len(ours)} pairs; the zenoh floor itself in "
+          f"{floor_ok} of {len(peer)}")
+    return {"bench": "latency", "machine": machine_info(), "seconds": seconds, "repeats": len(runs),
+            "limbd_p99_ms": ours, "zenoh_p99_ms": peer, "limbd_p99_median_ms": median(ours),
+            "zenoh_p99_median_ms": median(peer), "pairs_met": met, "pairs_floor_met": floor_ok, "runs": runs}
+
+
+def run_once(seconds: float = 30.0) -> dict[str, Any]:
     la0 = os.getloadavg()
     print(machine_line())
     with tempfile.TemporaryDirectory(prefix="limbd-bench-latency-") as t:
@@ -397,6 +419,7 @@ def run(seconds: float = 30.0) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="measured seconds per side (limbd, zenoh)")
+    ap.add_argument("--repeats", type=int, default=1, help="pairs of runs (limbd, zenoh peer); medians at the end")
     ap.add_argument("--json", metavar="OUT.json")
     ap.add_argument("--role", choices=("bench", "sub", "zpub"), default="bench", help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
@@ -408,7 +431,7 @@ def main(argv: list[str] | None = None) -> int:
         return role_sub(args.endpoint, args.key, args.seconds, args.out)
     if args.role == "zpub":
         return role_zpub(args.endpoint, args.key, args.seconds, args.size, RATE_HZ)
-    write_json(args.json, run(args.seconds))
+    write_json(args.json, run(args.seconds, args.repeats))
     return 0
 
 

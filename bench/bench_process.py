@@ -17,13 +17,14 @@ synthesising 10 minutes takes a while). Measured, median of ``--runs``:
 Peer (same run): ahrs ``Madgwick.updateMARG`` × 3 over a slice of the same session's samples
 (pre-decoded numpy rows: orientation only, no decoding, no position, no output). Its real-time
 factor is 1 / (CPU seconds per sample × 100 Hz). Target: limbd ≥ 300× real time (subprocess,
-CPU time, without ``--out``).
+CPU time), with ``--out`` (issue 15) and without.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -33,6 +34,11 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import machine_info, machine_line, median, timed_subprocess, write_json, write_long_mtb
+
+# the in-process runs get the one-thread BLAS pool the CLI gives itself (limbd.blas_threads):
+# process_time() counts every thread, and a spinning OpenBLAS worker is no part of limbd's cost
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
 
 TARGET_RT = 300.0
 OUT_OVERHEAD_GOAL = 0.20  # what --out may add over the same run without it (CPU)
@@ -153,8 +159,10 @@ def run(seconds: float = 600.0, runs: int = 3, ahrs_samples: int = 3000) -> dict
     print(f"  {'peer: ahrs Madgwick.updateMARG x 3 only':<46s} {'':>7s} {'':>11s} {ahrs_us * 1e-4 * duration:7.2f} "
           f"{ahrs_rt:10.1f}x  ({ahrs_us:.0f} us/sample cpu, {ahrs_samples} samples, extrapolated)")
     met = rt_cpu["sub"] >= TARGET_RT
-    print(f"  target >= {TARGET_RT:g}x real time (subprocess, cpu): {'met' if met else 'MISSED'} "
-          f"({rt_cpu['sub']:.0f}x; wall {rt_wall['sub']:.0f}x; with --out {rt_cpu['sub_out']:.0f}x); "
+    met_out = rt_cpu["sub_out"] >= TARGET_RT
+    print(f"  target >= {TARGET_RT:g}x real time (subprocess, cpu): with --out (issue 15) "
+          f"{'met' if met_out else 'MISSED'} ({rt_cpu['sub_out']:.0f}x; wall {rt_wall['sub_out']:.0f}x), "
+          f"without {'met' if met else 'MISSED'} ({rt_cpu['sub']:.0f}x; wall {rt_wall['sub']:.0f}x); "
           f"--out file {out_size / 1e6:.1f} MB")
     adds = {k: median(cpu[f"{k}_out"]) / median(cpu[k]) - 1.0 for k in ("sub", "inproc")}
     print(f"  writing (--out) adds {adds['sub'] * 100:.0f} % CPU over no --out (subprocess), "
@@ -172,6 +180,7 @@ def run(seconds: float = 600.0, runs: int = 3, ahrs_samples: int = 3000) -> dict
         "rt_ahrs_peer": round(ahrs_rt, 1),
         "target_rt": TARGET_RT,
         "met": met,
+        "met_with_out": met_out,
         "out_mb": round(out_size / 1e6, 2),
         "out_adds_cpu": {k: round(v, 3) for k, v in adds.items()},
         "runs": {"wall_s": wall, "cpu_s": cpu, "loop_s": loop_s, "ahrs_us": ahrs},

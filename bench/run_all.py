@@ -125,7 +125,8 @@ def rows_process(d: dict[str, Any] | None, _text: str) -> list[Row]:
          _ratio(cpu["sub"], peer), "≥ 300×", _met(cpu["sub"] >= d["target_rt"])),
         ("  … same, wall clock (shared machine)", f"{wall['sub']:.0f}×", p, _ratio(wall["sub"], peer), "≥ 300×",
          _met(wall["sub"] >= d["target_rt"])),
-        ("  … with `--out OUT.mcap` (CPU s)", f"{cpu['sub_out']:.0f}×", p, _ratio(cpu["sub_out"], peer), "—", "n/a"),
+        ("  … with `--out OUT.mcap` (CPU s)", f"{cpu['sub_out']:.0f}×", p, _ratio(cpu["sub_out"], peer), "≥ 300×",
+         _met(cpu["sub_out"] >= d["target_rt"])),
         ("  … in-process `process_file` (CPU s), without / with out",
          f"{cpu['inproc']:.0f}× / {cpu['inproc_out']:.0f}×", p, _ratio(cpu["inproc"], peer), "—", "n/a"),
     ]
