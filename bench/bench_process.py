@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 import time
@@ -35,10 +34,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import machine_info, machine_line, median, timed_subprocess, write_json, write_long_mtb
 
+from limbd.blas_threads import use_one_blas_thread
+
 # the in-process runs get the one-thread BLAS pool the CLI gives itself (limbd.blas_threads):
 # process_time() counts every thread, and a spinning OpenBLAS worker is no part of limbd's cost
-for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_name, "1")
+use_one_blas_thread()
 
 TARGET_RT = 300.0
 OUT_OVERHEAD_GOAL = 0.20  # what --out may add over the same run without it (CPU)

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from limbd.blas_threads import BLAS_THREAD_VARIABLES
+
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "rectangle.mtb"
 
 PROBE = r"""
@@ -27,8 +29,7 @@ print(code, len(os.listdir("/proc/self/task")), os.environ.get("OPENBLAS_NUM_THR
 
 
 def _threads_after_process(tmp_path: Path, **env: str) -> tuple[int, int, str]:
-    clean = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
-                                                                "MKL_NUM_THREADS")}
+    clean = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARIABLES}
     out = subprocess.run([sys.executable, "-c", PROBE, str(FIXTURE), str(tmp_path / "s.json")],
                          capture_output=True, text=True, timeout=120, env={**clean, **env})
     assert out.returncode == 0, out.stderr

@@ -13,6 +13,8 @@ import sys
 
 import pytest
 
+from limbd.blas_threads import BLAS_THREAD_VARIABLES
+
 PROBE = r"""
 import ctypes, sys
 from limbd.malloc_tuning import fix_mmap_threshold
@@ -48,7 +50,7 @@ print(libc.mallinfo2().hblks - before)
 def _mmapped_after_a_large_free(mode: str) -> int:
     # one BLAS thread: hblks counts the whole process's mmapped blocks, and a thread pool that
     # numpy's import starts may map its buffers between the two readings (seen once, under load)
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env = {**os.environ, **dict.fromkeys(BLAS_THREAD_VARIABLES, "1")}
     out = subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, timeout=60, env=env)
     out.stdout = out.stdout.splitlines()[-1] if out.stdout.strip() else ""  # after any --help text
     if "mallinfo2" in out.stderr:  # not glibc >= 2.33: the property cannot be observed here
