@@ -3,7 +3,9 @@
 Each case is a fresh interpreter (the pool is sized once, at numpy's import) that runs the CLI
 for real (``limbd process`` of the bundled ``.mtb`` fixture, which imports numpy and runs the
 estimator) and then counts its own threads in ``/proc/self/task``: OpenBLAS's workers are
-threads of the process, so a pool of N shows as N - 1 threads more than one that has none.
+threads of the process, so a pool of N shows as N - 1 threads more than one that has none. The
+counts are compared with a run given ``OPENBLAS_NUM_THREADS=1`` by hand, so a thread of limbd's
+own (now or later) is in both.
 """
 
 from __future__ import annotations
@@ -23,7 +25,6 @@ PROBE = r"""
 import os, sys
 from limbd.cli import main
 code = main(["process", sys.argv[1], "--summary", sys.argv[2]])
-import numpy  # already imported by the estimator: this only names it
 print(code, len(os.listdir("/proc/self/task")), os.environ.get("OPENBLAS_NUM_THREADS"))
 """
 
@@ -39,14 +40,16 @@ def _threads_after_process(tmp_path: Path, **env: str) -> tuple[int, int, str]:
 
 def test_cli_runs_numpy_with_one_blas_thread(tmp_path: Path) -> None:
     code, threads, value = _threads_after_process(tmp_path)
+    _, one_thread, _ = _threads_after_process(tmp_path, OPENBLAS_NUM_THREADS="1")
     assert code == 0
     assert value == "1"
-    assert threads == 1, f"{threads} threads after `limbd process`: a BLAS pool was started"
+    assert threads == one_thread, f"{threads - one_thread} thread(s) more than with one BLAS thread: a pool was started"
 
 
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="a one-core machine has no BLAS worker to see")
 def test_a_users_own_setting_is_kept(tmp_path: Path) -> None:
     code, threads, value = _threads_after_process(tmp_path, OPENBLAS_NUM_THREADS="2")
+    _, one_thread, _ = _threads_after_process(tmp_path, OPENBLAS_NUM_THREADS="1")
     assert code == 0
     assert value == "2"
-    assert threads == 2, "OPENBLAS_NUM_THREADS=2 asked for one worker beside the main thread"
+    assert threads == one_thread + 1, "OPENBLAS_NUM_THREADS=2 asked for one worker beside the main thread"
