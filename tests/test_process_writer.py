@@ -24,6 +24,7 @@ from mcap.reader import make_reader
 
 from limbd.commands.process import process_file
 from limbd.config import Config
+from limbd.estimator.quat import qconj, qmul, qrot
 from limbd.pipeline import Pipeline, Sink
 from limbd.sinks import foxglove as fx
 from limbd.sinks.mcap_recorder import DISK_FULL, McapRecorder
@@ -133,6 +134,26 @@ def test_a_full_disk_stops_the_compiled_writer_with_one_line(
     assert len(lines) == 1, lines  # none of the SDK's per-message lines
 
 
+def _chain_with_helpers(pose: dict[str, Any]) -> list[tuple[Any, ...]]:
+    """``foxglove.chain`` as it was, with the quaternion helpers (the inline version must give
+    the same bits). Kept here, beside the test that holds the two equal, not in the library."""
+    segs = pose.get("segments") or {}
+    origins = fx._origins(pose)
+    out: list[tuple[Any, ...]] = []
+    parent, p_pos, p_q = fx.WORLD, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
+    for seg, proximal, _distal in fx.CHAIN:
+        q = (segs.get(seg) or {}).get("q")
+        pos = origins.get(proximal) or (origins.get("foot_sensor") if seg == "foot" else None)
+        if q is None or pos is None:
+            continue
+        q = fx._norm(q)
+        inv = qconj(p_q)
+        d = (pos[0] - p_pos[0], pos[1] - p_pos[1], pos[2] - p_pos[2])
+        out.append((parent, seg, qrot(inv, d), qmul(inv, q), pos))
+        parent, p_pos, p_q = seg, pos, q
+    return out
+
+
 def test_inline_chain_is_the_helper_algebra_bit_for_bit() -> None:
     """``foxglove.chain`` writes qrot/qmul out inline for speed; on every pose of a real walk it
     gives the same floats as the helper version it replaced."""
@@ -155,6 +176,6 @@ def test_inline_chain_is_the_helper_algebra_bit_for_bit() -> None:
     p.finish()
     assert len(sink.poses) > 1000
     for pose in sink.poses:
-        assert fx.chain(pose) == fx._chain_reference(pose)
+        assert fx.chain(pose) == _chain_with_helpers(pose)
     partial = {"segments": {"foot": {"q": [2.0, 0.0, 0.0, 0.0]}}, "foot": {"position": [1.0, 2.0, 0.5]}}
-    assert fx.chain(partial) == fx._chain_reference(partial) != []
+    assert fx.chain(partial) == _chain_with_helpers(partial) != []

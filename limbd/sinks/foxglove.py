@@ -15,7 +15,7 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from limbd.estimator.quat import qconj, qmul, qrot
+from limbd.estimator.quat import qconj, qrot
 from limbd.sinks.messages import encode, encode_rounded
 from limbd.sinks.model import FrameTransform, FrameTransforms, Quaternion, Time, Vector3, r6
 
@@ -111,25 +111,6 @@ def chain(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
         out.append((parent, seg, translation, rotation, pos))
         parent, px, py, pz = seg, pos[0], pos[1], pos[2]
         pw, pqx, pqy, pqz = qw, qx, qy, qz
-    return out
-
-
-def _chain_reference(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
-    """:func:`chain` with the helper functions (what it was): the tests hold the two equal."""
-    segs = pose.get("segments") or {}
-    origins = _origins(pose)
-    out: list[tuple[str, str, Vec, Vec, Vec]] = []
-    parent, p_pos, p_q = WORLD, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
-    for seg, proximal, _distal in CHAIN:
-        q = (segs.get(seg) or {}).get("q")
-        pos = origins.get(proximal) or (origins.get("foot_sensor") if seg == "foot" else None)
-        if q is None or pos is None:
-            continue
-        q = _norm(q)
-        inv = qconj(p_q)
-        d = (pos[0] - p_pos[0], pos[1] - p_pos[1], pos[2] - p_pos[2])
-        out.append((parent, seg, qrot(inv, d), qmul(inv, q), pos))
-        parent, p_pos, p_q = seg, pos, q
     return out
 
 
