@@ -141,12 +141,17 @@ def write_long_mtb(path: Path, seconds: float, seed: int = 0) -> dict[str, Any]:
 
 # -- /proc ------------------------------------------------------------------------------------
 
+def _stat_cpu_s(text: str) -> float:
+    """utime + stime in seconds from the text of a ``stat`` file (stat(5): fields 14, 15, after
+    the name in parentheses, which may itself hold spaces)."""
+    fields = text[text.rindex(")") + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
 def proc_cpu_s(pid: int) -> float:
     """utime + stime of ``pid`` in seconds (all its threads), from ``/proc/PID/stat``."""
     with open(f"/proc/{pid}/stat") as f:
-        text = f.read()
-    fields = text[text.rindex(")") + 2:].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # fields 14, 15 of stat(5)
+        return _stat_cpu_s(f.read())
 
 
 def proc_rss_mb(pid: int) -> float:
@@ -176,9 +181,8 @@ def proc_threads(pid: int) -> dict[int, tuple[str, float, int]]:
                 switches = sum(int(line.split()[1]) for line in f if "ctxt_switches" in line)
         except OSError:
             continue
-        fields = text[text.rindex(")") + 2:].split()
         name = text[text.index("(") + 1:text.rindex(")")]
-        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / CLK_TCK, switches)
+        out[int(tid)] = (name, _stat_cpu_s(text), switches)
     return out
 
 
