@@ -292,8 +292,10 @@ def run(minutes: float = 10.0, interval: float = 5.0, warmup: float = 12.0, daem
     env.setdefault("PYTHONPATH", str(REPO))
     # the peers get the one-thread BLAS pool limbd's CLI gives itself (limbd.blas_threads): an
     # idle OpenBLAS worker of numpy's import must not be counted against (or for) either side
-    # (limbd.blas_threads.BLAS_THREAD_VARIABLES, spelt out: this file's peer roles import no limbd)
-    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    # (imported here, in the bench role only: the peer roles import no limbd)
+    from limbd.blas_threads import BLAS_THREAD_VARIABLES
+
+    for name in BLAS_THREAD_VARIABLES:
         env.setdefault(name, "1")
     seconds = minutes * 60.0
     procs: list[subprocess.Popen[str]] = []
