@@ -752,10 +752,11 @@ class McapRecorder:
         self.state = DISK_FULL if full else ERROR
         self.error = f"{type(exc).__name__}: {exc}"
         where = self._path or self.directory
-        if self._log_failure and full:
-            log.error("recording stopped, disk full: %s (%s); live publishing continues", where, exc)
-        elif self._log_failure:
-            log.error("recording stopped: %s: %s; live publishing continues", where, self.error)
+        if self._log_failure:
+            if full:
+                log.error("recording stopped, disk full: %s (%s); live publishing continues", where, exc)
+            else:
+                log.error("recording stopped: %s: %s; live publishing continues", where, self.error)
         self._drop_file()
 
     def _drop_file(self) -> None:
