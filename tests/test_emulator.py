@@ -264,26 +264,32 @@ def test_stop_lets_the_client_read_what_it_was_sent(make, ports, drain_s: float)
     """A stop is a device switched off, not a link drop: the client keeps every byte it was sent.
 
     In fast mode the emulator keeps ~4 KB ahead of the reader, so a client that paused has
-    something unread in the pty at the stop, which the kernel flushes at the hang-up. With ``drain_s=0`` (an
-    immediate hang-up) that loss happens and must be counted instead.
+    something unread in the pty at the stop, which the kernel flushes at the hang-up. With
+    ``drain_s=0`` (an immediate hang-up) that loss happens and must be counted instead. That
+    case hangs up while the client is still paused: a client reading during an immediate
+    hang-up may take bytes between the emulator's count and its close, which no count can see.
     """
     emu = make()
     c = Client(ports(emu.path))
     bring_up(c, 3, [(0x0002, 0)] * 3)
     first = [struct.unpack_from(">H", f.data)[0] for f in c.mtdata(20)]
     time.sleep(0.1)  # the client falls behind: the emulator fills the pty meanwhile
-    stopping = threading.Thread(target=emu.stop, args=(drain_s,), daemon=True)
-    stopping.start()
-    got = first + _read_until_hangup(c)
-    stopping.join(5.0)
+    if drain_s:
+        stopping = threading.Thread(target=emu.stop, args=(drain_s,), daemon=True)
+        stopping.start()
+        got = first + _read_until_hangup(c)
+        stopping.join(5.0)
+    else:
+        emu.stop(drain_s)
+        got = first + _read_until_hangup(c)
     assert got and all((b - a) & 0xFFFF == 1 for a, b in itertools.pairwise(got))
     unread = (emu.stats.last_counter - got[-1]) & 0xFFFF
     if drain_s:
         assert unread == 0, f"{unread} samples sent before the stop never reached the client"
         assert emu.stats.samples_lost_in_flight == 0
     else:
-        # counted, from the slave's FIONREAD: exact for a reader that keeps up, a lower bound
-        # for one this far behind (the kernel holds more than FIONREAD shows)
+        # counted, from the slave's FIONREAD: a lower bound for a reader this far behind (the
+        # kernel holds more than the line discipline's 4 KiB that FIONREAD shows)
         assert 0 < emu.stats.samples_lost_in_flight <= unread
 
 

@@ -69,8 +69,11 @@ IN_FLIGHT_HORIZON = 1 << 18
 STOP_DRAIN_S = 1.0
 #: ... and gives up sooner once the client has read nothing for this long (it may have closed the port).
 STOP_STALL_S = 0.15
-#: ... and is done once the client's input queue has stayed empty for this long.
-STOP_EMPTY_S = 0.02
+#: A drop: how long the link is silent before the pty hangs up, for the reader to take what the
+#: kernel already holds. An rfcomm tty hangs up only after Bluetooth's link supervision timeout
+#: (seconds; the Core spec's default is 20 s), by when a reader that keeps up has read it all;
+#: a reader that keeps up needs microseconds, so a quarter second is plenty and keeps tests quick.
+DROP_SILENT_S = 0.25
 
 
 class XbusMasterEmulator:
@@ -265,29 +268,32 @@ class XbusMasterEmulator:
         self._master = self._slave = -1
 
     def _unread(self) -> int:
-        """Bytes written to the pty that the client has not read yet (the slave's FIONREAD)."""
+        """Bytes written to the pty that the client has not read yet (the slave's FIONREAD).
+
+        A write reaches the line discipline, which FIONREAD sees, a moment later, through the
+        kernel's flip buffers (right after a write, FIONREAD came up short 14,314 times in 20,000
+        here). Polling the slave first makes the kernel finish that move when the line discipline
+        is empty (n_tty_poll's tty_buffer_flush_work), so "0" means nothing is on its way. Behind
+        a reader that lags by more than the line discipline's 4 KiB, the count is a lower bound.
+        """
         try:
+            select.select([self._slave], [], [], 0)
             return struct.unpack("i", fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"))[0]
-        except OSError:
+        except (OSError, ValueError):
             return 0
 
     def _drain(self, timeout: float) -> None:
         """Write out what is queued and wait for the client to read it all: at most ``timeout`` s,
-        and no longer than ``STOP_STALL_S`` without the client reading a byte (it may be gone)."""
+        and no longer than ``STOP_STALL_S`` without the client reading a byte (it may be gone).
+        Then count what it left unread: the hang-up that follows discards it."""
         self._flush_burst()
         now = time.monotonic()
-        end, stalled_at, left, empty_since = now + timeout, now + STOP_STALL_S, -1, None
+        end, stalled_at, left = now + timeout, now + STOP_STALL_S, -1
         while now < end and now < stalled_at:
             self._write()
             unread = len(self._out) + self._unread()
-            if unread == 0:
-                # FIONREAD sees the line discipline's buffer only; the kernel moves what else
-                # the pty holds into it a moment later. Empty for a while is empty.
-                empty_since = now if empty_since is None else empty_since
-                if now - empty_since >= STOP_EMPTY_S:
-                    break
-            else:
-                empty_since = None
+            if unread == 0:  # nothing queued, nothing in the pty nor on its way there
+                break
             if unread != left:
                 left, stalled_at = unread, now + STOP_STALL_S
             time.sleep(0.005)
@@ -297,20 +303,34 @@ class XbusMasterEmulator:
         self._out.clear()
 
     def _drop(self, now: float, down_s: float | None = None) -> None:
-        """Hang up (close the master): the client sees EIO, like an rfcomm/USB loss."""
+        """Lose the link, as an rfcomm link does: it goes silent, then the pty hangs up (EIO).
+
+        What we had not sent yet is lost at once. What the kernel already holds stays readable
+        until the hang-up, ``DROP_SILENT_S`` later at most (sooner once the reader has taken it
+        all, or has read nothing for ``STOP_STALL_S``); what the reader leaves is lost with the
+        hang-up. Samples due while silent are lost with the link. The pty is then gone ``down_s``.
+        """
         self.stats.drops += 1
         if down_s is None:  # a scheduled fault drop (not hang_up())
             self._drops_left -= 1
             down_s = self.faults.drop_for
         self._drop_at = None
-        self._count_in_flight()
+        self._lose_unsent()
+        self._drain(DROP_SILENT_S)
+        self._close_pty()
+        self._up_at = time.monotonic() + down_s
+        log.info("emulator: link dropped, back in %.1f s", down_s)
+
+    def _lose_unsent(self) -> None:
+        """Discard our unsent output (held bursts too) and count the samples in it as lost in flight."""
+        sent = [(end, c) for end, c in self._in_flight if end <= self._written]
+        self.stats.samples_lost_in_flight += len(self._in_flight) - len(sent)
+        self.stats.samples_lost_in_flight += sum(1 for _, c in self._burst if c is not None)
+        self._in_flight = collections.deque(sent)
         self.stats.bytes_discarded += len(self._out) + sum(len(b) for b, _ in self._burst)
         self._queued -= len(self._out)  # never written: later offsets must line up with _written again
         self._out.clear()
         self._burst.clear()
-        self._close_pty()
-        self._up_at = now + down_s
-        log.info("emulator: link dropped, back in %.1f s", down_s)
 
     def _reconnect(self, now: float) -> None:
         self._up_at = None

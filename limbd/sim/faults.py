@@ -33,8 +33,11 @@ key                 value        effect
 
 Probabilities are per sample, in [0, 1]. Each drop comes ``drop_after`` seconds into the life
 of the current link. While the link is down the symlink is absent and the XM keeps measuring:
-samples due meanwhile are lost (``samples_lost_link``), and so is what the client had not read
-yet at the hang-up (``samples_lost_in_flight``). ``XbusMasterEmulator.hang_up(s)`` drops on demand.
+samples due meanwhile are lost (``samples_lost_link``). A drop silences the link first, then
+hangs the pty up (``DROP_SILENT_S`` later at most, as rfcomm does after the supervision timeout):
+what was not sent yet, and what the client had not read by the hang-up, is lost in flight
+(``samples_lost_in_flight``). ``drop_for`` counts from the hang-up. ``XbusMasterEmulator.hang_up(s)``
+drops on demand.
 """
 
 from __future__ import annotations
