@@ -271,10 +271,11 @@ class XbusMasterEmulator:
         """Bytes written to the pty that the client has not read yet (the slave's FIONREAD).
 
         A write reaches the line discipline, which FIONREAD sees, a moment later, through the
-        kernel's flip buffers (right after a write, FIONREAD came up short 14,314 times in 20,000
-        here). Polling the slave first makes the kernel finish that move when the line discipline
-        is empty (n_tty_poll's tty_buffer_flush_work), so "0" means nothing is on its way. Behind
-        a reader that lags by more than the line discipline's 4 KiB, the count is a lower bound.
+        kernel's flip buffers: right after a write, FIONREAD came up short after 2,027 to 14,314
+        of 20,000 writes here, and after none once polled (``tools/pty_fionread.py``). Polling
+        the slave first makes the kernel finish that move when the line discipline is empty
+        (n_tty_poll's tty_buffer_flush_work), so "0" means nothing is on its way. Behind a
+        reader that lags by more than the line discipline's 4 KiB, the count is a lower bound.
         """
         try:
             select.select([self._slave], [], [], 0)
