@@ -58,13 +58,21 @@ def _live_recording(tmp: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def checked(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
-    tmp = tmp_path_factory.mktemp("foxglove")
+def processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``limbd process --out`` of the 31 s straight walk (the walker ends ~25 m from the start)."""
+    tmp = tmp_path_factory.mktemp("processed")
     out = tmp / "straight.mcap"
     p = subprocess.run([sys.executable, "-m", "limbd", "process", str(REPO / "fixtures" / "straight.mtb"),
                         "--out", str(out), "--summary", str(tmp / "s.json")], capture_output=True, text=True,
                        timeout=180)
     assert p.returncode == 0, p.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def checked(processed: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
+    tmp = tmp_path_factory.mktemp("foxglove")
+    out = processed
     live = _live_recording(tmp)
     results = _check([out, live, LEGACY], tmp / "shots", 7.0)  # 7 s: mid first stride
     assert len(results) == 3, results
@@ -99,3 +107,13 @@ def test_a_0_1_recording_fails_the_same_check(checked: dict[str, dict[str, Any]]
     assert any("Unsupported encoding xbus" in p for p in res["problems"]), res
     assert any("/tf" in p and "transforms.timestamp" in p for p in res["problems"]), res
     assert not res["leg_drawn"], res
+
+
+def test_the_default_layout_keeps_the_leg_in_view_once_the_walker_has_left_the_start(
+        processed: Path, tmp_path: Path) -> None:
+    """At 25 s the walker is ~15 m from the world origin: a world-fixed camera shows only grid
+    (the layout did until this test), the default one follows the ``walker`` frame."""
+    [res] = _check([processed], tmp_path / "shots", 25.0)
+    assert "error" not in res, res
+    assert res["problems"] == [], res
+    assert res["leg_drawn"], res

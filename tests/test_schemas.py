@@ -131,6 +131,23 @@ def test_tf_chain_reproduces_joint_positions() -> None:
         assert q == pytest.approx(tuple(pose["segments"][child]["q"]), abs=1e-9)
 
 
+@pytest.mark.parametrize("worn", [("thigh", "shank", "foot"), ("foot",)])
+def test_tf_walker_frame_stands_on_the_ground_under_the_root_segment(worn: tuple[str, ...]) -> None:
+    """``world → walker`` (the default layout's camera follows it): under the hip, or the ankle
+    on a foot-only setup, at z = 0, never turned; the same in both /tf encoders."""
+    for i in (0, 40, 77):
+        pose = sample_pose(i, worn=worn)
+        if "thigh" in worn:  # the hip off the ankle's vertical, so the test tells them apart
+            pose["joints"]["hip"] = [pose["joints"]["hip"][0] + 0.3, 0.05, 1.04]
+        root = pose["joints"]["hip" if "thigh" in worn else "ankle"]
+        for tf in (fx.frame_transforms(pose, 5), json.loads(fx.frame_transforms_json(pose, 5) or b"{}")):
+            walker = [x for x in tf["transforms"] if x["child_frame_id"] == "walker"]
+            assert len(walker) == 1 and walker[0]["parent_frame_id"] == "world"
+            tr = walker[0]["translation"]
+            assert [tr["x"], tr["y"], tr["z"]] == pytest.approx([root[0], root[1], 0.0], abs=1e-6)
+            assert walker[0]["rotation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+
+
 def test_encode_rounds_and_maps_non_finite_to_null() -> None:
     data = m.encode({"a": 1.23456789, "b": [float("nan"), float("inf"), 2], "c": (1e-9,), "s": "é", "t": True})
     assert data == '{"a":1.234568,"b":[null,null,2],"c":[0.0],"s":"é","t":true}'.encode()

@@ -3,10 +3,11 @@
 Why: a recording opened in Foxglove should show a moving stick leg in the 3D panel with no
 extension. The 3D panel draws every frame of ``foxglove.FrameTransforms`` with a line to its
 parent, so a chain ``world → thigh (at the hip) → shank (at the knee) → foot (at the ankle)``
-already is a stick leg; frame-locked cylinders (``foxglove.SceneUpdate``, 1 Hz) give it volume
-(ecosystem.md §3.3). Field names and types follow Foxglove's documented schemas, whose text we
-ship in ``protocol/schemas/foxglove/``. Pure Python on purpose: 3–4 quaternions per sample are
-cheaper without numpy's per-call overhead.
+already is a stick leg (and ``world → walker`` gives the camera a frame to follow);
+frame-locked cylinders (``foxglove.SceneUpdate``, 1 Hz) give it volume (ecosystem.md §3.3).
+Field names and types follow Foxglove's documented schemas, whose text we ship in
+``protocol/schemas/foxglove/``. Pure Python on purpose: 3–4 quaternions per sample are cheaper
+without numpy's per-call overhead.
 """
 
 from __future__ import annotations
@@ -20,6 +21,10 @@ from limbd.sinks.messages import encode, encode_rounded
 from limbd.sinks.model import FrameTransform, FrameTransforms, Quaternion, Time, Vector3, r6
 
 WORLD = "world"
+#: A frame under the hip on the ground (z = 0, the foot's start height) that never turns: the
+#: default layout's camera follows it, so the leg stays in view and upright as the walker leaves
+#: the start, where a world-fixed camera loses it after ~10 s and a thigh-fixed one swings.
+WALKER = "walker"
 #: segment -> (joint at its proximal end, joint at its distal end)
 CHAIN: tuple[tuple[str, str, str], ...] = (
     ("thigh", "hip", "knee"),
@@ -114,9 +119,18 @@ def chain(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
     return out
 
 
+def tf_links(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
+    """``chain(pose)`` and, after it, ``world → walker``: the root segment's origin on the ground."""
+    links = chain(pose)
+    if links:
+        x, y = links[0][4][0], links[0][4][1]
+        links.append((WORLD, WALKER, (x, y, 0.0), (1.0, 0.0, 0.0, 0.0), (x, y, 0.0)))
+    return links
+
+
 def frame_transforms(pose: Mapping[str, Any], stamp_ns: int) -> dict[str, Any] | None:
     """``foxglove.FrameTransforms`` for one pose; ``None`` when nothing can be placed."""
-    links = chain(pose)
+    links = tf_links(pose)
     return _transforms(links, stamp_ns) if links else None
 
 
@@ -231,7 +245,7 @@ def frame_transforms_json(pose: Mapping[str, Any], stamp_ns: int) -> bytes | Non
     the one encoder: no dict per transform, no rounding pass (the recorder writes it for every
     pose it records ``/tf`` for). ``None`` when nothing can be placed.
     """
-    links = chain(pose)
+    links = tf_links(pose)
     if not links:
         return None
     ns = max(0, int(stamp_ns))
