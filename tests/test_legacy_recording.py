@@ -12,10 +12,10 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
+from _e2e import wait_until
 from mcap.reader import make_reader
 
 from limbd.client import Client
@@ -101,15 +101,19 @@ def test_replay_republishes_the_old_file(recorded: dict[str, list[bytes]]) -> No
 
         t = threading.Thread(target=listen, daemon=True)
         t.start()
-        time.sleep(0.2)
-        r = run(["replay", str(LEGACY), "--speed", "0", "--listen", endpoint, "--prefix", prefix, "--wait", "10"])
-        time.sleep(0.5)
+        # --wait: it starts once our pose subscription matches. At 5× (~500 poses/s) rather than
+        # --speed 0: poses go with CongestionControl.DROP, and an unpaced flood into a loaded
+        # subscriber lost 26 % of them (a shared 2-core machine), which is the live policy
+        # working, not the replay failing.
+        r = run(["replay", str(LEGACY), "--speed", "5", "--listen", endpoint, "--prefix", prefix, "--wait", "10"])
+        wait_until(lambda: len(got["pose"]) >= len(recorded["/limb/pose"])
+                   and len(got["stride"]) >= len(recorded["/limb/stride"]), 10.0)
     t.join(5)
     assert r.returncode == 0, r.stderr
     assert f"on {prefix}" in r.stderr
     assert len(got["stride"]) == len(recorded["/limb/stride"])
-    # a fast replay may outrun the subscription's first messages; most must arrive, all marked
-    assert len(got["pose"]) >= 0.8 * len(recorded["/limb/pose"])
+    # paced, all should arrive; DROP may still shed a few on a very loaded machine
+    assert len(got["pose"]) >= 0.95 * len(recorded["/limb/pose"])
     assert all(p["replay"] is True for p in got["pose"] + got["stride"])
     old_seqs = {json.loads(p)["seq"] for p in recorded["/limb/pose"]}
     assert {p["seq"] for p in got["pose"]} <= old_seqs
