@@ -21,9 +21,10 @@ from limbd.sinks.messages import encode, encode_rounded
 from limbd.sinks.model import FrameTransform, FrameTransforms, Quaternion, Time, Vector3, r6
 
 WORLD = "world"
-#: A frame under the hip on the ground (z = 0, the foot's start height) that never turns: the
-#: default layout's camera follows it, so the leg stays in view and upright as the walker leaves
-#: the start, where a world-fixed camera loses it after ~10 s and a thigh-fixed one swings.
+#: A frame on the ground (z = 0, the foot's start height) under the root joint (the hip; the
+#: ankle on a foot-only setup) that never turns: the default layout's camera follows it, so the
+#: leg stays in view and upright as the walker leaves the start, where a world-fixed camera loses
+#: it after ~10 s and a thigh-fixed one swings.
 WALKER = "walker"
 #: segment -> (joint at its proximal end, joint at its distal end)
 CHAIN: tuple[tuple[str, str, str], ...] = (
