@@ -227,7 +227,7 @@ def test_a_disk_that_fills_during_out_is_one_line_and_leaves_nothing(tmp_path, w
     prefix = ["unshare", "-rm", "sh", "-c", script]
     code = (  # the CLI with its writer chosen (it takes the compiled one when foxglove-sdk is installed)
         "import sys; from limbd.commands import process as p; from limbd.cli import main; "
-        f"p._OneFileRecorder.__init__.__kwdefaults__['writer'] = {writer!r}; sys.exit(main(sys.argv[1:]))"
+        f"p.process_file.__kwdefaults__['writer'] = {writer!r}; sys.exit(main(sys.argv[1:]))"
     )
     cmd = [*prefix, sys.executable, "-c", code, "process", str(FIXTURES / "straight.mtb"), "--out", str(out)]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)

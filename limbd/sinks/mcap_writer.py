@@ -41,7 +41,9 @@ class _File:
     """The recorder's open file as the SDK's writable: remembers the first ``OSError``.
 
     The SDK turns a failed write into a ``RuntimeError`` (at ``flush``/``close``) and log lines;
-    the recorder needs the ``OSError`` itself (``ENOSPC``: "disk full", not "error").
+    the recorder needs the ``OSError`` itself (``ENOSPC``: "disk full", not "error"). Every call
+    can be the one that fails: a buffered file writes its buffer out on ``seek`` as well (a disk
+    that filled there came out as the SDK's "attempted another write after a write method failed").
     """
 
     __slots__ = ("error", "f")
@@ -51,19 +53,17 @@ class _File:
         self.error: OSError | None = None
 
     def write(self, data: bytes | bytearray) -> int:
-        try:
-            return self.f.write(data)
-        except OSError as exc:
-            if self.error is None:
-                self.error = exc
-            raise
+        return self._noting(self.f.write, data)  # type: ignore[no-any-return]
 
     def seek(self, offset: int, whence: int = 0) -> int:
-        return self.f.seek(offset, whence)
+        return self._noting(self.f.seek, offset, whence)  # type: ignore[no-any-return]
 
     def flush(self) -> None:
+        self._noting(self.f.flush)
+
+    def _noting(self, call: Callable[..., Any], *args: Any) -> Any:
         try:
-            self.f.flush()
+            return call(*args)
         except OSError as exc:
             if self.error is None:
                 self.error = exc
