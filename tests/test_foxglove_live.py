@@ -97,11 +97,11 @@ def test_live_view_serves_tf_and_pose_of_a_running_daemon(tmp_path: Path) -> Non
         assert first["timestamp"]["sec"] * 1_000_000_000 + first["timestamp"]["nsec"] == t
         assert walker["rotation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}  # it never turns
         pose = by_stamp.get(t)
-        if pose is not None:  # world -> thigh is the hip position of the same sample, walker under it
+        if pose is not None:  # world -> thigh and world -> walker: the hip of the same sample
             hip = pose["joints"]["hip"]
             tr, wt = first["translation"], walker["translation"]
             assert [tr["x"], tr["y"], tr["z"]] == pytest.approx(hip, abs=2e-6)
-            assert [wt["x"], wt["y"], wt["z"]] == pytest.approx([hip[0], hip[1], 0.0], abs=2e-6)
+            assert [wt["x"], wt["y"], wt["z"]] == pytest.approx(hip, abs=2e-6)
             matched += 1
     assert matched >= 40
 

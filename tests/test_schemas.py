@@ -132,9 +132,9 @@ def test_tf_chain_reproduces_joint_positions() -> None:
 
 
 @pytest.mark.parametrize("worn", [("thigh", "shank", "foot"), ("foot",)])
-def test_tf_walker_frame_stands_on_the_ground_under_the_root_segment(worn: tuple[str, ...]) -> None:
-    """``world → walker`` (the default layout's camera follows it): under the hip, or the ankle
-    on a foot-only setup, at z = 0, never turned; the same in both /tf encoders."""
+def test_tf_walker_frame_is_at_the_root_joint_and_never_turns(worn: tuple[str, ...]) -> None:
+    """``world → walker`` (the default layout's camera follows it): at the hip, or the ankle on
+    a foot-only setup, never turned; the same in both /tf encoders."""
     for i in (0, 40, 77):
         pose = sample_pose(i, worn=worn)
         if "thigh" in worn:  # the hip off the ankle's vertical, so the test tells them apart
@@ -144,7 +144,7 @@ def test_tf_walker_frame_stands_on_the_ground_under_the_root_segment(worn: tuple
             walker = [x for x in tf["transforms"] if x["child_frame_id"] == "walker"]
             assert len(walker) == 1 and walker[0]["parent_frame_id"] == "world"
             tr = walker[0]["translation"]
-            assert [tr["x"], tr["y"], tr["z"]] == pytest.approx([root[0], root[1], 0.0], abs=1e-6)
+            assert [tr["x"], tr["y"], tr["z"]] == pytest.approx(root, abs=1e-6)
             assert walker[0]["rotation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
 
 

@@ -21,10 +21,10 @@ from limbd.sinks.messages import encode, encode_rounded
 from limbd.sinks.model import FrameTransform, FrameTransforms, Quaternion, Time, Vector3, r6
 
 WORLD = "world"
-#: A frame on the ground (z = 0, the foot's start height) under the root joint (the hip; the
-#: ankle on a foot-only setup) that never turns: the default layout's camera follows it, so the
-#: leg stays in view and upright as the walker leaves the start, where a world-fixed camera loses
-#: it after ~10 s and a thigh-fixed one swings.
+#: A frame at the root joint (the hip; the ankle on a foot-only setup) that never turns: the
+#: default layout's camera follows it, so the leg stays in view and upright as the walker leaves
+#: the start, where a world-fixed camera loses it after ~10 s and a thigh-fixed one swings. At
+#: the joint's height, not on the ground: a walk up a ramp or stairs climbs metres.
 WALKER = "walker"
 #: segment -> (joint at its proximal end, joint at its distal end)
 CHAIN: tuple[tuple[str, str, str], ...] = (
@@ -121,11 +121,11 @@ def chain(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
 
 
 def tf_links(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
-    """``chain(pose)`` and, after it, ``world → walker``: the root segment's origin on the ground."""
+    """``chain(pose)`` and, after it, ``world → walker``: the root segment's origin, unrotated."""
     links = chain(pose)
     if links:
-        x, y = links[0][4][0], links[0][4][1]
-        links.append((WORLD, WALKER, (x, y, 0.0), (1.0, 0.0, 0.0, 0.0), (x, y, 0.0)))
+        origin = links[0][4]
+        links.append((WORLD, WALKER, origin, (1.0, 0.0, 0.0, 0.0), origin))
     return links
 
 
