@@ -209,7 +209,7 @@ class XbusMasterEmulator:
 
         def _now(now: float) -> bytes:
             if self._master >= 0:
-                self._drop(now, down_s)
+                self._drop(down_s)
             return b""
 
         self._request(_now)
@@ -286,7 +286,8 @@ class XbusMasterEmulator:
     def _drain(self, timeout: float) -> None:
         """Write out what is queued and wait for the client to read it all: at most ``timeout`` s,
         and no longer than ``STOP_STALL_S`` without the client reading a byte (it may be gone).
-        Then count what it left unread: the hang-up that follows discards it."""
+        Then count as lost what is still unsent and what it left unread: the hang-up that
+        follows discards both."""
         self._flush_burst()
         now = time.monotonic()
         end, stalled_at, left = now + timeout, now + STOP_STALL_S, -1
@@ -299,11 +300,10 @@ class XbusMasterEmulator:
                 left, stalled_at = unread, now + STOP_STALL_S
             time.sleep(0.005)
             now = time.monotonic()
+        self._lose_unsent()
         self._count_in_flight()
-        self.stats.bytes_discarded += len(self._out)
-        self._out.clear()
 
-    def _drop(self, now: float, down_s: float | None = None) -> None:
+    def _drop(self, down_s: float | None = None) -> None:
         """Lose the link, as an rfcomm link does: it goes silent, then the pty hangs up (EIO).
 
         What we had not sent yet is lost at once. What the kernel already holds stays readable
@@ -358,7 +358,7 @@ class XbusMasterEmulator:
         for fn in requests:
             self._emit(fn(now))
         if self._drop_at is not None and now >= self._drop_at:
-            self._drop(now)
+            self._drop()
         if self._up_at is not None and now >= self._up_at:
             self._reconnect(now)
         up = self._master >= 0
@@ -455,15 +455,14 @@ class XbusMasterEmulator:
             self._in_flight.append((self._queued, counter))
 
     def _count_in_flight(self) -> None:
-        """At a hang-up: valid samples queued or written but not yet read by the client are lost.
+        """At a hang-up, once ``_lose_unsent`` has counted our unsent output: the samples written
+        but not yet read by the client are lost.
 
-        What the client has not read is our unsent output plus the slave's input queue
-        (FIONREAD). The kernel shows at most its ~4 KiB line-discipline buffer there, so the
-        count is exact while the reader keeps up and a lower bound when it lags further.
+        What the client has not read is the slave's input queue (FIONREAD, see ``_unread``): exact
+        while the reader keeps up, a lower bound when it lags by more than 4 KiB.
         """
         received = self._written - self._unread()
         lost = sum(1 for end, _ in self._in_flight if end > received)
-        lost += sum(1 for _, c in self._burst if c is not None)
         delivered = [c for end, c in self._in_flight if end <= received]
         if delivered:
             self.stats.last_delivered_at_drop = delivered[-1]
