@@ -1,7 +1,8 @@
 """Start-up: the CPU of ``limbd process``, ``info``, ``report`` and ``decode`` on a small input,
-beside the bare interpreter (``python -c pass``) in the same run.
+before the first byte of the input is read and for the whole command, beside the bare
+interpreter (``python -c pass``) in the same run.
 
-    python bench/bench_startup.py [--runs 5] [--seconds 2] [--baseline DIR] [--json OUT.json]
+    python bench/bench_startup.py [--runs 5] [--seconds 2] [--baseline DIR] [--bytecode as-is] [--json OUT.json]
 
 Why: a study re-processed file by file, or ``limbd info`` over a folder of sessions, pays the
 start-up once per file; on the waist host's slow core it is most of what a short command costs.
@@ -9,16 +10,28 @@ Each verb's input is the first ``--seconds`` of ``fixtures/straight.mtb`` (its C
 the MTData after it: 3 MTx at 100 Hz), so the work itself is small and what is measured is the
 start-up: the interpreter, the imports the verb needs, reading the config. ``info`` and
 ``report`` read the same samples as a recording (made once with ``limbd process --out``,
-untimed). Each figure is the child's own user + sys CPU (``wait4``), the median of ``--runs``.
-Two more peers show the floor under a verb: ``import numpy`` (what ``process`` needs for the
-estimator) and ``import matplotlib.pyplot`` (what ``report`` draws its figures with).
+untimed). Two figures a verb, each the median of ``--runs``:
+
+* *before the first byte*, issue 25's start-up: the verb run through ``startup_probe.py``, which
+  records ``time.process_time()`` (the whole process's CPU since exec) when the input file is
+  first opened, and which heavy libraries were imported by then;
+* *whole*: the child's own user + sys CPU (``wait4``) of ``python -m limbd VERB``, exit included.
+
+Floors: ``import numpy`` (what ``process`` needs for the estimator, with one BLAS thread as the
+CLI sets it) and ``import matplotlib.pyplot`` (what ``report`` draws its figures with); their
+"before" figure is the CPU at the end of the import.
 ``--baseline DIR``: each verb also run from another limbd source tree (``PYTHONPATH=DIR``), in the
 same rounds: the before/after of a change under the same load.
+``--bytecode``: ``cached`` (default) runs every child with a bytecode cache in the bench's temp
+folder (``PYTHONPYCACHEPREFIX``, filled by one untimed round first), as an installed limbd runs
+(pip writes the ``.pyc`` files at install); ``as-is`` keeps this environment's setting, where
+``PYTHONDONTWRITEBYTECODE=1`` makes every run compile limbd's own modules from source again.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -49,20 +62,27 @@ def small_input(dst: Path, seconds: float) -> Path:
     return dst
 
 
-def verbs(tmp: Path, mtb: Path, mcap: Path) -> dict[str, list[str]]:
-    """Each measured command line (after ``python``)."""
+PROBE = Path(__file__).resolve().parent / "startup_probe.py"
+#: a floor's "before the first byte": the CPU when its import is done (``sys.argv[1]``: the result file)
+_AT_END = "; import json, sys, time; open(sys.argv[1], 'w').write(json.dumps({'cpu_s': time.process_time()}))"
+_ONE_BLAS = "from limbd.host.blas_threads import use_one_blas_thread; use_one_blas_thread(); "
+
+
+def verbs(tmp: Path, mtb: Path, mcap: Path) -> dict[str, tuple[Path | None, list[str]]]:
+    """Each measured command: (its input file, the arguments after ``python -m limbd``); a floor
+    (``python -c ...``): (None, the arguments after ``python``)."""
     return {
-        "python -c pass": ["-c", "pass"],
-        "python -c 'import numpy'": ["-c", "import numpy"],
-        "python -c 'import matplotlib.pyplot'": ["-c", "import matplotlib.pyplot"],
-        "process": ["-m", "limbd", "process", str(mtb)],
-        "info": ["-m", "limbd", "info", str(mcap)],
-        "report": ["-m", "limbd", "report", str(mcap), "--out", str(tmp / "r.html")],
-        "decode": ["-m", "limbd", "decode", str(mtb), "--summary"],
+        "python -c pass": (None, ["-c", "pass"]),
+        "python -c 'import numpy'": (None, ["-c", _ONE_BLAS + "import numpy"]),
+        "python -c 'import matplotlib.pyplot'": (None, ["-c", _ONE_BLAS + "import matplotlib.pyplot"]),
+        "process": (mtb, ["process", str(mtb)]),
+        "info": (mcap, ["info", str(mcap)]),
+        "report": (mcap, ["report", str(mcap), "--out", str(tmp / "r.html")]),
+        "decode": (mtb, ["decode", str(mtb), "--summary"]),
     }
 
 
-def _cpu_s(args: list[str], work: Path, tree: Path | None) -> float:
+def _child(args: list[str], work: Path, tree: Path | None) -> float:
     """The child's CPU s; ``tree``: the limbd source tree it imports (default: this checkout)."""
     if tree is None:
         return timed_subprocess([sys.executable, *args], work, "bench_startup")[1]
@@ -77,40 +97,100 @@ def _cpu_s(args: list[str], work: Path, tree: Path | None) -> float:
             os.environ["PYTHONPATH"] = saved
 
 
-def run(runs: int, seconds: float, baseline: Path | None = None) -> dict[str, Any]:
+def measure(cmd: tuple[Path | None, list[str]], work: Path, tree: Path | None) -> tuple[float, float, list[str]]:
+    """(CPU s before the first byte of the input is read, CPU s of the whole command, the watched
+    libraries imported by the first read) of one command, each from its own run."""
+    src, args = cmd
+    result = work / "probe.json"
+    result.unlink(missing_ok=True)
+    if src is None:  # a floor: its whole run, then its CPU at the end of the import
+        whole = _child(args, work, tree)
+        _child([args[0], args[1] + _AT_END, str(result)], work, tree)
+    else:
+        whole = _child(["-m", "limbd", *args], work, tree)
+        _child([str(PROBE), str(result), str(src), *args], work, tree)
+    if not result.exists():
+        raise SystemExit(f"bench_startup: {' '.join(args)} never opened {src}")
+    probe = json.loads(result.read_text())
+    return probe["cpu_s"], whole, probe.get("loaded", [])
+
+
+def _bytecode_env(mode: str, tmp: Path) -> None:
+    """``cached``: every child writes and reads its ``.pyc`` files under ``tmp`` (an installed
+    limbd has them); ``as-is``: the environment as it is."""
+    if mode == "cached":
+        os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+        os.environ["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
+
+
+def run(runs: int, seconds: float, baseline: Path | None = None, bytecode: str = "cached") -> dict[str, Any]:
     print(machine_line())
+    saved_env = dict(os.environ)
     with tempfile.TemporaryDirectory(prefix="limbd-bench-startup-") as t:
         tmp = Path(t)
-        mtb = small_input(tmp / "small.mtb", seconds)
-        size = mtb.stat().st_size
-        mcap = tmp / "small.mcap"
-        timed_subprocess([sys.executable, "-m", "limbd", "process", str(mtb), "--out", str(mcap)], tmp,
-                         "bench_startup")
-        cmds = verbs(tmp, mtb, mcap)
-        cpu: dict[str, list[float]] = {k: [] for k in cmds}
-        base: dict[str, list[float]] = {k: [] for k in cmds if baseline and not k.startswith("python")}
-        for _ in range(runs):  # interleaved: a busy minute of the machine weighs on every verb alike
-            for name, args in cmds.items():
-                cpu[name].append(_cpu_s(args, tmp, None))
-                if name in base:
-                    base[name].append(_cpu_s(args, tmp, baseline))
-    bare = median(cpu["python -c pass"])
-    print(f"first {seconds:g} s of {SOURCE.name} ({size} B); CPU s (user + sys of the child), "
-          f"median of {runs}")
-    print(f"| command | CPU s | min | − bare interpreter | target | met? |{' baseline CPU s |' if base else ''}")
-    print(f"|---|---|---|---|---|---|{'---|' if base else ''}")
+        _bytecode_env(bytecode, tmp)
+        try:
+            mtb = small_input(tmp / "small.mtb", seconds)
+            size = mtb.stat().st_size
+            mcap = tmp / "small.mcap"
+            timed_subprocess([sys.executable, "-m", "limbd", "process", str(mtb), "--out", str(mcap)], tmp,
+                             "bench_startup")
+            cmds = verbs(tmp, mtb, mcap)
+            trees = [None, *([baseline] if baseline else [])]
+            for name, cmd in cmds.items():  # untimed: fills the bytecode cache (and the page cache)
+                for tree in trees if not name.startswith("python") else [None]:
+                    measure(cmd, tmp, tree)
+            first: dict[str, list[float]] = {k: [] for k in cmds}
+            whole: dict[str, list[float]] = {k: [] for k in cmds}
+            loaded: dict[str, list[str]] = {}
+            base_first: dict[str, list[float]] = {k: [] for k in cmds if baseline and not k.startswith("python")}
+            base_whole: dict[str, list[float]] = {k: [] for k in base_first}
+            base_loaded: dict[str, list[str]] = {}
+            for _ in range(runs):  # interleaved: a busy minute of the machine weighs on every verb alike
+                for name, cmd in cmds.items():
+                    f, w, loaded[name] = measure(cmd, tmp, None)
+                    first[name].append(f)
+                    whole[name].append(w)
+                    if name in base_first:
+                        f, w, base_loaded[name] = measure(cmd, tmp, baseline)
+                        base_first[name].append(f)
+                        base_whole[name].append(w)
+        finally:
+            os.environ.clear()
+            os.environ.update(saved_env)
+    bare = median(whole["python -c pass"])
+    print(f"first {seconds:g} s of {SOURCE.name} ({size} B); CPU s of the child, median of {runs}; bytecode {bytecode}"
+          f"{f'; baseline {baseline}' if baseline else ''}")
+    b = bool(base_first)
+    print("| command | CPU s before the first byte | target ≤ 0.15 s | whole CPU s | whole min | whole − bare |"
+          + (" baseline: before the first byte | baseline: whole |" if b else ""))
+    print("|---|---|---|---|---|---|" + ("---|---|" if b else ""))
     rows = {}
-    for name, xs in cpu.items():
-        med = median(xs)
-        target = "" if name.startswith("python") else f"≤ {TARGET_S:g} s"
-        ok = "" if not target else ("yes" if med <= TARGET_S else "**no**")
-        was = f" {median(base[name]):.3f} |" if name in base else (" |" if base else "")
-        print(f"| `{name}` | {med:.3f} | {min(xs):.3f} | {med - bare:+.3f} | {target} | {ok} |{was}")
-        rows[name] = {"cpu_s_median": round(med, 4), "cpu_s_min": round(min(xs), 4), "runs": [round(x, 4) for x in xs],
-                      **({"baseline_cpu_s_median": round(median(base[name]), 4)} if name in base else {})}
-    met = all(rows[k]["cpu_s_median"] <= TARGET_S for k in rows if not k.startswith("python"))
-    return {"bench": "startup", "machine": machine_info(), "seconds": seconds, "runs": runs, "verbs": rows,
-            "target_s": TARGET_S, "met": met}
+    for name in cmds:
+        f_med, w_med = median(first[name]), median(whole[name])
+        met = "" if name.startswith("python") else ("yes" if f_med <= TARGET_S else "**no**")
+        was = (f" {median(base_first[name]):.3f} | {median(base_whole[name]):.3f} |" if name in base_first
+               else (" | |" if b else ""))
+        print(f"| `{name}` | {f_med:.3f} | {met} | {w_med:.3f} | {min(whole[name]):.3f} | {w_med - bare:+.3f} |{was}")
+        rows[name] = {
+            "first_read_cpu_s_median": round(f_med, 4), "first_read_runs": [round(x, 4) for x in first[name]],
+            "cpu_s_median": round(w_med, 4), "cpu_s_min": round(min(whole[name]), 4),
+            "runs": [round(x, 4) for x in whole[name]],
+            **({"loaded_at_first_read": loaded[name]} if not name.startswith("python") else {}),
+            **({"baseline_first_read_cpu_s_median": round(median(base_first[name]), 4),
+                "baseline_cpu_s_median": round(median(base_whole[name]), 4),
+                "baseline_loaded_at_first_read": base_loaded[name]} if name in base_first else {}),
+        }
+    print("imported when the input is first opened:")
+    for name in cmds:
+        if not name.startswith("python"):
+            was = f"  (baseline: {', '.join(base_loaded[name]) or '-'})" if name in base_loaded else ""
+            print(f"  {name:8s} {', '.join(loaded[name]) or '-'}{was}")
+    verbs_only = [k for k in rows if not k.startswith("python")]
+    return {"bench": "startup", "machine": machine_info(), "seconds": seconds, "runs": runs, "bytecode": bytecode,
+            "verbs": rows, "target_s": TARGET_S,
+            "met": all(rows[k]["first_read_cpu_s_median"] <= TARGET_S for k in verbs_only),
+            "met_whole": all(rows[k]["cpu_s_median"] <= TARGET_S for k in verbs_only)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,9 +198,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=2.0, help="seconds of the fixture each verb reads")
     ap.add_argument("--baseline", metavar="DIR", type=Path, help="also run each verb from this limbd source tree")
+    ap.add_argument("--bytecode", choices=("cached", "as-is"), default="cached",
+                    help="cached: .pyc files in a cache of the bench's own (default); as-is: this environment's")
     ap.add_argument("--json", metavar="OUT.json")
     args = ap.parse_args(argv)
-    write_json(args.json, run(args.runs, args.seconds, args.baseline))
+    write_json(args.json, run(args.runs, args.seconds, args.baseline, args.bytecode))
     return 0
 
 
