@@ -12,18 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import socket
 import sys
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Union
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on 3.10 only
-    import tomli as tomllib
 
 from limbd.errors import ConfigError
 from limbd.estimator.config import EstimatorConfig
@@ -125,6 +119,8 @@ class ZenohConfig:
             raise ValueError(f"key_prefix must not contain wildcards: {self.key_prefix!r}")
 
     def prefix(self, side: str) -> str:
+        import socket  # here: only the daemon's verbs name a host (3 ms of every verb's start-up)
+
         return self.key_prefix.format(hostname=socket.gethostname().split(".")[0] or "host", side=side)
 
 
@@ -247,6 +243,12 @@ def load_config(
     where = str(path) if path is not None else "<defaults>"
     data: dict[str, Any] = {}
     if path is not None:
+        # here: a verb without a config file (`limbd process x.mtb`) parses no TOML (4 ms of imports)
+        if sys.version_info >= (3, 11):
+            import tomllib
+        else:  # pragma: no cover - exercised on 3.10 only
+            import tomli as tomllib
+
         try:
             with open(path, "rb") as f:
                 data = tomllib.load(f)

@@ -53,3 +53,27 @@ def test_a_users_own_setting_is_kept(tmp_path: Path) -> None:
     assert code == 0
     assert value == "2"
     assert threads == one_thread + 1, "OPENBLAS_NUM_THREADS=2 asked for one worker beside the main thread"
+
+
+SPY = r"""
+import sys
+import limbd.host.blas_threads as blas
+numpy_already = []
+real = blas.use_one_blas_thread
+def spy():
+    numpy_already.append("numpy" in sys.modules)
+    real()
+blas.use_one_blas_thread = spy  # before limbd.cli binds the name
+from limbd.cli import main
+code = main(["process", sys.argv[1], "--summary", sys.argv[2]])
+print(code, numpy_already, "numpy" in sys.modules)
+"""
+
+
+def test_the_cli_asks_for_one_thread_before_anything_imports_numpy(tmp_path: Path) -> None:
+    """The variables are read once, at numpy's import: ``limbd``, ``limbd.cli`` and what they
+    import (``limbd.config`` is not among them) must not import numpy before the CLI sets them."""
+    out = subprocess.run([sys.executable, "-c", SPY, str(FIXTURE), str(tmp_path / "s.json")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split(maxsplit=1)[1].strip() == "[False] True"  # called once, numpy not yet; then imported

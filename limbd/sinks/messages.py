@@ -19,7 +19,6 @@ import json
 import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib.resources import files
 from typing import Any
 
 from limbd.sinks.model import DECIMALS as DECIMALS  # re-exported: the wire precision
@@ -119,6 +118,8 @@ def schema_text(name: str) -> bytes:
         rel = SCHEMA_FILES[name]
     except KeyError:
         raise KeyError(f"unknown schema {name!r} (known: {', '.join(SCHEMA_FILES)})") from None
+    from importlib.resources import files  # here: 3 ms of imports that only a recorder's schemas need
+
     return files("limbd.protocol").joinpath("schemas", *rel.split("/")).read_bytes()
 
 
@@ -130,6 +131,8 @@ def schema(name: str) -> dict[str, Any]:
 @functools.cache
 def keys_contract() -> dict[str, Any]:
     """``protocol/keys.json``: the key expressions as data."""
+    from importlib.resources import files  # here: see schema_text
+
     return json.loads(files("limbd.protocol").joinpath("keys.json").read_bytes())
 
 

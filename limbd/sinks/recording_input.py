@@ -3,8 +3,8 @@
 Why a module of its own, in ``limbd.sinks``: ``limbd process`` and ``limbd report`` both read a
 limbd ``.mcap`` recording or an ``.mtb`` / raw XBus log and feed its frames to the pipeline; what
 they share belongs below both of them (the report must not import a command module). It imports
-neither the mcap library nor the pipeline at import time, so a verb that only needs
-:func:`read_head` starts fast.
+neither the mcap library, the pipeline nor ``limbd.config`` at import time, so a verb that only
+needs :func:`read_head` (``limbd info``, through ``mcap_reader``) starts fast.
 """
 
 from __future__ import annotations
@@ -12,11 +12,13 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from limbd.config import Config, config_from_dict, load_config
 from limbd.errors import ConfigError, UsageError
 from limbd.sinks.recording_names import MCAP_MAGIC, RAW_TOPIC
+
+if TYPE_CHECKING:
+    from limbd.config import Config
 
 #: bytes read at a time from an ``.mtb`` / raw XBus log
 CHUNK = 1 << 16
@@ -48,6 +50,8 @@ def processing_config(path: str | None, mcap: Path | None) -> Config:
     """The config to re-process with: ``path`` if given, else the one a recording embeds (its
     processing tables), else the defaults (an ``.mtb`` carries none; an older limbd's config that
     no longer validates falls back to the defaults too)."""
+    from limbd.config import Config, config_from_dict, load_config  # here: `limbd info` reads no config
+
     if path:
         return load_config(path)
     if mcap is not None:
