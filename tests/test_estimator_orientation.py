@@ -11,8 +11,13 @@ import math
 import pytest
 
 from limbd.estimator.config import EstimatorConfig
-from limbd.estimator.orientation import OrientationConfig, SegmentOrientation, acc_bias_along_gravity
-from limbd.estimator.quat import qrot, qrot_inv, yaw_of
+from limbd.estimator.orientation import (
+    OrientationConfig,
+    SegmentOrientation,
+    acc_bias_along_gravity,
+    to_prior_frame,
+)
+from limbd.estimator.quat import qexp, qrot, qrot_inv, yaw_of
 from limbd.estimator.types import ImuReading
 
 G = 9.81
@@ -69,6 +74,34 @@ def test_a_wrong_tilt_converges_to_gravity_at_the_gain() -> None:
         o.step(ImuReading(acc, (0.0, 0.0, 0.0), None), (i + 1) * DT, DT, 0.1)
     up = qrot(o.q, (0.0, 0.0, 1.0))
     assert math.degrees(math.acos(min(1.0, up[2]))) == pytest.approx(5.0 - math.degrees(2 * 0.1 * 0.2), abs=0.05)
+
+
+def test_to_prior_frame_is_the_rotation_over_the_interval() -> None:
+    """A world-fixed vector v_k in the frame of sample k is R(θ) v_k in the frame of k−1, with θ
+    the interval's rotation vector (q_k = q_k−1 ⊗ exp(θ)): compared with the quaternion rotation."""
+    theta = (0.03, -0.08, 0.05)  # 0.1 rad: a 10 rad/s swing at 100 Hz
+    v = (0.3, -9.5, 2.0)
+    assert to_prior_frame(*theta, *v) == pytest.approx(qrot(qexp(*theta), v), abs=1e-9)
+    assert to_prior_frame(0.0, 0.0, 0.0, *v) == v
+
+
+def test_a_turning_sensor_fed_exact_gravity_is_not_a_sample_behind() -> None:
+    """A sensor pitching at a constant 1.5 rad/s (a shank rolling over the flat foot) with its
+    exact gravity reading at every sample: the attitude stays on gravity within the gain's
+    dither (2β·dt = 0.06° at β = 0.05). A gradient taken at the last sample's attitude against
+    this sample's reading would settle one interval's rotation behind, ω·dt = 0.86°."""
+    w, beta = 1.5, 0.05
+    o = _aligned((0.0, 0.0, G))
+    worst = 0.0
+    for i in range(1, 201):  # 2 s: the sensor turns by 172°, gravity sweeps through its frame
+        a = w * i * DT
+        acc = (-G * math.sin(a), 0.0, G * math.cos(a))  # Rᵀ g for R = Ry(a)
+        o.step(ImuReading(acc, (0.0, w, 0.0), None), i * DT, DT, beta)
+        up = qrot_inv(o.q, (0.0, 0.0, 1.0))
+        cos = sum(u * c / G for u, c in zip(up, acc, strict=True))
+        if i > 50:  # after any start-up transient
+            worst = max(worst, math.degrees(math.acos(min(1.0, cos))))
+    assert worst < 0.1, worst
 
 
 def test_a_constant_gyro_bias_is_learnt_while_still() -> None:

@@ -82,6 +82,22 @@ def test_angles_and_joint_centres_match_the_truth(straight_c3d: dict) -> None:
         assert np.sqrt(np.mean(err**2)) < 0.05, label  # m; the foot trajectory's drift included
 
 
+def test_the_ankle_angle_has_no_offset(straight_c3d: dict) -> None:
+    """RAnkleAngles x against the walker's own segment frames: its mean error after the 3rd stride,
+    not only its RMSE. The shank rolls forward over the flat foot at 1-2.5 rad/s, so a tilt
+    correction one sample late (the Madgwick gradient at the last sample's attitude against this
+    sample's gravity) holds the shank ω·dt ≥ 0.57° behind and offsets the ankle by that (0.57°
+    measured here before the fix, 0.08° after); 0.3° is half the smallest such lag."""
+    truth = load_truth(STRAIGHT.with_suffix(".truth.npz"))
+    labels = straight_c3d["ezc3d"]["labels"]
+    k = labels.index("RAnkleAngles")
+    x = straight_c3d["points"][0, k].copy()
+    x[straight_c3d["residuals"][k] < 0] = np.nan
+    after = (np.arange(len(x)) / 100.0 >= be.after_third_stride(truth)) & ~np.isnan(x)
+    bias = float(np.mean(x[after] - truth.angles_deg()[after, 2]))
+    assert abs(bias) < 0.3, bias
+
+
 def test_groups_say_who_wrote_it_the_subject_and_the_strides(straight_c3d: dict) -> None:
     params = straight_c3d["ezc3d_obj"]["parameters"]
     assert params["MANUFACTURER"]["SOFTWARE"]["value"] == ["limbd export"]

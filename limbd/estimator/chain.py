@@ -40,9 +40,6 @@ ANKLE_OFFSET_MAX_M = 0.3
 # m: a solved knee-to-ankle distance outside this range is not a shank (Winter's anthropometry:
 # shank = 0.246 × height, 0.37-0.49 m for adults of 1.5-2.0 m): keep the standing axis then
 SHANK_LENGTH_RANGE_M = (0.2, 0.7)
-# the compensated reading is built with tuple.__new__ (NamedTuple._make without its Python frame):
-# one per leg sample while the foot is flat
-_record = tuple.__new__
 # unit-vector change of a long axis since heel-off below which its direction is noise (≈ 3°; a
 # shank or thigh swings by tens of degrees in every stride)
 SWING_AXIS_MIN = 0.05
@@ -71,7 +68,7 @@ class ChainConfig:
 class Mount:
     """One segment's place in the chain: its sensor's orientation and the mounting rotations."""
 
-    __slots__ = ("eps", "name", "o", "q_post", "q_pre", "u_func", "u_h0", "u_s", "w")
+    __slots__ = ("acc_prev", "eps", "name", "o", "q_post", "q_pre", "u_func", "u_h0", "u_s", "w")
 
     def __init__(self, o: SegmentOrientation) -> None:
         self.o = o
@@ -83,6 +80,7 @@ class Mount:
         self.u_h0: tuple[float, float] | None = None  # long axis (nav, horizontal) at heel-off
         self.u_func: Vec3 | None = None  # long axis from the joint centres
         self.w: Quat = IDENTITY  # segment -> world, this sample
+        self.acc_prev: Vec3 | None = None  # the sensor's reading of the last sample (None after a gap)
 
 
 def rigid_acc(gx: float, gy: float, gz: float, dx: float, dy: float, dz: float, o: Vec3) -> Vec3:
@@ -271,54 +269,56 @@ class KinematicChain:
                     # foot flat: the ankle is fixed, so the shank's (and through the knee the
                     # thigh's) sensor acceleration is known from its rotation: remove it and
                     # correct the tilt against true gravity with the stance gain
-                    r, knee_acc = self._compensated(m, r, dt, knee_acc)
-                    w = o.step(r, t, dt, self.beta_chain)
+                    prior, knee_acc = self._compensated(m, r, dt, knee_acc)
+                    w = o.step(r, t, dt, self.beta_chain, prior_acc=prior)
                 else:
                     w = o.step(r, t, dt, -1.0)
                     if missing:
                         o.rate_prev2 = None  # ω̇ must not span the gap
+                m.acc_prev = None if missing else r.acc
                 if rates is not None:
                     rates[m.name] = w
 
-    def _compensated(self, m: Mount, r: ImuReading, dt: float, knee_acc: Vec3 | None) -> tuple[ImuReading, Vec3 | None]:
-        """Gravity seen by a shank/thigh sensor while the foot is flat (rigid rotation about the
-        fixed ankle; the thigh about the knee, whose acceleration the shank gives)."""
-        seg = m.o
-        rp = seg.rate_prev
-        if rp is None:
-            return r, knee_acc
-        gx, gy, gz = r.gyr[0] - seg.bx, r.gyr[1] - seg.by, r.gyr[2] - seg.bz
-        # ω̇ at this sample by the second-order backward difference: the first-order one is ω̇
-        # half a sample late, and over a stance that lag biased the compensated gravity (the
-        # shank's tilt, 1.1 cm at the knee on a noise-free straight walk; 0.5 cm with this one)
-        r2 = seg.rate_prev2
-        if r2 is not None:
-            k = 1.0 / dt
-            dx = (1.5 * gx - 2.0 * rp[0] + 0.5 * r2[0]) * k
-            dy = (1.5 * gy - 2.0 * rp[1] + 0.5 * r2[1]) * k
-            dz = (1.5 * gz - 2.0 * rp[2] + 0.5 * r2[2]) * k
-        else:
-            dx, dy, dz = (gx - rp[0]) / dt, (gy - rp[1]) / dt, (gz - rp[2]) / dt
+    def _compensated(
+        self, m: Mount, r: ImuReading, dt: float, knee_acc: Vec3 | None
+    ) -> tuple[Vec3 | None, Vec3 | None]:
+        """Gravity seen by a shank/thigh sensor at the last sample while the foot is flat (rigid
+        rotation about the fixed ankle; the thigh about the knee, whose acceleration the shank
+        gives), in that sample's frame: where ``SegmentOrientation.step`` takes its gradient.
 
-        ax, ay, az = r.acc
+        Why the last sample: its ω̇ is the central difference of this and the one before,
+        (ω_k − ω_k−2) / 2dt, with no lag and half the backward difference's error (dt²/6 ω⃛):
+        at 100 Hz the backward one put up to 20° of error into the compensated gravity as the
+        leg's rates turn at heel strike and heel-off, and the attitude ended each stance on it
+        (0.3-0.7° of thigh tilt on noise-free straight walks). ``None``: no such sample (after a
+        gap, the first ones); the step then corrects against this sample's reading as it is."""
+        seg = m.o
+        rp, r2, ap = seg.rate_prev, seg.rate_prev2, m.acc_prev
+        if rp is None or r2 is None or ap is None:
+            return None, knee_acc
+        k = 0.5 / dt  # ω̇ at the last sample from this rate and the one before it
+        dx = (r.gyr[0] - seg.bx - r2[0]) * k
+        dy = (r.gyr[1] - seg.by - r2[1]) * k
+        dz = (r.gyr[2] - seg.bz - r2[2]) * k
+        gx, gy, gz = rp
+        ax, ay, az = ap
         if m is self.shank:
             ga = rigid_acc(gx, gy, gz, dx, dy, dz, self.o_as)  # type: ignore[arg-type]
             acc = (ax + ga[0], ay + ga[1], az + ga[2])  # sensor acc = Γ(−o_as): remove it
             if self.ak_s is not None:
                 gk = rigid_acc(gx, gy, gz, dx, dy, dz, self.ak_s)  # knee acceleration, shank frame
-                knee_acc = qrot(seg.q, gk)  # to the shank's nav frame
-        else:
-            if knee_acc is None or self.o_kt is None:
-                return r, knee_acc
-            d_eps = self.shank.eps - m.eps  # type: ignore[union-attr]
-            if d_eps:  # shank nav -> thigh nav (they differ by a yaw without magnetometers)
-                c, s_ = math.cos(d_eps), math.sin(d_eps)
-                knee_acc = (c * knee_acc[0] - s_ * knee_acc[1], s_ * knee_acc[0] + c * knee_acc[1], knee_acc[2])
-            w, x, y, z = seg.q
-            kt = qrot((w, -x, -y, -z), knee_acc)  # -> thigh sensor frame
-            gk = rigid_acc(gx, gy, gz, dx, dy, dz, self.o_kt)
-            acc = (ax - kt[0] + gk[0], ay - kt[1] + gk[1], az - kt[2] + gk[2])
-        return _record(ImuReading, (acc, r.gyr, r.mag)), knee_acc
+                knee_acc = qrot(seg.q, gk)  # to the shank's nav frame (seg.q: the last sample's)
+            return acc, knee_acc
+        if knee_acc is None or self.o_kt is None:
+            return None, knee_acc
+        d_eps = self.shank.eps - m.eps  # type: ignore[union-attr]
+        if d_eps:  # shank nav -> thigh nav (they differ by a yaw without magnetometers)
+            c, s_ = math.cos(d_eps), math.sin(d_eps)
+            knee_acc = (c * knee_acc[0] - s_ * knee_acc[1], s_ * knee_acc[0] + c * knee_acc[1], knee_acc[2])
+        w, x, y, z = seg.q
+        kt = qrot((w, -x, -y, -z), knee_acc)  # -> thigh sensor frame (the last sample's, as the shank's)
+        gk = rigid_acc(gx, gy, gz, dx, dy, dz, self.o_kt)
+        return (ax - kt[0] + gk[0], ay - kt[1] + gk[1], az - kt[2] + gk[2]), knee_acc
 
     def feed_joints(
         self,

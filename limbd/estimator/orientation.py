@@ -41,6 +41,25 @@ TAN_SCALE_MAX = 3.0
 DIP_TOL_MIN = 1e-3
 
 
+def to_prior_frame(rx: float, ry: float, rz: float, vx: float, vy: float, vz: float) -> Vec3:
+    """A world-fixed vector read in the sensor frame at sample k, expressed in the frame of
+    sample k−1: R(θ) v, θ = (rx, ry, rz) the sensor's rotation vector over the interval.
+
+    Why: the Madgwick step (``madgwick.py``, as ``ahrs``) takes its gradient at the prior
+    attitude q(k−1) against the reading of sample k, so while the segment turns at ω the
+    correction pulls the attitude one sample's rotation (ω·dt) behind the truth; its normalised
+    gradient corrects at the full gain for any mismatch, so the attitude settles there: a
+    shank pitching forward over the flat foot at 1-2.5 rad/s stood 0.6-1.4° behind (knee and
+    ankle angles +0.6° on a noise-free straight walk). Rodrigues' formula with the series of
+    sin a / a and (1 − cos a) / a² (a = |θ| ≤ 0.1 rad at 10 rad/s, 100 Hz: error < 1e-7)."""
+    a2 = rx * rx + ry * ry + rz * rz
+    s1 = 1.0 - a2 * (1.0 / 6.0 - a2 / 120.0)
+    s2 = 0.5 - a2 * (1.0 / 24.0 - a2 / 720.0)
+    cx, cy, cz = ry * vz - rz * vy, rz * vx - rx * vz, rx * vy - ry * vx  # θ × v
+    dx, dy, dz = ry * cz - rz * cy, rz * cx - rx * cz, rx * cy - ry * cx  # θ × (θ × v)
+    return (vx + s1 * cx + s2 * dx, vy + s1 * cy + s2 * dy, vz + s1 * cz + s2 * dz)
+
+
 def acc_bias_along_gravity(acc: tuple[float, ...], g: float) -> Vec3:
     """Accelerometer bias along gravity from a still mean reading: ‖a‖ − g along a/‖a‖.
 
@@ -341,13 +360,17 @@ class SegmentOrientation:
         sa = self.still_a
         sa[0] = sa[1] = sa[2] = 0.0
 
-    def step(self, r: ImuReading, t: float, dt: float, beta_gate: float, flat: bool = False) -> Vec3:
+    def step(
+        self, r: ImuReading, t: float, dt: float, beta_gate: float, flat: bool = False, prior_acc: Vec3 | None = None
+    ) -> Vec3:
         """One orientation step at sample time ``t`` (bias removal, gain schedule, mag gating).
 
         ``beta_gate`` < 0: shank/thigh schedule (β_marg/β_imu, 0 when |‖a‖/g − 1| > acc_reject);
         ≥ 0: that gain (the foot's stance gate, the chain gain). ``flat``: the sensor is flat
         (the foot in stance): with ``mag_yaw_only`` the field is gated and measured then.
-        Returns the bias-corrected rate.
+        ``prior_acc``: the gravity reading to correct against, of the last sample (in its frame,
+        where the step takes its gradient): the chain's compensated gravity, whose ω̇ is a
+        central difference one sample late. Returns the bias-corrected rate.
         """
         rg = r.gyr
         gx = rg[0] - self.bx
@@ -434,8 +457,14 @@ class SegmentOrientation:
         iy *= f
         iz *= f
         # one Madgwick step: with the field when it passed the gates, gravity only, or (gain 0:
-        # swing) the gyro integration alone
+        # swing) the gyro integration alone. The step takes its gradient at the prior q (sample
+        # k−1), so the readings of sample k go into that frame first (to_prior_frame)
+        if prior_acc is not None:
+            ax, ay, az = prior_acc[0] - ab[0], prior_acc[1] - ab[1], prior_acc[2] - ab[2]
+        elif marg_b > 0.0 or imu_b > 0.0:
+            ax, ay, az = to_prior_frame(*self.rot_inc, ax, ay, az)
         if used and not self.mag_yaw_only:
+            mx, my, mz = to_prior_frame(*self.rot_inc, mx, my, mz)
             self.q = madgwick_step(self.q, ix, iy, iz, ax, ay, az, marg_b, dt, (mx, my, mz))
         else:
             self.q = madgwick_step(self.q, ix, iy, iz, ax, ay, az, imu_b, dt)
