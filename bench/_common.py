@@ -198,13 +198,16 @@ def slope(xs: Sequence[float], ys: Sequence[float]) -> float:
     return sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx
 
 
-def timed_subprocess(cmd: list[str], work: Path, who: str) -> tuple[float, float]:
+def timed_subprocess(cmd: list[str], work: Path, who: str, pythonpath: Path | None = None) -> tuple[float, float]:
     """(wall s, CPU s of the child alone: user + sys from ``wait4``) of one subprocess run in
-    ``work`` (stderr kept in ``work/stderr.txt``); exits with the child's last stderr on failure."""
+    ``work`` (stderr kept in ``work/stderr.txt``); exits with the child's last stderr on failure.
+    ``pythonpath``: where the child imports limbd from (default: ``$PYTHONPATH``, else the checkout)."""
     import subprocess
     import time
 
     env = dict(os.environ)
+    if pythonpath is not None:
+        env["PYTHONPATH"] = str(pythonpath)
     env.setdefault("PYTHONPATH", str(REPO))
     err = work / "stderr.txt"
     t0 = time.perf_counter()
@@ -219,3 +222,48 @@ def timed_subprocess(cmd: list[str], work: Path, who: str) -> tuple[float, float
     if rc != 0:
         raise SystemExit(f"{who}: {' '.join(cmd)} exited {rc}: {err.read_text()[-2000:]}")
     return wall, ru.ru_utime + ru.ru_stime
+
+
+#: what a wheel of limbd is built from
+WHEEL_SOURCES = ("limbd", "protocol", "pyproject.toml", "setup.py", "README.md")
+
+
+def compiled_limbd(cache: Path) -> Path:
+    """limbd as ``pip install .`` installs it (the hot path compiled by mypyc, ``setup.py``), for
+    a bench to run beside the checkout's pure Python: the wheel built from this checkout and
+    unpacked under ``cache``, reused while the sources are the same. Exits saying so when the
+    build comes out pure (no C compiler)."""
+    import hashlib
+    import shutil
+    import subprocess
+    import zipfile
+
+    digest = hashlib.sha256()
+    for name in WHEEL_SOURCES:
+        src = REPO / name
+        for f in sorted(src.rglob("*.py")) if src.is_dir() else [src]:
+            digest.update(str(f.relative_to(REPO)).encode() + f.read_bytes())
+    tree = cache / f"compiled-{digest.hexdigest()[:12]}"
+    if (tree / "limbd").is_dir():
+        return tree
+    build = cache / "compiled-build"
+    shutil.rmtree(build, ignore_errors=True)
+    (build / "src").mkdir(parents=True)
+    for name in WHEEL_SOURCES:
+        src = REPO / name
+        if src.is_dir():
+            shutil.copytree(src, build / "src" / name, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+        else:
+            shutil.copy2(src, build / "src" / name)
+    print("building the compiled hot path (pip wheel; about a minute) ...", file=sys.stderr)
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", str(build / "src"), "--no-deps", "-q", "-w",
+                        str(build / "dist")], capture_output=True, text=True)
+    wheels = list((build / "dist").glob("limbd-*.whl"))
+    if r.returncode != 0 or not wheels:
+        raise SystemExit(f"compiled_limbd: pip wheel failed: {r.stderr[-2000:]}")
+    with zipfile.ZipFile(wheels[0]) as z:
+        if not any(n.endswith(".so") for n in z.namelist()):
+            raise SystemExit("compiled_limbd: the wheel came out pure Python (no C compiler?): " + r.stderr[-500:])
+        z.extractall(tree)
+    shutil.rmtree(build, ignore_errors=True)
+    return tree

@@ -27,7 +27,10 @@ converted by ``realdata.py`` into a 200 Hz one-MTx stream, foot-only config as i
 limbd's decoder reads from that stream, run by ``gaitmap_peer.py`` in the venv of ``PY`` (gaitmap
 pins numpy < 2.1) and timed after its numba JIT warm-up, then ``limbd process`` ``--runs`` times.
 Both are wall times of the loop alone. The ratio is the peer's time over limbd's loop: ≥ 1.0×
-means limbd's loop is at least as fast.
+means limbd's loop is at least as fast. limbd runs twice per round, alternated: as ``pip install .``
+installs it (the hot path compiled by mypyc: ``setup.py``; the wheel is built once from this
+checkout, ``_common.compiled_limbd``) and as the checkout's pure Python (``--pure-only``: that one
+alone). The compiled figure is the headline: it is what a user runs.
 """
 
 from __future__ import annotations
@@ -44,7 +47,16 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import machine_info, machine_line, median, timed_subprocess, write_json, write_long_mtb
+from _common import (
+    REPO,
+    compiled_limbd,
+    machine_info,
+    machine_line,
+    median,
+    timed_subprocess,
+    write_json,
+    write_long_mtb,
+)
 
 from limbd.host.blas_threads import use_one_blas_thread
 
@@ -199,8 +211,9 @@ def run(seconds: float = 600.0, runs: int = 3, ahrs_samples: int = 3000) -> dict
     }
 
 
-def real_walk_vs_gaitmap(gaitmap_python: str, trial: str, runs: int) -> dict[str, Any]:
-    """limbd's processing loop against gaitmap's RtsKalman on one real walk, same samples, same run."""
+def real_walk_vs_gaitmap(gaitmap_python: str, trial: str, runs: int, compiled: bool = True) -> dict[str, Any]:
+    """limbd's processing loop against gaitmap's RtsKalman on one real walk, same samples, same run:
+    limbd compiled (``pip install .``) and pure Python (the checkout), unless ``compiled=False``."""
     import bench_realdata
     import numpy as np
     import realdata
@@ -209,8 +222,10 @@ def real_walk_vs_gaitmap(gaitmap_python: str, trial: str, runs: int) -> dict[str
     mtb, _tr = bench_realdata.stream_for(bench_realdata.DEFAULT_DATASET, trial, cache_dir())
     rate, acc, gyr = realdata.decode_stream(mtb.read_bytes())
     duration = len(acc) / rate
-    loops: list[float] = []
-    cpus: list[float] = []
+    # limbd as `pip install .` installs it (compiled hot path) and the checkout (pure Python)
+    trees = {"compiled": compiled_limbd(cache_dir()), "pure Python": REPO} if compiled else {"pure Python": REPO}
+    loops: dict[str, list[float]] = {k: [] for k in trees}
+    cpus: dict[str, list[float]] = {k: [] for k in trees}
     with tempfile.TemporaryDirectory(prefix="limbd-bench-process-real-") as tmp:
         work = Path(tmp)
         cfg = work / "foot.toml"
@@ -225,26 +240,34 @@ def real_walk_vs_gaitmap(gaitmap_python: str, trial: str, runs: int) -> dict[str
             raise SystemExit(f"bench_process: gaitmap_peer.py failed: {r.stderr[-2000:]}")
         peer = json.loads(r.stdout.strip().splitlines()[-1])
         peer_runs = [float(x) for x in peer["runs_s"]]
-        for _ in range(runs):
-            summary = work / "s.json"
-            _wall, cpu = timed_subprocess([sys.executable, "-m", "limbd", "process", str(mtb), "--config", str(cfg),
-                                           "--out", str(work / "o.mcap"), "--summary", str(summary)], work,
-                                          "bench_process")
-            loops.append(float(json.loads(summary.read_text())["processing_s"]))
-            cpus.append(cpu)
+        for _ in range(runs):  # the two builds alternated, so that both see the same load
+            for name, tree in trees.items():
+                summary = work / "s.json"
+                _wall, cpu = timed_subprocess([sys.executable, "-m", "limbd", "process", str(mtb), "--config",
+                                               str(cfg), "--out", str(work / "o.mcap"), "--summary", str(summary)],
+                                              work, "bench_process", pythonpath=tree)
+                loops[name].append(float(json.loads(summary.read_text())["processing_s"]))
+                cpus[name].append(cpu)
     peer_s = median(peer_runs)
-    loop_s = median(loops)
-    ratio = peer_s / loop_s
     print(f"{trial}: {len(acc)} samples at {rate:g} Hz ({duration:.1f} s); median of {runs} runs")
-    print(f"  limbd process --out, processing loop (summary processing_s)  {loop_s:7.3f} s  {duration / loop_s:6.1f}x "
-          f"real time; whole process {median(cpus):.2f} s CPU")
-    print(f"  gaitmap RtsKalman (after its JIT warm-up), same samples      {peer_s:7.3f} s  {duration / peer_s:6.1f}x "
-          f"real time; import {peer['import_s']:.1f} s + first run {peer['first_run_s']:.1f} s CPU")
-    print(f"  limbd's loop at {ratio:.2f}x the peer's speed (target >= 1.0x: {'met' if ratio >= 1.0 else 'MISSED'})")
-    return {"bench": "process_vs_gaitmap", "machine": machine_info(), "trial": trial, "samples": len(acc),
-            "rate_hz": rate, "limbd_loop_s": loop_s, "limbd_loops_s": loops, "limbd_process_cpu_s": median(cpus),
-            "gaitmap_run_s": peer_s, "gaitmap_runs_s": peer_runs, "gaitmap": peer, "ratio": round(ratio, 3),
-            "met": ratio >= 1.0}
+    result: dict[str, Any] = {"bench": "process_vs_gaitmap", "machine": machine_info(), "trial": trial,
+                              "samples": len(acc), "rate_hz": rate, "gaitmap_run_s": peer_s,
+                              "gaitmap_runs_s": peer_runs, "gaitmap": peer, "limbd": {}}
+    for name in trees:
+        loop_s = median(loops[name])
+        print(f"  limbd process --out, {name + ',':12} processing loop (summary processing_s)  {loop_s:7.3f} s  "
+              f"{duration / loop_s:6.1f}x real time; whole process {median(cpus[name]):.2f} s CPU")
+        result["limbd"][name] = {"loop_s": loop_s, "loops_s": loops[name], "process_cpu_s": median(cpus[name]),
+                                 "ratio": round(peer_s / loop_s, 3)}
+    print(f"  gaitmap RtsKalman (after its JIT warm-up), same samples                   {peer_s:7.3f} s  "
+          f"{duration / peer_s:6.1f}x real time; import {peer['import_s']:.1f} s + first run "
+          f"{peer['first_run_s']:.1f} s CPU")
+    for name, r in result["limbd"].items():
+        verdict = "met" if r["ratio"] >= 1.0 else "MISSED"
+        print(f"  limbd's loop ({name}) at {r['ratio']:.2f}x the peer's speed (target >= 1.0x: {verdict})")
+    headline = result["limbd"]["compiled" if compiled else "pure Python"]
+    result.update(ratio=headline["ratio"], met=headline["ratio"] >= 1.0)
+    return result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -255,10 +278,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gaitmap-python", metavar="PY",
                     help="the python of a venv with the bench extra: time limbd against gaitmap on a real walk")
     ap.add_argument("--trial", default="g42", help="the real_foot_walks trial of --gaitmap-python")
+    ap.add_argument("--pure-only", action="store_true",
+                    help="with --gaitmap-python: only the checkout's pure Python, not the compiled build too")
     ap.add_argument("--json", metavar="OUT.json")
     args = ap.parse_args(argv)
     if args.gaitmap_python:
-        write_json(args.json, real_walk_vs_gaitmap(args.gaitmap_python, args.trial, args.runs))
+        write_json(args.json, real_walk_vs_gaitmap(args.gaitmap_python, args.trial, args.runs, not args.pure_only))
         return 0
     write_json(args.json, run(args.seconds, args.runs, args.ahrs_samples))
     return 0

@@ -36,6 +36,7 @@ from typing import Any
 from limbd import __version__
 from limbd.config import Config
 from limbd.errors import LimbdError, RuntimeFailure, UsageError
+from limbd.host.gc_tuning import freeze_startup_objects
 from limbd.host.sdnotify import Notifier
 from limbd.outputs import EstimatorLogSink, PublisherSink, RecorderSink
 from limbd.pipeline import Fanout, Pipeline, Sink
@@ -378,6 +379,7 @@ class Daemon:
                  bus.rate_hz)
         if first and not self._ready_sent:
             self._ready_sent = True
+            freeze_startup_objects()  # before the live loop (limbd.host.gc_tuning)
             self.notifier.ready(self._status_line())
         return session
 

@@ -39,7 +39,11 @@ class RecorderSink(Sink):
 
     def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:
         t = recv_ns or self._log_time()
-        self.recorder.write_encoded(RAW_TOPIC, frame, t, self._last_stamp_ns or t, seq)
+        direct = self.recorder.direct_raw  # offline, compiled writer: one call less per frame
+        if direct is not None:
+            direct.write(frame, t)
+        else:
+            self.recorder.write_encoded(RAW_TOPIC, frame, t, self._last_stamp_ns or t, seq)
 
     def pose(self, msg: dict[str, Any], payload: bytes) -> None:
         self._last_stamp_ns = int(msg["stamp_ns"])

@@ -20,6 +20,7 @@ from limbd.config import Config
 from limbd.errors import ConfigError
 from limbd.estimator.limb import LimbEstimator
 from limbd.estimator.types import ImuReading
+from limbd.host.gc_tuning import freeze_startup_objects
 from limbd.sinks.messages import encode_rounded
 from limbd.sinks.model import r6, r6v
 from limbd.sinks.sink import Fanout, NullSink, Sink
@@ -44,18 +45,6 @@ def not_aligned_hint(config: Config) -> str:
     walk = ", nor a foot-flat after a swing," if "foot" in config.segments.worn() else ""
     return (f"no standstill of {c.align_time_s:g} s (every sensor's gyro below {c.align_gyro_max:g} rad/s){walk} "
             "was seen: stand still at the start; no poses, no strides")
-
-
-def _counted(source: str, name: str) -> Any:
-    """A read-only counter of :class:`PipelineStats` that another counts: ``StreamStats.<name>``
-    (``source = "_stream"``) or the anomaly tally's ``<name>`` (``"anomalies"``)."""
-
-    def get(self: PipelineStats) -> int:
-        counts = getattr(self, source)
-        return counts.get(name, 0) if isinstance(counts, dict) else getattr(counts, name)
-
-    get.__doc__ = f"{source.strip('_')}: {name}"
-    return property(get)
 
 
 class PipelineStats:
@@ -84,13 +73,43 @@ class PipelineStats:
         self.last_error = ""
         self.anomalies: dict[str, int] = {}
 
-    samples = _counted("_stream", "samples")
-    lost_samples = _counted("_stream", "missing")
-    gaps = _counted("_stream", "gaps")
-    length_mismatches = _counted("_stream", "length_mismatches")
-    device_errors = _counted("_stream", "device_errors")
-    checksum_errors = _counted("anomalies", "checksum")
-    truncated = _counted("anomalies", "truncated")
+    # read-only views of the counts kept where they are counted: the stream's StreamStats and
+    # the anomaly tally (explicit properties, not a descriptor factory: the compiled build
+    # (setup.py) makes this a native class, where a class attribute cannot be a computed property)
+    @property
+    def samples(self) -> int:
+        """stream: samples (samples decoded)."""
+        return self._stream.samples
+
+    @property
+    def lost_samples(self) -> int:
+        """stream: missing (samples the counter says were lost)."""
+        return self._stream.missing
+
+    @property
+    def gaps(self) -> int:
+        """stream: gaps (holes in the sample counter)."""
+        return self._stream.gaps
+
+    @property
+    def length_mismatches(self) -> int:
+        """stream: length_mismatches (MTData of the wrong length)."""
+        return self._stream.length_mismatches
+
+    @property
+    def device_errors(self) -> int:
+        """stream: device_errors (Error messages from the device)."""
+        return self._stream.device_errors
+
+    @property
+    def checksum_errors(self) -> int:
+        """anomalies: checksum (frames with a bad checksum)."""
+        return self.anomalies.get("checksum", 0)
+
+    @property
+    def truncated(self) -> int:
+        """anomalies: truncated (frames cut short)."""
+        return self.anomalies.get("truncated", 0)
 
     @property
     def strides_all(self) -> int:
@@ -194,6 +213,7 @@ class Pipeline:
 
         if is_mcap:
             self.set_product_codes(recorded_product_codes(src))
+        freeze_startup_objects()  # the collector off the start-up's objects (limbd.host.gc_tuning)
         for data, _log_ns in iter_raw_input(src, is_mcap):
             self.feed(data)
         self.finish()

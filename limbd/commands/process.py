@@ -22,6 +22,7 @@ from typing import Any
 
 from limbd.config import Config
 from limbd.errors import UsageError
+from limbd.host.gc_tuning import freeze_startup_objects
 from limbd.pipeline import Fanout, Pipeline, Sink, not_aligned_hint
 from limbd.sinks.recording_input import (
     MCAP_MAGIC,
@@ -137,6 +138,7 @@ def process_file(
     if is_mcap:  # the sensors' ranges, where their product codes say them
         pipeline.set_product_codes(recorded_product_codes(src))
     progress = Progress(size or src.stat().st_size, f"processing {src.name}")
+    freeze_startup_objects()  # the collector off the start-up's objects (limbd.host.gc_tuning)
     t0 = time.perf_counter()
     ok = False
     try:

@@ -331,9 +331,9 @@ class KinematicChain:
         if jb is None:
             return
         if missing or rates is None or len(rates) != len(self.mounts):
-            jb.__init__(tuple(self.mounts), jb.need)  # needs contiguous samples
+            jb.clear()  # the solve needs contiguous samples
         else:
-            rows = {}
+            rows: dict[str, tuple[float, ...]] = {}
             for name, m in self.mounts.items():
                 seg = m.o
                 q = qmul(m.q_pre, seg.q)
@@ -362,7 +362,7 @@ class KinematicChain:
             # along the ankle's flexion axis the centre is unobservable: keep the configured
             # (lateral) component there, in both frames (the shank one shifted consistently)
             ja = hinge_axis(qf, wf, qs, ws)
-            prior = np.asarray(qrot(foot.q_post, self.cfg.ankle_offset_m))  # type: ignore[arg-type]
+            prior: np.ndarray = np.asarray(qrot(foot.q_post, self.cfg.ankle_offset_m))  # type: ignore[arg-type]
             shift = float((prior - o_af) @ ja)
             o_af = o_af + shift * ja
             jf = (float(ja[0]), float(ja[1]), float(ja[2]))

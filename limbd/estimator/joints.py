@@ -110,6 +110,12 @@ class JointBuffer:
         self.n = 0
         self.need = need
 
+    def clear(self) -> None:
+        """Drop what is buffered (the solve needs contiguous samples); ``need`` stays."""
+        for rows in self.data.values():
+            rows.clear()
+        self.n = 0
+
     def push(self, rows: dict[str, tuple[float, ...]]) -> bool:
         """Add one sample (q 4 + ω 3 + a 3 floats per segment); True when enough are buffered."""
         for s, r in rows.items():

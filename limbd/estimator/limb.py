@@ -254,7 +254,8 @@ class LimbEstimator:
                 dt = d  # trust the given timestamps when they disagree with the nominal rate
         self._t_prev = t
         if self._state == "aligning":
-            return Update(self._align_step(t, readings), None)
+            self._align_step(t, readings)
+            return Update(None, None)
         if self._realign:
             self._realign_step(t, readings)
         return self._track(t, readings, dt, missing, stamp_ns)

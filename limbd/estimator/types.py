@@ -35,7 +35,7 @@ class ImuReading(NamedTuple):
     mag: tuple[float, float, float] | None = None
 
 
-def _vec(v: Vec3 | None) -> list[float] | None:
+def _vec(v: tuple[float, ...] | None) -> list[float] | None:
     """A vector as it goes on the wire: 6 decimals; ``None`` when unknown or not finite (the
     field is then omitted). ``floor(x·1e6 + 0.5) / 1e6`` is the nearest double to a 6-decimal
     number, so the encoder prints at most 6 decimals; 5x cheaper than ``round(x, 6)`` (no dtoa),

@@ -16,7 +16,7 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from limbd.estimator.quat import qconj, qrot
+from limbd.estimator.quat import Quat, qconj, qrot
 from limbd.sinks.messages import encode, encode_rounded
 from limbd.sinks.model import FrameTransform, FrameTransforms, Quaternion, Time, Vector3, r6
 
@@ -49,9 +49,11 @@ def stamp(ns: int) -> dict[str, int]:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
-def _norm(q: Vec) -> tuple[float, ...]:
-    n = math.sqrt(sum(c * c for c in q))
-    return tuple(c / n for c in q) if n > 1e-12 else (1.0, 0.0, 0.0, 0.0)
+def _norm(q: Vec) -> Quat:
+    """``q`` (w, x, y, z) scaled to unit length; identity when it has none."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return (w / n, x / n, y / n, z / n) if n > 1e-12 else (1.0, 0.0, 0.0, 0.0)
 
 
 def _fq(q: Vec) -> dict[str, float]:
@@ -155,7 +157,7 @@ def _z_to(u: Vec) -> tuple[float, float, float, float]:
     """Shortest rotation taking +z onto the unit vector u ([w,x,y,z])."""
     if u[2] < -0.999999:
         return (0.0, 1.0, 0.0, 0.0)
-    return _norm((1.0 + u[2], -u[1], u[0], 0.0))  # type: ignore[return-value]
+    return _norm((1.0 + u[2], -u[1], u[0], 0.0))
 
 
 def _cylinder(seg: str, v: Vec) -> dict[str, Any] | None:

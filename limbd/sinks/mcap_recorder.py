@@ -139,7 +139,8 @@ class McapRecorder:
         self._writer_kind = writer
         #: foreground + compiled writer: topic -> the channel's bare ``log(data, log_time=)``
         self._direct: dict[str, Any] | None = None
-        self._direct_raw: Any = None
+        #: the same writer's /xbus/raw channel for RecorderSink.raw to write into (None: use write_encoded)
+        self.direct_raw: raw_frames.DirectRawWriter | None = None
         #: record one pose (and its /tf) per period of its stamp (0: every pose); the rest are not
         #: stored: ``limbd process`` rebuilds every pose from /xbus/raw (docs/recording-layout.md)
         self._pose_period_ns = max(0, round(pose_period_s * 1e9))
@@ -503,10 +504,10 @@ class McapRecorder:
             return
         direct = self._direct
         if direct is not None:  # offline, compiled writer: straight in (no lock: one thread)
-            if topic == RAW_TOPIC:
-                self._direct_raw(raw_frames.encode(data), log_time=log_time)
-            else:
-                direct[topic](data, log_time=log_time)
+            if topic == RAW_TOPIC and self.direct_raw is not None:
+                self.direct_raw.write(data, log_time)
+                return
+            direct[topic](data, log_time=log_time)
             self.messages += 1
             if not self.messages & 1023:
                 self._check_direct()
@@ -624,7 +625,8 @@ class McapRecorder:
                      metadata=self._metadata, own={**own, "started_ns": str(self._clock_ns())})
             if not self._background:
                 self._direct = rf.loggers()
-                self._direct_raw = self._direct[RAW_TOPIC] if self._direct else None
+                if self._direct:
+                    self.direct_raw = raw_frames.DirectRawWriter(self._direct[RAW_TOPIC], self._raw_written)
             self._bytes = rf.tell()
         except Exception as exc:
             self._fail(exc)
@@ -647,7 +649,8 @@ class McapRecorder:
         except Exception as exc:
             self._fail(exc)
             return
-        self._rf, self._path, self._direct = None, None, None
+        self._rf, self._path = None, None
+        self._retire_direct()
         self.files.append(final)
         log.info("recording finished: %s", final)
 
@@ -670,9 +673,23 @@ class McapRecorder:
         with self._lock:
             self._pending = []
         rf = self._rf
-        self._rf, self._direct = None, None
+        self._rf = None
+        self._retire_direct()
         if rf is not None:
             rf.drop()
+
+    def _raw_written(self, n: int) -> None:
+        """``n`` more frames went straight in through ``direct_raw``: count them, check the writer."""
+        self.messages += n
+        self._check_direct()
+
+    def _retire_direct(self) -> None:
+        """The compiled writer is closed or dropped: no more direct writes; count the last ones."""
+        self._direct = None
+        dw, self.direct_raw = self.direct_raw, None
+        if dw is not None:
+            self.messages += dw.unreported
+            dw.unreported = 0
 
 
 class DisabledRecorder:
@@ -696,6 +713,9 @@ class DisabledRecorder:
 
     def _noop(self, *args: Any, **kwargs: Any) -> None:
         return None
+
+    #: no compiled writer behind it (``RecorderSink.raw`` then calls ``write_encoded``)
+    direct_raw = None
 
     def pose_wanted(self, stamp_ns: int) -> bool:
         return False

@@ -20,33 +20,17 @@ floats already rounded and encode them with :data:`ENCODER` directly; see ``mess
 
 from __future__ import annotations
 
-from math import floor as _floor
 from typing import Any, Literal
 
 import msgspec
 from msgspec import UNSET, Struct, UnsetType
 
+# re-exported: the wire's rounding, a module of its own so that it compiles with the hot path
+from limbd.sinks.rounding import DECIMALS as DECIMALS
+from limbd.sinks.rounding import r6 as r6
+from limbd.sinks.rounding import r6v as r6v
+
 # --------------------------------------------------------------------------- helpers
-
-DECIMALS = 6
-
-
-def r6(x: float) -> float:
-    """A float as it goes on the wire: 6 decimals (1 µm, 1e-6 rad; far below sensor noise).
-
-    ``floor(x·1e6 + 0.5) / 1e6`` is the nearest double to a 6-decimal number, so the encoder
-    prints at most 6 decimals; ~5x cheaper than ``round(x, 6)`` (no decimal conversion). Raises
-    ``ValueError``/``OverflowError`` on NaN/inf: callers omit such a value. Why round at all:
-    zstd compresses the 17 significant digits of an unrounded float badly (a pose stream
-    compresses to 1/3 when rounded; bench/bench_recording_size.py).
-    """
-    return _floor(x * 1e6 + 0.5) / 1e6
-
-
-def r6v(v: Any) -> list[float]:
-    """A vector of floats, each through :func:`r6` (raises on NaN/inf like it)."""
-    return [_floor(c * 1e6 + 0.5) / 1e6 for c in v]
-
 
 def _enc_hook(o: Any) -> Any:
     """numpy scalars and arrays (estimator internals may hand them over) as plain Python."""

@@ -17,6 +17,9 @@ generated message class. The ``.proto`` text is ``protocol/schemas/XbusFrame.pro
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Final
+
 SCHEMA_NAME = "limbd.XbusFrame"
 SCHEMA_ENCODING = "protobuf"
 MESSAGE_ENCODING = "protobuf"
@@ -79,6 +82,38 @@ def encode(frame: bytes) -> bytes:
         if len(_HEADERS) < 1024:
             _HEADERS[n] = head
     return head + frame
+
+
+class DirectRawWriter:
+    """``/xbus/raw`` frames straight into the compiled MCAP writer's channel (``process --out``).
+
+    Why: offline, the raw frames are most of a recording's messages (one per sample), and passing
+    each through the recorder's ``write_encoded`` cost one more Python call per frame, about a
+    tenth of the processing loop (issue 25). While its compiled writer is open, the recorder
+    hands out one of these; what it wrote is reported back every ``BATCH`` frames, when the
+    recorder also checks the writer's health (the compiled writer does not raise at ``log``).
+    """
+
+    #: frames between two reports to the recorder (its count, its health check)
+    BATCH: Final = 1024
+
+    def __init__(self, log: Callable[..., object], on_batch: Callable[[int], None]) -> None:
+        self._log = log
+        self._on_batch = on_batch
+        self.unreported = 0
+
+    def write(self, frame: bytes, log_time: int) -> None:
+        """One frame as received, logged at ``log_time`` (ns) as a ``limbd.XbusFrame``."""
+        self._log(encode(frame), log_time=log_time)
+        self.unreported += 1
+        if self.unreported >= self.BATCH:
+            self.report()
+
+    def report(self) -> None:
+        """Hand the count of frames written since the last report to the recorder."""
+        n, self.unreported = self.unreported, 0
+        if n:
+            self._on_batch(n)
 
 
 def decode(data: bytes) -> bytes:

@@ -8,7 +8,7 @@ it without reaching up into the module that drives them. ``limbd.pipeline`` re-e
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 
@@ -69,6 +69,13 @@ class Fanout(Sink):
     The sinks are fixed at construction.
     """
 
+    # the per-method target lists, set in __init__ only where two or more sinks override a method
+    _raw: list[Callable[..., None]]
+    _pose: list[Callable[..., None]]
+    _stride: list[Callable[..., None]]
+    _imu: list[Callable[..., None]]
+    _event: list[Callable[..., None]]
+
     def __init__(self, sinks: Sequence[Sink]) -> None:
         self.sinks = list(sinks)
         self.wants_payload = any(s.wants_payload for s in self.sinks)
@@ -86,18 +93,18 @@ class Fanout(Sink):
                 setattr(self, f"_{name}", targets)
         asks = _overriding(imu_sinks, "imu_wanted")
         if len(asks) < len(imu_sinks):  # a sink that does not override it wants every segment
-            self.imu_wanted = _always  # type: ignore[method-assign]
+            self.imu_wanted = _always  # type: ignore[method-assign,assignment]
         elif len(asks) == 1:
-            self.imu_wanted = asks[0]  # type: ignore[method-assign]
+            self.imu_wanted = asks[0]  # type: ignore[method-assign,assignment]
         elif not asks:  # no sink takes IMU samples at all
-            self.imu_wanted = _never  # type: ignore[method-assign]
+            self.imu_wanted = _never  # type: ignore[method-assign,assignment]
         self._imu_wanted = asks
         posers = [s for s in self.sinks if s.wants_poses]
         filters = _overriding(posers, "pose_wanted")
         if len(filters) < len(posers):  # a pose sink that does not filter wants every pose
-            self.pose_wanted = _always  # type: ignore[method-assign]
+            self.pose_wanted = _always  # type: ignore[method-assign,assignment]
         elif len(filters) == 1:
-            self.pose_wanted = filters[0]  # type: ignore[method-assign]
+            self.pose_wanted = filters[0]  # type: ignore[method-assign,assignment]
         self._pose_wanted = filters
 
     def raw(self, frame: bytes, recv_ns: int, seq: int) -> None:

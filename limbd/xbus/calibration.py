@@ -70,8 +70,8 @@ class RawCalibration:
 def raw_temperature(word: int | np.ndarray) -> float | np.ndarray:
     """Raw temperature word → °C: 16-bit two's complement / 256 (0xE6F0 → −25.0625)."""
     if isinstance(word, np.ndarray):
-        w = word.astype(np.int64) & 0xFFFF
-        return np.where(w >= 0x8000, w - 0x10000, w) / 256.0
+        wa = word.astype(np.int64) & 0xFFFF
+        return np.where(wa >= 0x8000, wa - 0x10000, wa) / 256.0
     w = int(word) & 0xFFFF
     return (w - 0x10000 if w >= 0x8000 else w) / 256.0
 

@@ -353,7 +353,7 @@ class FrameReader:
             opened.append(base + q)
             p = q + 1
         self._la_scan = base + n
-        keep = []
+        keep: list[int] = []
         for k, sj in enumerate(opened):
             state = self._evidence(buf, sj - base, n, anchored)
             if state == _FOUND:

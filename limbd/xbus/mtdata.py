@@ -225,7 +225,7 @@ class MTDataCodec:
                 x = sd[_SLOT[name]]
                 if x is None:
                     raise ValueError(f"device {bid}: its output mode needs {name!r}, which is None")
-                seq = (x,) if name == "temp" else tuple(x)
+                seq: tuple[float, ...] = (x,) if name == "temp" else tuple(x)  # type: ignore[arg-type,assignment]
                 if len(seq) != count:
                     raise ValueError(f"device {bid}: {name!r} needs {count} values, got {len(seq)}")
                 if kind == "u16":
