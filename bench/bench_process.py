@@ -253,18 +253,23 @@ def real_walk_vs_gaitmap(gaitmap_python: str, trial: str, runs: int, compiled: b
     result: dict[str, Any] = {"bench": "process_vs_gaitmap", "machine": machine_info(), "trial": trial,
                               "samples": len(acc), "rate_hz": rate, "gaitmap_run_s": peer_s,
                               "gaitmap_runs_s": peer_runs, "gaitmap": peer, "limbd": {}}
+    # medians decide; the best of the runs is printed beside them: this VM has slow spells (the
+    # same run 0.25 s or 0.45 s), and the peer's runs are all made in one block, before limbd's
     for name in trees:
         loop_s = median(loops[name])
         print(f"  limbd process --out, {name + ',':12} processing loop (summary processing_s)  {loop_s:7.3f} s  "
-              f"{duration / loop_s:6.1f}x real time; whole process {median(cpus[name]):.2f} s CPU")
+              f"{duration / loop_s:6.1f}x real time (best {min(loops[name]):.3f} s); whole process "
+              f"{median(cpus[name]):.2f} s CPU")
         result["limbd"][name] = {"loop_s": loop_s, "loops_s": loops[name], "process_cpu_s": median(cpus[name]),
-                                 "ratio": round(peer_s / loop_s, 3)}
+                                 "ratio": round(peer_s / loop_s, 3),
+                                 "ratio_best": round(min(peer_runs) / min(loops[name]), 3)}
     print(f"  gaitmap RtsKalman (after its JIT warm-up), same samples                   {peer_s:7.3f} s  "
-          f"{duration / peer_s:6.1f}x real time; import {peer['import_s']:.1f} s + first run "
-          f"{peer['first_run_s']:.1f} s CPU")
+          f"{duration / peer_s:6.1f}x real time (best {min(peer_runs):.3f} s); import {peer['import_s']:.1f} s + "
+          f"first run {peer['first_run_s']:.1f} s CPU")
     for name, r in result["limbd"].items():
         verdict = "met" if r["ratio"] >= 1.0 else "MISSED"
-        print(f"  limbd's loop ({name}) at {r['ratio']:.2f}x the peer's speed (target >= 1.0x: {verdict})")
+        print(f"  limbd's loop ({name}) at {r['ratio']:.2f}x the peer's speed (best against best: "
+              f"{r['ratio_best']:.2f}x; target >= 1.0x: {verdict})")
     headline = result["limbd"]["compiled" if compiled else "pure Python"]
     result.update(ratio=headline["ratio"], met=headline["ratio"] >= 1.0)
     return result

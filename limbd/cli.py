@@ -45,10 +45,27 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: limbd's version and whether its hot path runs compiled (``limbd/hot_path.py``),
+    worked out only when asked (it imports the estimator: no cost to every other command)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS, **kwargs: object) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                         help="show limbd's version and build, and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *_args: object) -> None:
+        from limbd.hot_path import HOT_PATH_MODULES, compiled_modules
+
+        n = len(compiled_modules())
+        build = (f"hot path compiled ({n} of {len(HOT_PATH_MODULES)} modules)" if n
+                 else "pure Python (pip install . compiles the hot path where a C compiler is)")
+        parser.exit(0, f"limbd {__version__}, {build}\n")
+
+
 def build_parser(verbs: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """The parser, with full arguments only for ``verbs`` (all others are listed for --help)."""
     parser = _Parser(prog="limbd", description="Wearable gait acquisition daemon for Xsens MTx + Xbus Master.")
-    parser.add_argument("--version", action="version", version=f"limbd {__version__}")
+    parser.add_argument("--version", action=_VersionAction)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True

@@ -141,6 +141,9 @@ def _real_walk(trial: str, dst: Path) -> Path:
 def test_the_wheel_compiles_every_hot_path_module(compiled_tree: Path) -> None:
     assert _compiled_in(compiled_tree) == list(HOT_PATH_MODULES)
     assert _compiled_in(REPO) == [], "the checkout runs its source (an editable install compiles nothing)"
+    n = len(HOT_PATH_MODULES)
+    assert f"hot path compiled ({n} of {n} modules)" in _limbd(compiled_tree, "--version").stdout
+    assert "pure Python" in _limbd(REPO, "--version").stdout
 
 
 @pytest.mark.parametrize("case", ["straight_every_pose", "stops", "hole", "real_walk", "real_fidget", "real_run"])
