@@ -1,6 +1,6 @@
 """Speed benchmark: one 3-sensor ``LimbEstimator.update`` vs ``ahrs`` Madgwick × 3 in the same run.
 
-    python bench/bench_estimator_speed.py [--seconds 60] [--runs 5]
+    python bench/bench_estimator_speed.py [--seconds 60] [--runs 5] [--builds]
 
 Times are this thread's CPU time (``time.thread_time``): "on one core" even when the shared
 machine is overloaded and wall-clock time is not. Input: the synthetic ``mixed`` walk
@@ -9,11 +9,16 @@ machine is overloaded and wall-clock time is not. Input: the synthetic ``mixed``
 of the mean µs per update, for (a) ``update()`` alone, (b) ``update()`` + ``to_message()`` (what
 the daemon does per sample), (c) ``ahrs.filters.Madgwick.updateMARG`` on the same three sensors
 (numpy rows, the way ahrs is meant to be called), and the ratio. Target: (a) ≤ 25 µs on one core.
+
+``--builds``: the same, once for each build of limbd in turn, each in a process of its own: as
+``pip install .`` installs it (the hot path compiled: ``setup.py``; the wheel built once from this
+checkout, ``_common.compiled_limbd``) and the checkout's pure Python.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -91,11 +96,32 @@ def time_ahrs(rec, n: int) -> float:
     return (time.thread_time() - t0) / n * 1e6
 
 
+def both_builds(argv: list[str]) -> int:
+    """This bench again in a subprocess per build (compiled, then pure Python), same arguments."""
+    import subprocess
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _common import REPO, compiled_limbd
+    from bench_process import cache_dir
+
+    for name, tree in (("compiled", compiled_limbd(cache_dir())), ("pure Python", REPO)):
+        print(f"limbd {name} ({tree}):", flush=True)
+        env = {**os.environ, "PYTHONPATH": str(tree)}
+        r = subprocess.run([sys.executable, __file__, *argv], env=env, cwd=str(tree))
+        if r.returncode:
+            return r.returncode
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="length of walk to time (s at 100 Hz)")
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--builds", action="store_true", help="compiled and pure Python, one after the other")
     args = ap.parse_args(argv)
+    if args.builds:
+        return both_builds([a for a in (sys.argv[1:] if argv is None else argv) if a != "--builds"])
     rec, rows = _data(args.seconds)
     n_ahrs = min(len(rows), 1500)
     a, b, c = [], [], []
