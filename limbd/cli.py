@@ -59,7 +59,8 @@ class _VersionAction(argparse.Action):
         n = len(compiled_modules())
         build = (f"hot path compiled ({n} of {len(HOT_PATH_MODULES)} modules)" if n
                  else "pure Python (pip install . compiles the hot path where a C compiler is)")
-        parser.exit(0, f"limbd {__version__}, {build}\n")
+        print(f"limbd {__version__}, {build}")  # on stdout, as argparse's own version action
+        parser.exit(0)
 
 
 def build_parser(verbs: Sequence[str] | None = None) -> argparse.ArgumentParser:

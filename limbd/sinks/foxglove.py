@@ -97,7 +97,9 @@ def chain(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
         pos = joints.get(proximal) or (foot_sensor if seg == "foot" else None)
         if q is None or pos is None:
             continue
-        qw, qx, qy, qz = q
+        qv: Vec = q  # typed (and pv): compiled, the algebra below then runs on doubles, not boxed floats
+        pv: Vec = pos
+        qw, qx, qy, qz = qv
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)  # _norm
         if n > 1e-12:
             qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
@@ -105,7 +107,8 @@ def chain(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
             qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
         # inv = qconj(parent); translation = qrot(inv, pos - parent_pos)
         w, x, y, z = pw, -pqx, -pqy, -pqz
-        vx, vy, vz = pos[0] - px, pos[1] - py, pos[2] - pz
+        ox, oy, oz = pv[0], pv[1], pv[2]
+        vx, vy, vz = ox - px, oy - py, oz - pz
         tx = 2.0 * (y * vz - z * vy)
         ty = 2.0 * (z * vx - x * vz)
         tz = 2.0 * (x * vy - y * vx)
@@ -117,7 +120,7 @@ def chain(pose: Mapping[str, Any]) -> list[tuple[str, str, Vec, Vec, Vec]]:
             w * qz + x * qy - y * qx + z * qw,
         )
         out.append((parent, seg, translation, rotation, pos))
-        parent, px, py, pz = seg, pos[0], pos[1], pos[2]
+        parent, px, py, pz = seg, ox, oy, oz
         pw, pqx, pqy, pqz = qw, qx, qy, qz
     return out
 
