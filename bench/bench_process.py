@@ -25,7 +25,8 @@ converted by ``realdata.py`` into a 200 Hz one-MTx stream, foot-only config as i
 ``bench_realdata.py``): ``limbd process --out`` and its processing loop (the summary's
 ``processing_s``: read, estimate, write, close) beside gaitmap's RtsKalman on exactly the samples
 limbd's decoder reads from that stream, run by ``gaitmap_peer.py`` in the venv of ``PY`` (gaitmap
-pins numpy < 2.1) and timed after its numba JIT warm-up, then ``limbd process`` ``--runs`` times.
+pins numpy < 2.1) and timed after its numba JIT warm-up; then ``--runs`` rounds, each one run of
+the peer (asked of the same peer process) and one ``limbd process`` of each build, back to back.
 Both are wall times of the loop alone. The ratio is the peer's time over limbd's loop: ≥ 1.0×
 means limbd's loop is at least as fast. limbd runs twice per round, alternated: as ``pip install .``
 installs it (the hot path compiled by mypyc: ``setup.py``; the wheel is built once from this
@@ -233,14 +234,22 @@ def real_walk_vs_gaitmap(gaitmap_python: str, trial: str, runs: int, compiled: b
         np.savez(work / "samples.npz", acc=acc, gyr=gyr, rate=rate)
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         env.pop("PYTHONPATH", None)  # the peer's venv has gaitmap; it imports nothing of limbd
-        r = subprocess.run([gaitmap_python, str(Path(__file__).with_name("gaitmap_peer.py")),
-                            str(work / "samples.npz"), "--runs", str(runs)], capture_output=True, text=True, env=env,
-                           timeout=1800)  # one process: its JIT warm-up (~25 s of CPU) once
-        if r.returncode != 0:
-            raise SystemExit(f"bench_process: gaitmap_peer.py failed: {r.stderr[-2000:]}")
-        peer = json.loads(r.stdout.strip().splitlines()[-1])
-        peer_runs = [float(x) for x in peer["runs_s"]]
-        for _ in range(runs):  # the two builds alternated, so that both see the same load
+        # one peer process (its JIT warm-up, ~25 s of CPU, once), asked for one run per round, so
+        # that each round times the peer and both limbd builds back to back: this VM has slow
+        # spells (the same run 0.25 s or 0.45 s) that would otherwise fall on one side only
+        peer_proc = subprocess.Popen([gaitmap_python, str(Path(__file__).with_name("gaitmap_peer.py")),
+                                      str(work / "samples.npz"), "--serve"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, env=env)
+        assert peer_proc.stdin is not None and peer_proc.stdout is not None
+        ready = peer_proc.stdout.readline()
+        if not ready:
+            raise SystemExit("bench_process: gaitmap_peer.py failed before its first run")
+        peer = json.loads(ready)
+        peer_runs: list[float] = []
+        for _ in range(runs):
+            peer_proc.stdin.write("run\n")
+            peer_proc.stdin.flush()
+            peer_runs.append(float(json.loads(peer_proc.stdout.readline())["run_s"]))
             for name, tree in trees.items():
                 summary = work / "s.json"
                 _wall, cpu = timed_subprocess([sys.executable, "-m", "limbd", "process", str(mtb), "--config",
@@ -248,13 +257,14 @@ def real_walk_vs_gaitmap(gaitmap_python: str, trial: str, runs: int, compiled: b
                                               work, "bench_process", pythonpath=tree)
                 loops[name].append(float(json.loads(summary.read_text())["processing_s"]))
                 cpus[name].append(cpu)
+        peer_proc.stdin.close()
+        peer_proc.wait(timeout=60)
     peer_s = median(peer_runs)
     print(f"{trial}: {len(acc)} samples at {rate:g} Hz ({duration:.1f} s); median of {runs} runs")
     result: dict[str, Any] = {"bench": "process_vs_gaitmap", "machine": machine_info(), "trial": trial,
                               "samples": len(acc), "rate_hz": rate, "gaitmap_run_s": peer_s,
                               "gaitmap_runs_s": peer_runs, "gaitmap": peer, "limbd": {}}
-    # medians decide; the best of the runs is printed beside them: this VM has slow spells (the
-    # same run 0.25 s or 0.45 s), and the peer's runs are all made in one block, before limbd's
+    # medians decide; the best of the runs is printed beside them
     for name in trees:
         loop_s = median(loops[name])
         print(f"  limbd process --out, {name + ',':12} processing loop (summary processing_s)  {loop_s:7.3f} s  "
