@@ -2,7 +2,7 @@
 recording on and off side by side.
 
     python bench/bench_small_host.py [--seconds 30] [--fractions 4,8,16] [--quota-ms 1] [--baseline DIR]
-                                     [--json OUT.json]
+                                     [--compiled] [--json OUT.json]
 
 Why a quota: the waist computer is 3–8× slower than this VM's core, and what matters there is
 whether a burst of work (the recorder's flush, once a second) delays a pose. A cgroup's CFS
@@ -28,7 +28,10 @@ first ``--warmup`` seconds after the device is up (alignment, first joint solve)
 Also the daemon's CPU (% of one core, from ``/proc``) and the group's throttled periods (``nr_throttled``
 of ``cpu.stat``): how much of the quota the daemon used, and how often it ran out. ``--baseline DIR``
 adds, per quota, the daemon of another source tree (e.g. ``git archive`` of an older commit) with
-recording on, in the same run: the A/B of a change, under the same load.
+recording on, in the same run: the A/B of a change, under the same load. ``--compiled``: the
+target is judged on limbd as ``pip install .`` installs it on the waist host (the hot path
+compiled by mypyc: ``setup.py``; the wheel built once from this checkout), not on the checkout's
+pure Python.
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import REPO, free_port, machine_info, machine_line, percentile, proc_cpu_s, write_json
+from _common import REPO, compiled_limbd, free_port, machine_info, machine_line, percentile, proc_cpu_s, write_json
 from bench_latency import _read_rows, _spawn_sub, _stop
 
 RATE_HZ = 100.0
@@ -159,7 +162,8 @@ def measure(tmp: Path, fraction: int, record: bool, seconds: float, warmup: floa
         with open(err, "w") as ef:
             daemon = subprocess.Popen([sys.executable, "-m", "limbd", "run", "--port", str(link), "--listen", endpoint,
                                        *where], stdout=subprocess.DEVNULL, stderr=ef, env=_env(tree),
-                                      preexec_fn=quota.enter)
+                                      preexec_fn=quota.enter,
+                                      cwd=str(tree or REPO))  # -m puts the cwd first: run the tree asked for
         _wait_for_line(err, "device up on", daemon, 120 + 10 * fraction)
         throttled0, cpu0, t0 = quota.throttled(), proc_cpu_s(daemon.pid), time.monotonic()
         time.sleep(warmup + seconds)  # the bench paces the run; what is measured waits on nothing
@@ -213,7 +217,7 @@ def _cell(r: dict[str, Any]) -> str:
 
 def met(results: list[dict[str, Any]]) -> bool | None:
     for r in results:
-        if r["fraction"] == TARGET["fraction"] and r["record"] and not r.get("tree") and r.get("n"):
+        if r["fraction"] == TARGET["fraction"] and r["record"] and r.get("main") and r.get("n"):
             return bool(r["rate_share"] >= TARGET["rate"] and r["p99"] <= TARGET["p99_ms"]
                         and r["missing"] == 0 and (r["lost_samples"] or 0) == TARGET["lost"])
     return None
@@ -224,17 +228,19 @@ def _label(r: dict[str, Any]) -> str:
 
 
 def run(seconds: float, fractions: list[int], quota_ms: float, warmup: float, baselines: list[Path] | None = None,
-        weight: float = 1.0) -> dict[str, Any]:
+        weight: float = 1.0, main_tree: Path | None = None) -> dict[str, Any]:
+    """Every case; ``main_tree``: the limbd the target is judged on (default: this checkout)."""
     print(machine_line())
     if os.geteuid() != 0:
         raise SystemExit("bench_small_host: a cgroup CPU quota needs root")
     quota_us = round(quota_ms * 1000)
     results: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="limbd-bench-small-host-") as t:
-        cases = [(True, None), (False, None), *((True, b) for b in baselines or [])]
+        cases = [(True, main_tree, True), (False, main_tree, True), *((True, b, False) for b in baselines or [])]
         for fraction in fractions:
-            for record, tree in cases:
+            for record, tree, main in cases:
                 r = measure(Path(t), fraction, record, seconds, warmup, quota_us, tree, weight)
+                r["main"] = main
                 results.append(r)
                 print(f"  1/{fraction:<2d} of a core ({quota_ms:g} ms per {r['period_ms']:g} ms), recording "
                       f"{_label(r)}: {_cell(r)}", flush=True)
@@ -269,10 +275,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weight", type=float, default=10.0,
                     help="CPU weight of the bench's groups, in default groups (the daemon's and the one of the "
                          "emulator and subscribers): other tenants of a shared machine disturb less")
+    ap.add_argument("--compiled", action="store_true",
+                    help="judge limbd as `pip install .` installs it (the hot path compiled; the wheel built once "
+                         "from this checkout), not the checkout's pure Python (--baseline CHECKOUT adds that)")
     ap.add_argument("--json", metavar="OUT.json")
     args = ap.parse_args(argv)
     fractions = [int(x) for x in args.fractions.split(",") if x.strip()]
-    write_json(args.json, run(args.seconds, fractions, args.quota_ms, args.warmup, args.baseline, args.weight))
+    main_tree = None
+    if args.compiled:
+        from bench_process import cache_dir
+
+        main_tree = compiled_limbd(cache_dir())
+    write_json(args.json, run(args.seconds, fractions, args.quota_ms, args.warmup, args.baseline, args.weight,
+                              main_tree))
     return 0
 
 

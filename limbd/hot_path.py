@@ -40,6 +40,7 @@ HOT_PATH_MODULES: tuple[str, ...] = (
     "limbd.outputs",
     "limbd.pipeline",
     "limbd.sinks.foxglove",
+    "limbd.sinks.pose_gate",
     "limbd.sinks.raw_frames",
     "limbd.sinks.rounding",
     "limbd.xbus.frame",

@@ -113,6 +113,8 @@ class FootNavFilter:
     __slots__ = (
         "P",
         "_F",
+        "_Q",
+        "_Q_flat",
         "_a2",
         "_every",
         "_k",
@@ -143,6 +145,10 @@ class FootNavFilter:
         self._every = max(1, round(rate_hz / COV_RATE_HZ))
         self.P = np.zeros((15, 15))
         self._F = np.eye(15)  # the transition: its changing blocks are written per step
+        # the process noise of a step, zero but where _Q_AT says: written through a flat view and
+        # added whole (P.flat[idx] += q, a flatiter's fancy get and set, cost 5.9 µs; this 1.3)
+        self._Q = np.zeros((15, 15))
+        self._Q_flat = self._Q.reshape(225)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -265,7 +271,8 @@ class FootNavFilter:
         qp, qpv = qa * T * T / 3.0, qa * h
         qt = n.sigma_gyro * n.sigma_gyro * T + n.sigma_gyro_rel * n.sigma_gyro_rel * self._w2 * T
         qg, qb = n.bg_walk * n.bg_walk * T, n.ba_walk * n.ba_walk * T
-        P.flat[_Q_AT] += (qp, qp, qp, qa, qa, qa, qt, qt, qt, qg, qg, qg, qb, qb, qb, qpv, qpv, qpv, qpv, qpv, qpv)
+        self._Q_flat[_Q_AT] = (qp, qp, qp, qa, qa, qa, qt, qt, qt, qg, qg, qg, qb, qb, qb, qpv, qpv, qpv, qpv, qpv, qpv)
+        P += self._Q
         self.P = P
         self._clear_sums()
 

@@ -67,6 +67,7 @@ from limbd.sinks.foxglove import log_message
 from limbd.sinks.mcap_file import METADATA, POSE_VIEWS, RecordingFile
 from limbd.sinks.mcap_layout import GAP_LOG_NAME, JSON_TOPICS, PART, RAW_ENCODING, RAW_TOPIC
 from limbd.sinks.mcap_recovery import Recovered, recover, recover_file
+from limbd.sinks.pose_gate import PoseGate
 
 log = logging.getLogger(__name__)
 
@@ -143,8 +144,7 @@ class McapRecorder:
         self.direct_raw: raw_frames.DirectRawWriter | None = None
         #: record one pose (and its /tf) per period of its stamp (0: every pose); the rest are not
         #: stored: ``limbd process`` rebuilds every pose from /xbus/raw (docs/recording-layout.md)
-        self._pose_period_ns = max(0, round(pose_period_s * 1e9))
-        self._pose_bucket = -1
+        self.pose_gate = PoseGate(max(0, round(pose_period_s * 1e9)))
         self._scene_period_ns = max(0, round(scene_period_s * 1e9))
         self.rotate_bytes = int(rotate_bytes)
         self.rotate_s = float(rotate_s)
@@ -243,9 +243,9 @@ class McapRecorder:
 
     def pose_wanted(self, stamp_ns: int) -> bool:
         """Whether a pose stamped ``stamp_ns`` would be recorded (one per pose period), so that the
-        caller can skip building and encoding the others when nobody else needs them."""
-        period = self._pose_period_ns
-        return period == 0 or stamp_ns // period != self._pose_bucket
+        caller can skip building and encoding the others when nobody else needs them (the
+        pipeline's sink asks ``pose_gate`` itself: compiled, no Python call per sample)."""
+        return self.pose_gate.wanted(stamp_ns)
 
     def write_pose(self, msg: Mapping[str, Any], payload: bytes | None = None, log_time_ns: int | None = None) -> None:
         """A ``limbd.LimbPose`` on ``/limb/pose``, plus ``/tf`` and (every ``scene_period_s``)
@@ -253,12 +253,8 @@ class McapRecorder:
         if self.state != OK:
             return
         stamp = int(msg.get("stamp_ns") or 0) or self._clock_ns()
-        period = self._pose_period_ns
-        if period:
-            bucket = stamp // period
-            if bucket == self._pose_bucket:
-                return
-            self._pose_bucket = bucket
+        if not self.pose_gate.take(stamp):
+            return
         t = log_time_ns if log_time_ns is not None else stamp
         seq = int(msg.get("seq", 0))
         data = payload if payload is not None else m.encode(msg)
@@ -714,8 +710,10 @@ class DisabledRecorder:
     def _noop(self, *args: Any, **kwargs: Any) -> None:
         return None
 
-    #: no compiled writer behind it (``RecorderSink.raw`` then calls ``write_encoded``)
+    #: no compiled writer behind it (``RecorderSink.raw`` then calls ``write_encoded``), no pose
+    #: gate (``RecorderSink.pose_wanted`` then asks ``pose_wanted``: never)
     direct_raw = None
+    pose_gate = None
 
     def pose_wanted(self, stamp_ns: int) -> bool:
         return False
