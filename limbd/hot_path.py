@@ -9,7 +9,9 @@ stays what the tests run and what a host without a C compiler gets.
 The list is read by ``setup.py`` with ``runpy`` (this file imports nothing of limbd, so the build
 needs none of limbd's dependencies) and by :func:`compiled_modules`, which the CLI's ``--version``
 and the tests use. Chosen from the profile of ``limbd process --out`` on a real foot walk: the
-estimator's per-sample modules, the pipeline and decoder it is fed by, and the raw-frame encoder.
+estimator's per-sample modules, the pipeline and decoder it is fed by, the raw-frame encoder, the
+Foxglove views, the wire rounding and the recorder's pose gate (the daemon's live path runs the
+same modules).
 Left out, and why: ``estimator/config.py`` (msgspec / dataclass field machinery), ``xbus/mtdata.py``
 (its decoder is generated at run time with ``exec``), the recorder (its tests replace its
 functions), ``sinks/sink.py`` (its fan-out rebinds methods per instance).
