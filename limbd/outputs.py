@@ -52,7 +52,7 @@ class RecorderSink(Sink):
     def pose_wanted(self, stamp_ns: int) -> bool:
         self._last_stamp_ns = stamp_ns  # the raw frames' publish time, also between recorded poses
         gate = self.recorder.pose_gate  # compiled (sinks/pose_gate.py): no Python call per sample
-        return gate.wanted(stamp_ns) if gate is not None else self.recorder.pose_wanted(stamp_ns)
+        return gate is not None and gate.wanted(stamp_ns)
 
     def stride(self, msg: dict[str, Any], payload: bytes) -> None:
         self.recorder.write_stride(msg, payload, self._log_time())

@@ -144,6 +144,8 @@ class McapRecorder:
         self.direct_raw: raw_frames.DirectRawWriter | None = None
         #: record one pose (and its /tf) per period of its stamp (0: every pose); the rest are not
         #: stored: ``limbd process`` rebuilds every pose from /xbus/raw (docs/recording-layout.md)
+        #: which poses are recorded (``write_pose`` takes them; ``RecorderSink.pose_wanted`` asks it,
+        #: so that a pose nobody keeps is not built)
         self.pose_gate = PoseGate(max(0, round(pose_period_s * 1e9)))
         self._scene_period_ns = max(0, round(scene_period_s * 1e9))
         self.rotate_bytes = int(rotate_bytes)
@@ -240,12 +242,6 @@ class McapRecorder:
             log_time_ns if publish_time_ns is None else publish_time_ns,
             sequence,
         )
-
-    def pose_wanted(self, stamp_ns: int) -> bool:
-        """Whether a pose stamped ``stamp_ns`` would be recorded (one per pose period), so that the
-        caller can skip building and encoding the others when nobody else needs them (the
-        pipeline's sink asks ``pose_gate`` itself: compiled, no Python call per sample)."""
-        return self.pose_gate.wanted(stamp_ns)
 
     def write_pose(self, msg: Mapping[str, Any], payload: bytes | None = None, log_time_ns: int | None = None) -> None:
         """A ``limbd.LimbPose`` on ``/limb/pose``, plus ``/tf`` and (every ``scene_period_s``)
@@ -711,12 +707,9 @@ class DisabledRecorder:
         return None
 
     #: no compiled writer behind it (``RecorderSink.raw`` then calls ``write_encoded``), no pose
-    #: gate (``RecorderSink.pose_wanted`` then asks ``pose_wanted``: never)
+    #: gate (``RecorderSink.pose_wanted``: no pose is wanted)
     direct_raw = None
     pose_gate = None
-
-    def pose_wanted(self, stamp_ns: int) -> bool:
-        return False
 
     write_raw = write_pose = write_stride = write_imu = write_status = write_log = write_encoded = _noop
     mark_gap = set_metadata = poll = rotate = close = between_samples = _noop
