@@ -236,14 +236,20 @@ def test_stop_closes_every_fd_and_joins_the_thread(tmp_path) -> None:
     assert not list(tmp_path.iterdir())
 
 
-def _read_until_hangup(c: Client, timeout: float = 5.0) -> list[int]:
+def _read_until_hangup(c: Client, timeout: float = 5.0, pause_s: float = 0.0) -> list[int]:
     """Read until the emulator hangs up; the counters of every MTData the client got.
 
     On the port's fd directly, as limbd's reader does: pyserial's ``read(n)`` raises at the
     hang-up and throws away what it had read of ``n`` so far, which would look like a loss here.
+    ``pause_s``: stop reading that long after the first read, as a reader descheduled on a busy
+    machine does.
     """
     end = time.monotonic() + timeout
+    reads = 0
     while time.monotonic() < end:
+        if reads == 1 and pause_s:
+            time.sleep(pause_s)
+        reads += 1
         ready, _, _ = select.select([c.port.fd], [], [], 0.05)
         try:
             data = os.read(c.port.fd, 4096) if ready else None
@@ -291,6 +297,41 @@ def test_stop_lets_the_client_read_what_it_was_sent(make, ports, drain_s: float)
         # counted, from the slave's FIONREAD: a lower bound for a reader this far behind (the
         # kernel holds more than the line discipline's 4 KiB that FIONREAD shows)
         assert 0 < emu.stats.samples_lost_in_flight <= unread
+
+
+def test_stop_waits_for_a_paused_client_that_still_has_the_port_open(make, ports) -> None:
+    """A reader that reads nothing for longer than the stall window (the CI failure: a loaded
+    2-core machine descheduled it) still gets every sample: it has the port open, so it is slow,
+    not gone."""
+    from limbd.sim.emulator import STOP_STALL_S
+
+    emu = make()
+    c = Client(ports(emu.path))
+    bring_up(c, 3, [(0x0002, 0)] * 3)
+    first = [struct.unpack_from(">H", f.data)[0] for f in c.mtdata(20)]
+    time.sleep(0.1)  # the client falls behind: the emulator fills the pty meanwhile
+    stopping = threading.Thread(target=emu.stop, args=(3.0,), daemon=True)
+    stopping.start()
+    got = first + _read_until_hangup(c, pause_s=3 * STOP_STALL_S)
+    stopping.join(5.0)
+    assert got and all((b - a) & 0xFFFF == 1 for a, b in itertools.pairwise(got))
+    assert (emu.stats.last_counter - got[-1]) & 0xFFFF == 0
+    assert emu.stats.samples_lost_in_flight == 0
+
+
+def test_stop_does_not_wait_for_a_client_that_closed_the_port(make) -> None:
+    """A client gone with bytes unread: the stop hangs up after the stall window, not after the
+    whole drain, and counts what the client left as lost."""
+    emu = make()
+    with serial.Serial(emu.path, 460800, timeout=0.05) as s:
+        c = Client(s)
+        bring_up(c, 3, [(0x0002, 0)] * 3)
+        c.mtdata(20)
+        time.sleep(0.1)  # unread bytes pile up in the pty
+    started = time.monotonic()
+    emu.stop(30.0)
+    assert time.monotonic() - started < 15.0, "the stop waited for a client that had gone"
+    assert emu.stats.samples_lost_in_flight > 0
 
 
 def test_link_never_replaces_a_real_file(tmp_path) -> None:

@@ -67,7 +67,8 @@ IDLE_WAKE_S = 0.05
 IN_FLIGHT_HORIZON = 1 << 18
 #: How long stop() lets the client read what it was sent before it hangs up.
 STOP_DRAIN_S = 1.0
-#: ... and gives up sooner once the client has read nothing for this long (it may have closed the port).
+#: ... and gives up sooner once the client has read nothing for this long and no longer has the port
+#: open. A link drop gives up after this stall alone: rfcomm does not wait for a reader.
 STOP_STALL_S = 0.15
 #: A drop: how long the link is silent before the pty hangs up, for the reader to take what the
 #: kernel already holds. An rfcomm tty hangs up only after Bluetooth's link supervision timeout
@@ -165,7 +166,7 @@ class XbusMasterEmulator:
         Why the drain: closing the master hangs the pty up, and Linux then flushes what the
         client had not read yet, whereas a device switched off at the end of a session, on a cable,
         never takes back bytes the host has received. The client gets up to ``drain_s`` s to read
-        them (less once it reads nothing for ``STOP_STALL_S``: it may have closed the port); what
+        them (less once it reads nothing for ``STOP_STALL_S`` and has closed the port); what
         it still has not read then is counted in ``samples_lost_in_flight``, as at a link drop.
         ``drain_s=0`` hangs up at once. Idempotent, and safe from several threads at once.
         """
@@ -175,7 +176,7 @@ class XbusMasterEmulator:
             if self._thread is not None and self._thread is not threading.current_thread():
                 self._thread.join(timeout=5.0)
             if self._master >= 0:
-                self._drain(drain_s)
+                self._drain(drain_s, while_open=True)
             self._close_pty()
             self.path = None
             for fd in (self._wake_r, self._wake_w):
@@ -283,25 +284,58 @@ class XbusMasterEmulator:
         except (OSError, ValueError):
             return 0
 
-    def _drain(self, timeout: float) -> None:
+    def _drain(self, timeout: float, *, while_open: bool = False) -> None:
         """Write out what is queued and wait for the client to read it all: at most ``timeout`` s,
-        and no longer than ``STOP_STALL_S`` without the client reading a byte (it may be gone).
-        Then count as lost what is still unsent and what it left unread: the hang-up that
-        follows discards both."""
+        and no longer than ``STOP_STALL_S`` without the client reading a byte, unless
+        ``while_open`` and the port is still open elsewhere (a stop: a reader descheduled on a
+        busy machine is slow, not gone). Then count as lost what is still unsent and what it left
+        unread: the hang-up that follows discards both.
+
+        The stall is judged on a fresh count after each pause, so a drainer that was itself
+        descheduled past ``STOP_STALL_S`` does not take the client for stalled."""
         self._flush_burst()
         now = time.monotonic()
         end, stalled_at, left = now + timeout, now + STOP_STALL_S, -1
-        while now < end and now < stalled_at:
+        while now < end:
             self._write()
             unread = len(self._out) + self._unread()
             if unread == 0:  # nothing queued, nothing in the pty nor on its way there
                 break
+            now = time.monotonic()
             if unread != left:
                 left, stalled_at = unread, now + STOP_STALL_S
+            elif now >= stalled_at:
+                if not (while_open and self._open_elsewhere()):
+                    break
+                stalled_at = now + STOP_STALL_S
             time.sleep(0.005)
             now = time.monotonic()
         self._lose_unsent()
         self._count_in_flight()
+
+    def _open_elsewhere(self) -> bool:
+        """Whether any file descriptor but our own slave holds the pty slave open: a scan of
+        ``/proc/*/fd``, done only when the client seems to have stopped reading.
+
+        Why: the emulator keeps its slave open (see the module docstring), so the master never
+        sees the client's close. A process whose fds we may not read counts as not holding it."""
+        mine = (os.getpid(), self._slave)
+        try:
+            pids = [int(p) for p in os.listdir("/proc") if p.isdigit()]
+        except OSError:
+            return False
+        for pid in pids:
+            try:
+                fds = os.listdir(f"/proc/{pid}/fd")
+            except OSError:
+                continue
+            for fd in fds:
+                if (pid, int(fd)) == mine:
+                    continue
+                with contextlib.suppress(OSError):
+                    if os.readlink(f"/proc/{pid}/fd/{fd}") == self.path:
+                        return True
+        return False
 
     def _drop(self, down_s: float | None = None) -> None:
         """Lose the link, as an rfcomm link does: it goes silent, then the pty hangs up (EIO).
