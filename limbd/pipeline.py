@@ -26,7 +26,7 @@ from limbd.sinks.model import r6, r6v
 from limbd.sinks.sink import Fanout, NullSink, Sink
 from limbd.xbus.calibration import RawCalibration, raw_to_si
 from limbd.xbus.config import MODE_RAW
-from limbd.xbus.frame import Anomaly, Frame, FrameReader
+from limbd.xbus.frame import Anomaly, Frame, FrameReader, encode_frame
 from limbd.xbus.mid import MID
 from limbd.xbus.product import SensorRanges, ranges_from_product_code
 from limbd.xbus.stream import Message, Sample, StreamStats, XbusStream
@@ -249,8 +249,8 @@ class Pipeline:
 
     def feed_frame(self, frame: Frame, recv_ns: int = 0) -> None:
         self.stats.frames += 1
-        if self._wants_raw:
-            self.sink.raw(frame.to_bytes(), recv_ns, self._raw_seq)
+        if self._wants_raw:  # encode_frame, not the to_bytes method: a native call when compiled
+            self.sink.raw(encode_frame(frame.bid, frame.mid, frame.data), recv_ns, self._raw_seq)
         self._raw_seq += 1
         for ev in self._stream.feed(frame):
             if isinstance(ev, Sample):

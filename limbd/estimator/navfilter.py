@@ -27,6 +27,7 @@ costs ≈ 3 µs per 100 Hz sample on average.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -79,6 +80,12 @@ _F_AT = np.array(
     + [0 * 15 + 3, 1 * 15 + 4, 2 * 15 + 5],  # T: position ← velocity
     dtype=np.intp,
 )
+# the step's values go into preallocated float64 vectors with one ``pack_into``, then into F and Q
+# with an array-to-array fancy assignment: a list or tuple on the right makes numpy discover its
+# shape and dtype first (4.8 µs a step for both, 2.4 µs so; callgrind put 30 k instructions of
+# the loop's every covariance step there)
+_F_PACK = struct.Struct(f"{len(_F_AT)}d")
+_Q_PACK = struct.Struct(f"{len(_Q_AT)}d")
 
 
 @dataclass(frozen=True)
@@ -113,8 +120,15 @@ class FootNavFilter:
     __slots__ = (
         "P",
         "_F",
+        "_FP",
+        "_F_T",
+        "_F_buf",
+        "_F_flat",
+        "_F_vals",
         "_Q",
+        "_Q_buf",
         "_Q_flat",
+        "_Q_vals",
         "_a2",
         "_every",
         "_k",
@@ -145,10 +159,17 @@ class FootNavFilter:
         self._every = max(1, round(rate_hz / COV_RATE_HZ))
         self.P = np.zeros((15, 15))
         self._F = np.eye(15)  # the transition: its changing blocks are written per step
+        self._F_flat = self._F.reshape(225)
+        self._F_T = self._F.T  # a view: follows what is written into F
+        self._FP = np.zeros((15, 15))  # F·P, scratch
+        self._F_vals = np.zeros(len(_F_AT))
+        self._F_buf = self._F_vals.data  # its memory, which pack_into writes
         # the process noise of a step, zero but where _Q_AT says: written through a flat view and
         # added whole (P.flat[idx] += q, a flatiter's fancy get and set, cost 5.9 µs; this 1.3)
         self._Q = np.zeros((15, 15))
         self._Q_flat = self._Q.reshape(225)
+        self._Q_vals = np.zeros(len(_Q_AT))
+        self._Q_buf = self._Q_vals.data
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -252,26 +273,32 @@ class FootNavFilter:
         r00, r01, r02 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)
         r10, r11, r12 = 2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)
         r20, r21, r22 = 2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)
-        F = self._F
         mt = -T
         h = 0.5 * T
         mtr = [mt * r00, mt * r01, mt * r02, mt * r10, mt * r11, mt * r12, mt * r20, mt * r21, mt * r22]
-        F.flat[_F_AT] = [
-            *mtr, *mtr,
+        _F_PACK.pack_into(
+            self._F_buf, 0, *mtr, *mtr,
             0.0, sz, -sy, -sz, 0.0, sx, sy, -sx, 0.0,
             0.0, h * sz, -h * sy, -h * sz, 0.0, h * sx, h * sy, -h * sx, 0.0,
             h * (sy * r20 - sz * r10), h * (sy * r21 - sz * r11), h * (sy * r22 - sz * r12),
             h * (sz * r00 - sx * r20), h * (sz * r01 - sx * r21), h * (sz * r02 - sx * r22),
             h * (sx * r10 - sy * r00), h * (sx * r11 - sy * r01), h * (sx * r12 - sy * r02),
             T, T, T,
-        ]  # the blocks of _F_AT, in its order
-        P = F @ self.P @ F.T
+        )  # the blocks of _F_AT, in its order
+        self._F_flat[_F_AT] = self._F_vals
+        # np.dot into scratch, not ``F @ P @ F.T``: the same BLAS products, bit for bit, without the
+        # matmul ufunc's dispatch and one allocation (4.6 → 2.1 µs)
+        FP = self._FP
+        np.dot(self._F, self.P, out=FP)
+        P = np.dot(FP, self._F_T)
         n = self.noise
         qa = self._q_acc * T + self._q_rel * self._a2
         qp, qpv = qa * T * T / 3.0, qa * h
         qt = n.sigma_gyro * n.sigma_gyro * T + n.sigma_gyro_rel * n.sigma_gyro_rel * self._w2 * T
         qg, qb = n.bg_walk * n.bg_walk * T, n.ba_walk * n.ba_walk * T
-        self._Q_flat[_Q_AT] = (qp, qp, qp, qa, qa, qa, qt, qt, qt, qg, qg, qg, qb, qb, qb, qpv, qpv, qpv, qpv, qpv, qpv)
+        _Q_PACK.pack_into(self._Q_buf, 0, qp, qp, qp, qa, qa, qa, qt, qt, qt, qg, qg, qg, qb, qb, qb,
+                          qpv, qpv, qpv, qpv, qpv, qpv)
+        self._Q_flat[_Q_AT] = self._Q_vals
         P += self._Q
         self.P = P
         self._clear_sums()
