@@ -173,6 +173,51 @@ def test_compiled_and_pure_python_give_the_same_bits(case: str, compiled_tree: P
         assert pure[0]["lost_samples"] >= 390, "the hole is in the stream"
 
 
+def _corrupted(src: Path, dst: Path) -> Path:
+    """``src`` with one byte in 500 flipped and a cut-off last frame (a flaky link, a killed log)."""
+    data = bytearray(src.read_bytes())
+    for i in range(1000, len(data), 500):
+        data[i] ^= 0x5A
+    dst.write_bytes(bytes(data[:-7]))
+    return dst
+
+
+@pytest.mark.parametrize("case", ["corrupt_bytes", "garbage_file", "missing_file", "bad_config", "out_nowhere"])
+def test_the_compiled_build_answers_bad_input_as_pure_python_does(case: str, compiled_tree: Path,
+                                                                   tmp_path: Path) -> None:
+    """Bad input gets the same exit code, the same one line and the same summary from both builds:
+    the compiled modules check their annotated types at run time, so a value that pure Python
+    would carry on with must not reach them as a crash."""
+    src, args = FIXTURES / "stops.mtb", []
+    if case == "corrupt_bytes":
+        src = _corrupted(FIXTURES / "stops.mtb", tmp_path / "corrupt.mtb")
+    elif case == "garbage_file":
+        src = tmp_path / "garbage.mtb"
+        src.write_bytes(bytes((i * 7919 + 13) & 0xFF for i in range(50_000)))
+    elif case == "missing_file":
+        src = tmp_path / "nowhere.mtb"
+    elif case == "bad_config":
+        cfg = tmp_path / "bad.toml"
+        cfg.write_text('[estimator]\nsigma_acc = "fast"\n')
+        args = ["--config", str(cfg)]
+    else:
+        args = ["--out", str(tmp_path / "no_such_dir" / "out.mcap")]
+    answers = []
+    for name, tree in (("pure", REPO), ("compiled", compiled_tree)):
+        summary = tmp_path / f"{name}.json"
+        r = _limbd(tree, "process", str(src), "--summary", str(summary), *args)
+        assert "Traceback" not in r.stderr, r.stderr[-2000:]
+        got = json.loads(summary.read_text()) if summary.exists() else None
+        answers.append((r.returncode, r.stderr.strip(), got and {k: v for k, v in got.items() if k not in OF_THE_RUN}))
+    assert answers[0] == answers[1]
+    code, stderr, summary = answers[0]
+    if case in ("missing_file", "bad_config", "out_nowhere"):
+        assert code == 2 and len(stderr.splitlines()) == 1, stderr
+    if case == "corrupt_bytes":
+        # a flipped byte in every ~4th frame: the strides are found, and marked invalid for the gaps
+        assert code == 0 and summary["n_strides"] + summary["n_strides_invalid"] > 10 and summary["anomalies"], summary
+
+
 def test_the_compiled_daemon_walks_and_records(compiled_tree: Path, tmp_path: Path) -> None:
     r = _limbd(compiled_tree, "demo", "--duration", "12", "--speed", "3", "--record-dir", str(tmp_path),
                "--listen", "tcp/127.0.0.1:0", timeout=120)
