@@ -46,6 +46,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from limbd.host.proc_fds import open_files, pids
 from limbd.sim.device import XbusMasterDevice
 from limbd.sim.faults import FaultInjector, FaultSpec, Stats
 from limbd.sim.sources import ReplaySource, SyntheticSource
@@ -320,21 +321,10 @@ class XbusMasterEmulator:
         Why: the emulator keeps its slave open (see the module docstring), so the master never
         sees the client's close. A process whose fds we may not read counts as not holding it."""
         mine = (os.getpid(), self._slave)
-        try:
-            pids = [int(p) for p in os.listdir("/proc") if p.isdigit()]
-        except OSError:
-            return False
-        for pid in pids:
-            try:
-                fds = os.listdir(f"/proc/{pid}/fd")
-            except OSError:
-                continue
-            for fd in fds:
-                if (pid, int(fd)) == mine:
-                    continue
-                with contextlib.suppress(OSError):
-                    if os.readlink(f"/proc/{pid}/fd/{fd}") == self.path:
-                        return True
+        for pid in pids():
+            for fd, target in open_files(pid):
+                if target == self.path and (pid, fd) != mine:
+                    return True
         return False
 
     def _drop(self, down_s: float | None = None) -> None:

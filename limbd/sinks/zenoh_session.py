@@ -13,7 +13,6 @@ import atexit
 import contextlib
 import json
 import logging
-import os
 import threading
 from collections.abc import Sequence
 from typing import Any
@@ -21,6 +20,7 @@ from typing import Any
 import zenoh
 
 from limbd.errors import ConfigError, RuntimeFailure
+from limbd.host.proc_fds import open_files
 
 log = logging.getLogger(__name__)
 
@@ -133,19 +133,7 @@ def in_use(exc: BaseException) -> bool:
 def socket_inodes(pid: int | str = "self") -> set[str]:
     """The inodes of the sockets process ``pid`` holds open (its fds ``socket:[INODE]`` in
     ``/proc``; empty where that cannot be read): the key into ``/proc/<pid>/net/*``."""
-    inodes: set[str] = set()
-    try:
-        fds = os.listdir(f"/proc/{pid}/fd")
-    except OSError:
-        return inodes
-    for fd in fds:
-        try:
-            target = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    return inodes
+    return {target[8:-1] for _fd, target in open_files(pid) if target.startswith("socket:[")}
 
 
 def listening_tcp_ports(pid: int | str = "self") -> set[int]:
