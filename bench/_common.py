@@ -224,10 +224,6 @@ def timed_subprocess(cmd: list[str], work: Path, who: str, pythonpath: Path | No
     return wall, ru.ru_utime + ru.ru_stime
 
 
-#: what a wheel of limbd is built from
-WHEEL_SOURCES = ("limbd", "protocol", "pyproject.toml", "setup.py", "README.md")
-
-
 def compiled_limbd(cache: Path) -> Path:
     """limbd as ``pip install .`` installs it (the hot path compiled by mypyc, ``setup.py``), for
     a bench to run beside the checkout's pure Python: the wheel built from this checkout and
@@ -238,10 +234,14 @@ def compiled_limbd(cache: Path) -> Path:
     import subprocess
     import zipfile
 
+    from limbd.hot_path import BUILD_SOURCES
+
     digest = hashlib.sha256()
-    for name in WHEEL_SOURCES:
+    for name in BUILD_SOURCES:
         src = REPO / name
-        for f in sorted(src.rglob("*.py")) if src.is_dir() else [src]:
+        files = [f for f in sorted(src.rglob("*")) if f.is_file() and "__pycache__" not in f.parts
+                 and f.suffix != ".so"] if src.is_dir() else [src]
+        for f in files:  # every file, not only the .py: the protocol's schemas go into the wheel too
             digest.update(str(f.relative_to(REPO)).encode() + f.read_bytes())
     tree = cache / f"compiled-{digest.hexdigest()[:12]}"
     if (tree / "limbd").is_dir():
@@ -249,7 +249,7 @@ def compiled_limbd(cache: Path) -> Path:
     build = cache / "compiled-build"
     shutil.rmtree(build, ignore_errors=True)
     (build / "src").mkdir(parents=True)
-    for name in WHEEL_SOURCES:
+    for name in BUILD_SOURCES:
         src = REPO / name
         if src.is_dir():
             shutil.copytree(src, build / "src" / name, ignore=shutil.ignore_patterns("__pycache__", "*.so"))

@@ -49,6 +49,11 @@ HOT_PATH_MODULES: tuple[str, ...] = (
     "limbd.xbus.stream",
 )
 
+#: What a wheel of limbd is built from (pyproject.toml's packages, its readme, the build script):
+#: what ``tests/test_compiled_path.py`` and the benches copy to build the wheel ``pip install .``
+#: would, and what a cached build of it is keyed on.
+BUILD_SOURCES: tuple[str, ...] = ("limbd", "protocol", "pyproject.toml", "setup.py", "README.md")
+
 
 def compiled_modules() -> list[str]:
     """The hot-path modules this interpreter loaded from a compiled extension (empty: pure Python)."""

@@ -27,15 +27,13 @@ import pytest
 from conftest import require_data, shared_path
 from mcap.reader import make_reader
 
-from limbd.hot_path import HOT_PATH_MODULES
+from limbd.hot_path import BUILD_SOURCES, HOT_PATH_MODULES
 from limbd.xbus.frame import Frame, FrameReader
 from limbd.xbus.mid import MID
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = REPO / "fixtures"
 WALKS = shared_path("datasets", "real_foot_walks")
-#: what a wheel is built from (pyproject.toml's packages, its readme, the build script)
-SOURCES = ("limbd", "protocol", "pyproject.toml", "setup.py", "README.md")
 #: the summary's fields that are of the run, not results: its timings and where it wrote
 OF_THE_RUN = {"processing_s", "realtime_factor", "out"}
 FOOT_ONLY_TOML = '[device]\nsample_rate_hz = 200.0\n[segments]\nthigh = 0\nshank = 0\nfoot = 1\n'
@@ -44,7 +42,7 @@ BUILD_TIMEOUT_S = 1800  # a hang guard: mypyc and gcc over ~20 modules, on a loa
 
 def _copy_sources(dst: Path) -> Path:
     dst.mkdir()
-    for name in SOURCES:
+    for name in BUILD_SOURCES:
         src = REPO / name
         if src.is_dir():
             shutil.copytree(src, dst / name, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
