@@ -224,6 +224,24 @@ def timed_subprocess(cmd: list[str], work: Path, who: str, pythonpath: Path | No
     return wall, ru.ru_utime + ru.ru_stime
 
 
+def copy_build_sources(dst: Path) -> Path:
+    """A copy of what a wheel of limbd is built from (``hot_path.BUILD_SOURCES``) in ``dst`` (made
+    here), without bytecode caches or compiled modules: what ``pip install .`` of a clean checkout
+    sees."""
+    import shutil
+
+    from limbd.hot_path import BUILD_SOURCES
+
+    dst.mkdir()
+    for name in BUILD_SOURCES:
+        src = REPO / name
+        if src.is_dir():
+            shutil.copytree(src, dst / name, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+        else:
+            shutil.copy2(src, dst / name)
+    return dst
+
+
 def compiled_limbd(cache: Path) -> Path:
     """limbd as ``pip install .`` installs it (the hot path compiled by mypyc, ``setup.py``), for
     a bench to run beside the checkout's pure Python: the wheel built from this checkout and
@@ -248,13 +266,8 @@ def compiled_limbd(cache: Path) -> Path:
         return tree
     build = cache / "compiled-build"
     shutil.rmtree(build, ignore_errors=True)
-    (build / "src").mkdir(parents=True)
-    for name in BUILD_SOURCES:
-        src = REPO / name
-        if src.is_dir():
-            shutil.copytree(src, build / "src" / name, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
-        else:
-            shutil.copy2(src, build / "src" / name)
+    build.mkdir(parents=True)
+    copy_build_sources(build / "src")
     print("building the compiled hot path (pip wheel; about a minute) ...", file=sys.stderr)
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", str(build / "src"), "--no-deps", "-q", "-w",
                         str(build / "dist")], capture_output=True, text=True)

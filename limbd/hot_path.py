@@ -50,8 +50,8 @@ HOT_PATH_MODULES: tuple[str, ...] = (
 )
 
 #: What a wheel of limbd is built from (pyproject.toml's packages, its readme, the build script):
-#: what ``tests/test_compiled_path.py`` and the benches copy to build the wheel ``pip install .``
-#: would, and what a cached build of it is keyed on.
+#: what ``bench/_common.copy_build_sources`` copies for ``tests/test_compiled_path.py`` and the
+#: benches to build the wheel ``pip install .`` would, and what the benches' cached build is keyed on.
 BUILD_SOURCES: tuple[str, ...] = ("limbd", "protocol", "pyproject.toml", "setup.py", "README.md")
 
 

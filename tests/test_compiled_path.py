@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 import zipfile
@@ -27,28 +26,21 @@ import pytest
 from conftest import require_data, shared_path
 from mcap.reader import make_reader
 
-from limbd.hot_path import BUILD_SOURCES, HOT_PATH_MODULES
-from limbd.xbus.frame import Frame, FrameReader
-from limbd.xbus.mid import MID
-
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "bench"))
+
+from _common import copy_build_sources  # noqa: E402  (what a wheel is built from, as the benches copy it)
+
+from limbd.hot_path import HOT_PATH_MODULES  # noqa: E402
+from limbd.xbus.frame import Frame, FrameReader  # noqa: E402
+from limbd.xbus.mid import MID  # noqa: E402
+
 FIXTURES = REPO / "fixtures"
 WALKS = shared_path("datasets", "real_foot_walks")
 #: the summary's fields that are of the run, not results: its timings and where it wrote
 OF_THE_RUN = {"processing_s", "realtime_factor", "out"}
 FOOT_ONLY_TOML = '[device]\nsample_rate_hz = 200.0\n[segments]\nthigh = 0\nshank = 0\nfoot = 1\n'
 BUILD_TIMEOUT_S = 1800  # a hang guard: mypyc and gcc over ~20 modules, on a loaded 2-core machine
-
-
-def _copy_sources(dst: Path) -> Path:
-    dst.mkdir()
-    for name in BUILD_SOURCES:
-        src = REPO / name
-        if src.is_dir():
-            shutil.copytree(src, dst / name, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
-        else:
-            shutil.copy2(src, dst / name)
-    return dst
 
 
 def _build_wheel(src: Path, out: Path, **env: str) -> tuple[Path, str]:
@@ -72,7 +64,7 @@ def _unpack(wheel: Path, dst: Path) -> Path:
 def compiled_tree(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The installed form of ``pip install .``: the wheel built from the checkout, unpacked."""
     base = tmp_path_factory.mktemp("compiled")
-    wheel, log = _build_wheel(_copy_sources(base / "src"), base / "dist")
+    wheel, log = _build_wheel(copy_build_sources(base / "src"), base / "dist")
     assert not wheel.name.endswith("-none-any.whl"), f"a pure wheel was built: {log[-3000:]}"
     return _unpack(wheel, base / "site")
 
@@ -227,7 +219,7 @@ def test_the_compiled_daemon_walks_and_records(compiled_tree: Path, tmp_path: Pa
 @pytest.mark.parametrize("why", ["asked", "no_compiler"])
 def test_a_host_without_a_compiler_gets_pure_python(why: str, tmp_path: Path) -> None:
     env = {"LIMBD_PURE_PYTHON": "1"} if why == "asked" else {"CC": "/bin/false", "LDSHARED": "/bin/false"}
-    wheel, log = _build_wheel(_copy_sources(tmp_path / "src"), tmp_path / "dist", **env)
+    wheel, log = _build_wheel(copy_build_sources(tmp_path / "src"), tmp_path / "dist", **env)
     if why == "asked":  # (a failed C build keeps the platform tag the wheel was named with)
         assert wheel.name.endswith("-py3-none-any.whl")
     said = "LIMBD_PURE_PYTHON is set: pure Python" if why == "asked" else "the C build of the hot path failed"
