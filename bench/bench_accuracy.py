@@ -32,6 +32,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
+from msgspec.structs import replace as replace_struct
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -345,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
             allerr, det, tru = [], 0, 0
             parts = []
             for side in ("left", "right"):
-                g = gaitmap_score(args.gaitmap, side, method, replace(cfg, acc_range=GAITMAP_ACC_RANGE))
+                g = gaitmap_score(args.gaitmap, side, method, replace_struct(cfg, acc_range=GAITMAP_ACC_RANGE))
                 allerr += g["abs_errs"]
                 det += g["detected"]
                 tru += g["true"]
@@ -358,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("stair_up", "stair_down"):
             parts = []
             for side in ("left", "right"):
-                st = gaitmap_stairs(args.gaitmap, name, side, replace(cfg, acc_range=GAITMAP_ACC_RANGE))
+                st = gaitmap_stairs(args.gaitmap, name, side, replace_struct(cfg, acc_range=GAITMAP_ACC_RANGE))
                 dz = sum(s.height_change_m for s in st)
                 parts.append(f"{side} {len(st)} strides, height {dz:+.2f} m")
             print(f"    {name:10s} " + "; ".join(parts))

@@ -1,45 +1,48 @@
-"""TOML config -> frozen dataclasses, with errors that name the file, the table and the key.
+"""TOML config -> frozen tables (``msgspec.Struct``), with errors that name the file, the table and the key.
 
 Every key is optional; the defaults live here (and are repeated, commented, in
 ``systemd/limbd.toml``). A wrong key or type is a ``ConfigError`` (exit 2, one line), never a
 silent fallback: a typo in ``shank_lenght_m`` must not quietly give a 0.43 m shank. Every key's
 type is its annotation (``Literal`` for a choice) and its range is declared beside it
-(``ranged(default, lo, hi)``); both are checked by the dataclass itself
+(``Annotated[float, Range(lo, hi)]``); both are checked by the table itself
 (``limbd.typed_fields.check`` in ``__post_init__``), however it is built.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import sys
 import types
 import typing
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import Annotated, Any, Literal, Union
+
+import msgspec
 
 from limbd.errors import ConfigError
 from limbd.estimator.config import EstimatorConfig
-from limbd.typed_fields import check, matches, ranged, type_name
+from limbd.frozen import Frozen
+from limbd.typed_fields import Range, check, hints, matches, type_name
 
 SEGMENTS = ("thigh", "shank", "foot")
+Output = Literal["calibrated", "raw"]
+DataFormat = Literal["float", "fixed12.20", "fixed16.32"]
+Side = Literal["left", "right"]
 
 
-@dataclass(frozen=True)
-class DeviceConfig:
+class DeviceConfig(Frozen):
     """How to reach and configure the Xbus Master."""
 
     port: str = "/dev/rfcomm0"
-    baudrate: int = ranged(115200, 1, 4_000_000)
-    sample_rate_hz: float = ranged(100.0, 10, 512)
+    baudrate: Annotated[int, Range(1, 4_000_000)] = 115200
+    sample_rate_hz: Annotated[float, Range(10, 512)] = 100.0
     # "calibrated" (acc, gyr, mag from the firmware) or "raw" (16-bit ADC)
-    output: Literal["calibrated", "raw"] = "calibrated"
-    data_format: Literal["float", "fixed12.20", "fixed16.32"] = "float"  # for calibrated output
+    output: Output = "calibrated"
+    data_format: DataFormat = "float"  # for calibrated output
     orientation: bool = False  # also ask each MTx for its own quaternion (costs 16 B per sensor)
     temperature: bool = False
-    timeout_s: float = ranged(0.5, 0.01, 60.0, " s")  # ack timeout per request
-    stale_after_s: float = ranged(0.5, 0.02, 600.0, " s")  # no complete frame for this long: link lost
+    timeout_s: Annotated[float, Range(0.01, 60.0, " s")] = 0.5  # ack timeout per request
+    stale_after_s: Annotated[float, Range(0.02, 600.0, " s")] = 0.5  # no complete frame for this long: link lost
 
     def __post_init__(self) -> None:
         check(self)
@@ -47,12 +50,11 @@ class DeviceConfig:
             raise ValueError("output = 'raw' cannot be combined with orientation or temperature (device rule)")
 
 
-OUTPUTS: tuple[str, ...] = typing.get_args(typing.get_type_hints(DeviceConfig)["output"])
-FORMATS: tuple[str, ...] = typing.get_args(typing.get_type_hints(DeviceConfig)["data_format"])
+OUTPUTS: tuple[str, ...] = typing.get_args(Output)
+FORMATS: tuple[str, ...] = typing.get_args(DataFormat)
 
 
-@dataclass(frozen=True)
-class SegmentsConfig:
+class SegmentsConfig(Frozen):
     """Which bus device is worn on which segment: a bus id (1..N) or a device id like "0x00321F07".
 
     A segment set to 0 or "" is not worn. Any subset works: foot alone gives the trajectory.
@@ -86,21 +88,19 @@ class SegmentsConfig:
         return {n: getattr(self, n) for n in SEGMENTS if getattr(self, n) not in (0, "")}
 
 
-@dataclass(frozen=True)
-class BodyConfig:
-    side: Literal["left", "right"] = "right"
-    shank_length_m: float = ranged(0.43, 0.1, 1.5, " m")  # L1: ankle -> knee
-    thigh_length_m: float = ranged(0.52, 0.1, 1.5, " m")  # L2: knee -> hip
+class BodyConfig(Frozen):
+    side: Side = "right"
+    shank_length_m: Annotated[float, Range(0.1, 1.5, " m")] = 0.43  # L1: ankle -> knee
+    thigh_length_m: Annotated[float, Range(0.1, 1.5, " m")] = 0.52  # L2: knee -> hip
 
     def __post_init__(self) -> None:
         check(self)
 
 
-SIDES: tuple[str, ...] = typing.get_args(typing.get_type_hints(BodyConfig)["side"])
+SIDES: tuple[str, ...] = typing.get_args(Side)
 
 
-@dataclass(frozen=True)
-class ZenohConfig:
+class ZenohConfig(Frozen):
     """Zenoh in peer mode, loopback only and no multicast unless the config says otherwise."""
 
     key_prefix: str = "limbd/{hostname}/{side}_leg"
@@ -140,8 +140,7 @@ def parse_loopback_listen(listen: str) -> tuple[str, int]:
     return host, int(port_text)
 
 
-@dataclass(frozen=True)
-class FoxgloveConfig:
+class FoxgloveConfig(Frozen):
     """The live Foxglove WebSocket view (``limbd.sinks.foxglove_live``): off unless ``listen`` is set."""
 
     listen: str = ""  # e.g. "127.0.0.1:8765"; loopback only; "" = off
@@ -159,21 +158,20 @@ def _default_recording_dir() -> str:
     return str(Path(state.split(":")[0]) / "sessions") if state else "/var/lib/limbd/sessions"
 
 
-@dataclass(frozen=True)
-class RecordingConfig:
-    dir: str = field(default_factory=_default_recording_dir)
+class RecordingConfig(Frozen):
+    dir: str = msgspec.field(default_factory=_default_recording_dir)
     enabled: bool = True
-    rotate_mb: float = ranged(64.0, 0.01, 1e6)
-    rotate_minutes: float = ranged(10.0, 0.01, 1e5)
-    flush_s: float = ranged(1.0, 0.01, 3600.0, " s")
-    fsync_s: float = ranged(5.0, 0.01, 3600.0, " s")
+    rotate_mb: Annotated[float, Range(0.01, 1e6)] = 64.0
+    rotate_minutes: Annotated[float, Range(0.01, 1e5)] = 10.0
+    flush_s: Annotated[float, Range(0.01, 3600.0, " s")] = 1.0
+    fsync_s: Annotated[float, Range(0.01, 3600.0, " s")] = 5.0
     # The channel layout (docs/recording-layout.md): what `limbd process` rebuilds from /xbus/raw
     # is stored at a viewing rate only. /limb/imu: off (rebuilt exactly from the raw frames);
     # /limb/pose and /tf: pose_hz (0 = every sample); /leg/scene (the frame-locked leg geometry):
     # every scene_s seconds.
     imu: bool = False
-    pose_hz: float = ranged(25.0, 0.0, 1000.0, " Hz")
-    scene_s: float = ranged(10.0, 0.1, 3600.0, " s")
+    pose_hz: Annotated[float, Range(0.0, 1000.0, " Hz")] = 25.0
+    scene_s: Annotated[float, Range(0.1, 3600.0, " s")] = 10.0
 
     def __post_init__(self) -> None:
         check(self)
@@ -181,8 +179,7 @@ class RecordingConfig:
             raise ValueError("need 0 < flush_s <= fsync_s")
 
 
-@dataclass(frozen=True)
-class CalibrationConfig:
+class CalibrationConfig(Frozen):
     """Host-side raw -> SI calibration (paper eqs. 12-13) for one sensor; see limbd.xbus.calibration.
 
     Empty tuples mean "use the documented defaults" of ``limbd.xbus.calibration``.
@@ -200,29 +197,28 @@ class CalibrationConfig:
 
     def __post_init__(self) -> None:
         check(self)
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            want = 9 if f.name.endswith("misalignment") else 3
+        for name in self.__struct_fields__:
+            v = getattr(self, name)
+            want = 9 if name.endswith("misalignment") else 3
             if v and len(v) != want:
-                raise ValueError(f"{f.name} needs {want} numbers, got {len(v)}")
+                raise ValueError(f"{name} needs {want} numbers, got {len(v)}")
 
 
-@dataclass(frozen=True)
-class Config:
-    device: DeviceConfig = field(default_factory=DeviceConfig)
-    segments: SegmentsConfig = field(default_factory=SegmentsConfig)
-    body: BodyConfig = field(default_factory=BodyConfig)
-    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
-    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
-    recording: RecordingConfig = field(default_factory=RecordingConfig)
-    foxglove: FoxgloveConfig = field(default_factory=FoxgloveConfig)
+class Config(Frozen):
+    device: DeviceConfig = msgspec.field(default_factory=DeviceConfig)
+    segments: SegmentsConfig = msgspec.field(default_factory=SegmentsConfig)
+    body: BodyConfig = msgspec.field(default_factory=BodyConfig)
+    estimator: EstimatorConfig = msgspec.field(default_factory=EstimatorConfig)
+    zenoh: ZenohConfig = msgspec.field(default_factory=ZenohConfig)
+    recording: RecordingConfig = msgspec.field(default_factory=RecordingConfig)
+    foxglove: FoxgloveConfig = msgspec.field(default_factory=FoxgloveConfig)
     # [calibration.thigh], [calibration.foot], ... (raw output mode only)
-    calibration: dict[str, CalibrationConfig] = field(default_factory=dict)
+    calibration: dict[str, CalibrationConfig] = msgspec.field(default_factory=dict)
     source: str = "<defaults>"
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data, for the recording's metadata and the ``info`` queryable."""
-        return dataclasses.asdict(self)
+        return msgspec.to_builtins(self)
 
 
 _TABLES = {
@@ -302,13 +298,13 @@ def _check_consistency(cfg: Config, where: str) -> None:
 
 
 def _build(cls: type, table: dict[str, Any], where: str) -> Any:
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    types_of = hints(cls)
+    names = set(types_of)
     kwargs: dict[str, Any] = {}
     for key, value in table.items():
         if key not in names:
             raise ConfigError(f"{where} unknown key {key!r} (known: {', '.join(sorted(names))})")
-        kwargs[key] = _coerce(value, hints[key], f"{where} {key}")
+        kwargs[key] = _coerce(value, types_of[key], f"{where} {key}")
     try:
         return cls(**kwargs)
     except (ValueError, TypeError) as exc:

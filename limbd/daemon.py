@@ -159,7 +159,7 @@ class Daemon:
         if cfg.foxglove.listen:  # before the recording too: a port in use must not leave a file behind
             self._open_live_view(cfg)
         if cfg.recording.enabled:
-            from dataclasses import replace
+            from msgspec.structs import replace
 
             from limbd.sinks.mcap_recorder import McapRecorder, recover
 
@@ -220,7 +220,7 @@ class Daemon:
                     f"[zenoh] listen {endpoints}: address already in use (is another limbd or a replay "
                     f"running? stop it, or give this one a free port: --listen tcp/127.0.0.1:PORT or "
                     f"[zenoh] listen in {cfg.source})") from None
-            from dataclasses import replace
+            from msgspec.structs import replace
 
             taken = endpoints
             zc = replace(zc, listen=("tcp/127.0.0.1:0",))

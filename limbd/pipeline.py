@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from limbd.config import Config
@@ -282,7 +283,8 @@ class Pipeline:
         if self._estimator is None or self._estimator_key != key:
             est_cfg = self.config.estimator
             if ranges is not None:
-                est_cfg = dataclasses.replace(est_cfg, acc_range=ranges.acc_range, gyro_range_dps=ranges.gyro_range_dps)
+                est_cfg = msgspec.structs.replace(est_cfg, acc_range=ranges.acc_range,
+                                                  gyro_range_dps=ranges.gyro_range_dps)
             self._estimator = LimbEstimator(
                 est_cfg,
                 segs,
@@ -471,7 +473,7 @@ def calibration_for(config: Config, segment: str) -> RawCalibration:
     if c is None:
         return RawCalibration()
     kwargs: dict[str, Any] = {}
-    for name in c.__dataclass_fields__:
+    for name in c.__struct_fields__:
         v = getattr(c, name)
         if v:
             kwargs[name] = (tuple(v[0:3]), tuple(v[3:6]), tuple(v[6:9])) if name.endswith("misalignment") else tuple(v)

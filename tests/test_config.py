@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from limbd.config import (
@@ -41,7 +41,7 @@ def test_shipped_example_states_the_defaults():
     example = load_config(REPO / "systemd" / "limbd.toml")
     defaults = Config()
     for table in ("device", "segments", "body", "estimator", "zenoh", "recording"):
-        got, want = dataclasses.asdict(getattr(example, table)), dataclasses.asdict(getattr(defaults, table))
+        got, want = msgspec.structs.asdict(getattr(example, table)), msgspec.structs.asdict(getattr(defaults, table))
         if table == "device":
             assert got.pop("port") == "/dev/xsens-bt"  # the udev rule's name, not the bare default
             want.pop("port")
@@ -102,7 +102,7 @@ def test_missing_file_is_a_config_error(tmp_path):
         load_config(tmp_path / "nope.toml")
 
 
-# every key typed, every number ranged: checked by the dataclass itself, however it is built
+# every key typed, every number ranged: checked by the table itself, however it is built
 
 TABLES = [DeviceConfig, BodyConfig, EstimatorConfig, ZenohConfig, RecordingConfig, CalibrationConfig]
 
@@ -110,8 +110,8 @@ TABLES = [DeviceConfig, BodyConfig, EstimatorConfig, ZenohConfig, RecordingConfi
 @pytest.mark.parametrize("cls", TABLES, ids=lambda c: c.__name__)
 def test_every_key_rejects_a_wrong_type_when_built_directly(cls):
     """``EstimatorConfig(swing_tilt_correction="no")`` used to be accepted (only the TOML loader
-    checked types); now the dataclass checks every key itself."""
-    for f in dataclasses.fields(cls):
+    checked types); now the table checks every key itself."""
+    for f in msgspec.structs.fields(cls):
         default = getattr(cls(), f.name)
         wrong = 1.5 if isinstance(default, (str, bool, tuple)) else "no"
         with pytest.raises(ValueError, match=f.name):
@@ -120,7 +120,7 @@ def test_every_key_rejects_a_wrong_type_when_built_directly(cls):
 
 @pytest.mark.parametrize("cls", TABLES, ids=lambda c: c.__name__)
 def test_every_number_has_a_range(cls):
-    for f in dataclasses.fields(cls):
+    for f in msgspec.structs.fields(cls):
         default = getattr(cls(), f.name)
         if isinstance(default, bool) or not isinstance(default, (int, float)):
             continue
@@ -131,6 +131,6 @@ def test_every_number_has_a_range(cls):
 
 @pytest.mark.parametrize("cls", [DeviceConfig, BodyConfig, RecordingConfig], ids=lambda c: c.__name__)
 def test_ranges_are_declared_beside_the_key(cls):
-    numeric = [f for f in dataclasses.fields(cls)
+    numeric = [f for f in msgspec.structs.fields(cls)
                if isinstance(f.default, (int, float)) and not isinstance(f.default, bool)]
-    assert numeric and all(field_range(f) is not None for f in numeric), [f.name for f in numeric]
+    assert numeric and all(field_range(cls, f.name) is not None for f in numeric), [f.name for f in numeric]

@@ -11,7 +11,6 @@ import json
 import math
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -20,6 +19,7 @@ import pytest
 from _walks import run as run_walk
 from _walks import walk
 from conftest import require_data, shared_path
+from msgspec.structs import replace
 
 from limbd.estimator import EstimatorConfig, ImuReading, LimbEstimator
 

@@ -14,8 +14,9 @@ import os
 import sys
 import tempfile
 import threading
-from dataclasses import replace
 from typing import Any, TextIO
+
+from msgspec.structs import replace
 
 from limbd.commands.run import add_foxglove_argument, build_config, exit_now
 from limbd.daemon import Daemon

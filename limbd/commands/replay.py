@@ -15,8 +15,9 @@ import logging
 import signal
 import sys
 import time
-from dataclasses import replace
 from typing import Any
+
+from msgspec.structs import replace
 
 from limbd.errors import RuntimeFailure, UsageError
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,6 +29,7 @@ from limbd.estimator.joints import JointBuffer, hinge_axis, mean_quat, solve_joi
 from limbd.estimator.orientation import SegmentOrientation
 from limbd.estimator.quat import IDENTITY, Quat, Vec3, qconj, qmul, qrot, qz, yaw_of
 from limbd.estimator.types import ImuReading
+from limbd.frozen import Frozen
 
 # samples: the joint-centre solve needs at least this many whatever joint_calib_s and the rate:
 # 3 equations per sample for 6 unknowns (two 3-vectors), 150 equations against noise
@@ -45,8 +45,7 @@ SHANK_LENGTH_RANGE_M = (0.2, 0.7)
 SWING_AXIS_MIN = 0.05
 
 
-@dataclass(frozen=True)
-class ChainConfig:
+class ChainConfig(Frozen):
     """The chain's settings (``[estimator]`` keys of the same names, the ``[body]`` lengths)."""
 
     beta_chain: float

@@ -14,11 +14,11 @@ each segment's anatomical frame coincides with the world frame at the alignment 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from limbd.estimator.chain import KinematicChain
 from limbd.estimator.config import EstimatorConfig
 from limbd.estimator.quat import Quat, Vec3, qcol_x, yaw_of
+from limbd.frozen import Frozen
 
 # m: a first "stride" shorter than this does not define the walking direction (the next one does):
 # a weight shift or shuffle moves the foot by cm, and over 0.3 m a few mm of lateral error are
@@ -33,8 +33,7 @@ FORWARD_TURN_MAX_DEG = 15.0
 HEADING_MIN_HORIZONTAL = 0.3
 
 
-@dataclass(frozen=True)
-class FrameConfig:
+class FrameConfig(Frozen):
     """The world frame's settings (the ``[estimator]`` keys of the same names)."""
 
     forward: str

@@ -28,10 +28,11 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from limbd.frozen import Frozen
 
 if TYPE_CHECKING:
     from limbd.estimator.orientation import SegmentOrientation
@@ -88,8 +89,7 @@ _F_PACK = struct.Struct(f"{len(_F_AT)}d")
 _Q_PACK = struct.Struct(f"{len(_Q_AT)}d")
 
 
-@dataclass(frozen=True)
-class NavNoise:
+class NavNoise(Frozen):
     """The filter's noise model: three user-tunable keys, then the sensor's densities from the MTx
     datasheet, model errors as fractions of the dynamics (scale factor, misalignment, timing),
     bias random walks from the datasheet's in-run stability over a session."""

@@ -21,13 +21,13 @@ hard-iron fit, ``hardiron.FootHardIron``, switches this segment's pre-fit headin
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from limbd.estimator.alignment import initial_orientation
 from limbd.estimator.config import EstimatorConfig
 from limbd.estimator.madgwick import madgwick_step
 from limbd.estimator.quat import IDENTITY, Quat, Vec3, qexp, qmul, qnormalize, qrow_z, qz, yaw_of
 from limbd.estimator.types import ImuReading
+from limbd.frozen import Frozen
 
 # |‖a‖/g − 1| below this (with ‖ω‖ < bias_gyro_max) is "perfectly still" for the bias estimate:
 # 0.02 g = 0.2 m/s², 10× the accelerometer's per-sample noise (0.02 m/s² rms, the paper's Table I,
@@ -77,8 +77,7 @@ def acc_bias_along_gravity(acc: tuple[float, ...], g: float) -> Vec3:
     return (k * acc[0], k * acc[1], k * acc[2])
 
 
-@dataclass(frozen=True)
-class OrientationConfig:
+class OrientationConfig(Frozen):
     """A segment's orientation settings (the ``[estimator]`` keys of the same names).
 
     ``beta_marg`` / ``beta_imu`` are the gains of the shank/thigh schedule (``step`` with a

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 from typing import NamedTuple
 
 from limbd.estimator.config import EstimatorConfig
@@ -26,6 +25,7 @@ from limbd.estimator.orientation import SegmentOrientation
 from limbd.estimator.quat import Quat, Vec3, qrot, qturn
 from limbd.estimator.stance import StanceEvent
 from limbd.estimator.validity import StrideValidity
+from limbd.frozen import Frozen
 
 # s of stance kept for the push-off re-integration: long enough to reach back to the last still
 # sample before a heel-off roll (50-150 ms of the foot rolling about the toes while the trailing
@@ -73,8 +73,7 @@ class SwingPoint(NamedTuple):
     z: float
 
 
-@dataclass(frozen=True)
-class TrajectoryConfig:
+class TrajectoryConfig(Frozen):
     """The foot trajectory's settings (the ``[estimator]`` keys of the same names)."""
 
     sigma_acc: float
@@ -95,7 +94,7 @@ class TrajectoryConfig:
     @classmethod
     def of(cls, config: EstimatorConfig) -> TrajectoryConfig:
         """The trajectory slice of an ``EstimatorConfig`` (or anything with these fields)."""
-        return cls(**{k: getattr(config, k) for k in cls.__dataclass_fields__})
+        return cls(**{k: getattr(config, k) for k in cls.__struct_fields__})
 
 
 class FootTrajectory:

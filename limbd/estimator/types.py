@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from math import floor as _floor
 from typing import Any, NamedTuple
 
 from limbd.estimator.quat import Quat, Vec3
+from limbd.frozen import Frozen
 
 SEGMENTS = ("thigh", "shank", "foot")
 
@@ -201,8 +201,7 @@ class LimbPose:
         return msg
 
 
-@dataclass(frozen=True)
-class Stride:
+class Stride(Frozen):
     """One completed stride of the instrumented foot, stance onset to the next stance onset.
 
     Positions are world-frame foot-sensor positions during the two stances (after the ZUPT

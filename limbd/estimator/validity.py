@@ -20,10 +20,10 @@ Reasons, checked in this order (``limbd.estimator.types.STRIDE_REASONS``):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 from limbd.estimator.navfilter import PEAK_RATE
+from limbd.frozen import Frozen
 
 # a sample at or above this fraction of the sensor's full scale is taken as clipped (the MTx
 # reports its range's last codes, not the exact limit, after its on-board calibration)
@@ -49,8 +49,7 @@ GRAVITY = 9.81
 LANDING_NIS_MAX = 21.1
 
 
-@dataclass(frozen=True)
-class ValidityConfig:
+class ValidityConfig(Frozen):
     """The validity checks' settings (the ``[estimator]`` keys of the same names)."""
 
     acc_range: float  # m/s², accelerometer full scale (MTx ±50, datasheet)

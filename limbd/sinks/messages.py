@@ -18,9 +18,9 @@ import functools
 import json
 import struct
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
+from limbd.frozen import Frozen
 from limbd.sinks.model import DECIMALS as DECIMALS  # re-exported: the wire precision
 from limbd.sinks.model import ENCODER
 
@@ -150,8 +150,7 @@ ATTACHMENT_SIZE = _ATT.size  # 17
 FLAG_REPLAY = 0x01
 
 
-@dataclass(frozen=True)
-class Attachment:
+class Attachment(Frozen):
     """What rides in every put's attachment: cheap to read without parsing the JSON."""
 
     seq: int
