@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import logging
 import sys
 from collections.abc import Sequence
 
 from limbd import __version__
 from limbd.errors import LimbdError
 from limbd.host.blas_threads import use_one_blas_thread
+from limbd.host.gc_tuning import imports_without_collector
 
 VERBS: dict[str, str] = {
     "run": "the daemon: device -> estimator -> Zenoh + MCAP",
@@ -95,21 +95,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         from limbd.host.malloc_tuning import fix_mmap_threshold  # here: ctypes is 10 ms of start-up
 
         fix_mmap_threshold()
-    parser = build_parser([chosen] if chosen else [])
+    with imports_without_collector():  # the verb's imports (limbd.host.gc_tuning says why)
+        parser = build_parser([chosen] if chosen else [])
     args = parser.parse_args(argv)
-    # The daemon logs its life (INFO, to the journal); interactive verbs only warnings, unless -v.
-    base = getattr(args._module, "LOG_LEVEL", logging.WARNING)
-    logging.basicConfig(
-        level=max(logging.DEBUG, base - 10 * args.verbose),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    _configure_logging(args._module, args.verbose)
     code = _dispatch(args)
     if args.verb in ZENOH_VERBS:
         from limbd.commands.run import exit_now
 
         exit_now(code)
     return code
+
+
+def _configure_logging(module: object, verbose: int) -> None:
+    """The daemon logs its life (its ``LOG_LEVEL``, INFO, to the journal); interactive verbs only
+    warnings, unless ``-v``.
+
+    A verb none of whose modules logs (``process``, ``info``, ``report``, ``decode``: nothing they
+    imported uses ``logging``) leaves ``logging`` unimported, 5 ms of its start-up (issue 25): a
+    module it imports later (``process --out``'s recorder) still has its warnings and errors on
+    stderr, through ``logging``'s last resort, as the bare message.
+    """
+    base = getattr(module, "LOG_LEVEL", None)
+    if base is None and not verbose and "logging" not in sys.modules:
+        return
+    import logging
+
+    logging.basicConfig(
+        level=max(logging.DEBUG, (logging.WARNING if base is None else base) - 10 * verbose),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
 
 
 def _dispatch(args: argparse.Namespace) -> int:

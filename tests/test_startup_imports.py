@@ -78,14 +78,14 @@ def test_info_reads_a_recording_without_numpy_the_estimator_or_the_config() -> N
     _first, end = _imports(RECORDING, "info", str(RECORDING))
     assert _loaded(end, ("mcap",)) == ["mcap"]  # the check sees what the verb does import
     unneeded = (*NEVER, "numpy", "matplotlib", "limbd.estimator", "limbd.config", "limbd.pipeline",
-                "limbd.sinks.mcap_writer", "foxglove")
+                "limbd.sinks.mcap_writer", "foxglove", "logging")
     assert _loaded(end, unneeded) == []
 
 
 def test_decode_needs_only_the_protocol(small_mtb: Path) -> None:
     _first, end = _imports(small_mtb, "decode", str(small_mtb), "--summary")
     assert _loaded(end, ("limbd.xbus",)) == ["limbd.xbus"]
-    unneeded = (*NEVER, "numpy", "matplotlib", "mcap", "msgspec", "limbd.estimator", "limbd.config")
+    unneeded = (*NEVER, "numpy", "matplotlib", "mcap", "msgspec", "limbd.estimator", "limbd.config", "logging")
     assert _loaded(end, unneeded) == []
 
 
@@ -93,7 +93,8 @@ def test_process_needs_the_estimator_but_no_mcap_writer_without_out(small_mtb: P
     first, end = _imports(small_mtb, "process", str(small_mtb), "--summary", str(tmp_path / "s.json"))
     assert json.loads((tmp_path / "s.json").read_text())["samples"] == 200
     assert _loaded(first, ("numpy", "limbd.estimator.limb")) == ["numpy", "limbd.estimator.limb"]
-    unneeded = (*NEVER, "matplotlib", "mcap", "foxglove", "limbd.sinks.mcap_writer", "limbd.sinks.mcap_recorder")
+    unneeded = (*NEVER, "matplotlib", "mcap", "foxglove", "limbd.sinks.mcap_writer", "limbd.sinks.mcap_recorder",
+                "logging")  # nothing of it logs: the CLI leaves logging unconfigured (limbd.cli._configure_logging)
     assert _loaded(end, unneeded) == []
 
 
