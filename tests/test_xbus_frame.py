@@ -275,3 +275,19 @@ def test_bus_rules_judge_bid_mid_and_length() -> None:
     assert r.rules.n_devices == 3 and r.rules.mtdata_length == 2 + 3 * 36
     assert r.rules.plausible(3, MID.SetOutputModeAck, 0) and not r.rules.plausible(4, MID.SetOutputModeAck, 0)
     assert r.rules.plausible(0xFF, MID.MTData, 110) and not r.rules.plausible(0xFF, MID.MTData, 26)
+
+
+def test_the_reader_counters_dict_names_every_counter_it_keeps() -> None:
+    """``ReaderStats`` and ``StreamStats`` are plain classes with their names listed for
+    ``as_dict`` (the status and ``decode --summary`` read it): a counter added to ``__init__``
+    but not to ``NAMES`` would vanish from both."""
+    from limbd.xbus.frame import ReaderStats
+    from limbd.xbus.stream import StreamStats
+
+    for cls in (ReaderStats, StreamStats):
+        stats = cls()
+        assert sorted(vars(stats)) == sorted(cls.NAMES), cls.__name__
+        assert stats.as_dict() == dict.fromkeys(vars(stats), 0)
+    reader = FrameReader()
+    list(reader.feed(b"\x00\x01" + encode_frame(0xFF, MID.WakeUp)))
+    assert reader.stats.as_dict()["frames"] == 1 and reader.stats.as_dict()["garbage_bytes"] == 2

@@ -24,7 +24,6 @@ Hot path: ``bytearray.find`` for the preamble, one C-level pass over the frame f
 from __future__ import annotations
 
 import struct
-from dataclasses import asdict, dataclass
 from typing import Any, NamedTuple
 from zlib import adler32
 
@@ -124,22 +123,27 @@ def encode_frame(bid: int, mid: int, data: bytes = b"") -> bytes:
     return b"\xfa" + head + bytes(data) + bytes((cs,))
 
 
-@dataclass
 class ReaderStats:
     """Plain counters of a ``FrameReader`` (monotonic; copy with ``as_dict``).
 
     ``resyncs`` = number of garbage runs skipped while hunting for a preamble.
+    A plain class, not a dataclass: counted per frame, it is a native class in the compiled build,
+    and a dataclass's generated methods cost about 1 ms of every verb's start-up (``exec`` at
+    import; ``limbd/frozen.py``).
     """
 
-    frames: int = 0
-    bytes: int = 0
-    garbage_bytes: int = 0
-    checksum_errors: int = 0
-    truncated: int = 0
-    resyncs: int = 0
+    NAMES = ("frames", "bytes", "garbage_bytes", "checksum_errors", "truncated", "resyncs")
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.bytes = 0
+        self.garbage_bytes = 0
+        self.checksum_errors = 0
+        self.truncated = 0
+        self.resyncs = 0
 
     def as_dict(self) -> dict[str, int]:
-        return asdict(self)
+        return {name: getattr(self, name) for name in self.NAMES}
 
 
 class FrameReader:

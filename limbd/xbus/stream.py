@@ -18,7 +18,7 @@ Nothing here raises on device input: a payload that does not fit is a ``length_m
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import replace
 from typing import Any, NamedTuple
 
 from limbd.xbus.config import SET_TIMESTAMP_MASK, Configuration, DeviceSetup, UnsupportedLayout, rate_for_period
@@ -60,22 +60,25 @@ class Message(NamedTuple):
 Event = Sample | Message | Anomaly
 
 
-@dataclass
 class StreamStats:
-    """Plain counters of an ``XbusStream``."""
+    """Plain counters of an ``XbusStream`` (a plain class, as ``frame.ReaderStats`` says why)."""
 
-    samples: int = 0
-    messages: int = 0
-    gaps: int = 0
-    missing: int = 0
-    duplicates: int = 0
-    length_mismatches: int = 0
-    device_errors: int = 0
-    undecoded: int = 0
-    configurations: int = 0
+    NAMES = ("samples", "messages", "gaps", "missing", "duplicates", "length_mismatches", "device_errors",
+             "undecoded", "configurations")
+
+    def __init__(self) -> None:
+        self.samples = 0
+        self.messages = 0
+        self.gaps = 0
+        self.missing = 0
+        self.duplicates = 0
+        self.length_mismatches = 0
+        self.device_errors = 0
+        self.undecoded = 0
+        self.configurations = 0
 
     def as_dict(self) -> dict[str, int]:
-        return asdict(self)
+        return {name: getattr(self, name) for name in self.NAMES}
 
 
 class XbusStream:
