@@ -262,7 +262,7 @@ def compiled_limbd(cache: Path) -> Path:
         for f in files:  # every file, not only the .py: the protocol's schemas go into the wheel too
             digest.update(str(f.relative_to(REPO)).encode() + f.read_bytes())
     tree = cache / f"compiled-{digest.hexdigest()[:12]}"
-    if (tree / "limbd").is_dir():
+    if (tree / "limbd").is_dir() and list(_wheel_dir(tree).glob("limbd-*.whl")):
         return tree
     build = cache / "compiled-build"
     shutil.rmtree(build, ignore_errors=True)
@@ -278,5 +278,38 @@ def compiled_limbd(cache: Path) -> Path:
         if not any(n.endswith(".so") for n in z.namelist()):
             raise SystemExit("compiled_limbd: the wheel came out pure Python (no C compiler?): " + r.stderr[-500:])
         z.extractall(tree)
+    _wheel_dir(tree).mkdir(exist_ok=True)
+    shutil.copy2(wheels[0], _wheel_dir(tree) / wheels[0].name)  # for installed_limbd
     shutil.rmtree(build, ignore_errors=True)
     return tree
+
+
+def _wheel_dir(tree: Path) -> Path:
+    """Where the wheel that ``tree`` was unpacked from is kept (beside it, not on its path)."""
+    return tree.with_name(tree.name + "-wheel")
+
+
+def installed_limbd(cache: Path) -> Path:
+    """The interpreter of a fresh venv with limbd installed as a user installs it: the compiled
+    wheel of :func:`compiled_limbd` and its runtime dependencies only (no test or dev packages,
+    no editable-install finder), made once under ``cache`` for these sources; its ``bin/python``.
+    Why: start-up is the user's install's, and the development venv adds to every interpreter's
+    start (the editable install's import hook, packages only the tests need)."""
+    import shutil
+    import subprocess
+
+    tree = compiled_limbd(cache)
+    venv = cache / tree.name.replace("compiled-", "installed-")
+    python = venv / "bin" / "python"
+    if python.exists() and (venv / "ok").exists():
+        return python
+    shutil.rmtree(venv, ignore_errors=True)
+    wheel = next(_wheel_dir(tree).glob("limbd-*.whl"))
+    print(f"installing {wheel.name} into a fresh venv (its runtime dependencies; a minute or two) ...",
+          file=sys.stderr)
+    for cmd in ([sys.executable, "-m", "venv", str(venv)], [str(python), "-m", "pip", "install", "-q", str(wheel)]):
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise SystemExit(f"installed_limbd: {' '.join(cmd)} failed: {r.stderr[-2000:]}")
+    (venv / "ok").write_text("")
+    return python

@@ -2,7 +2,8 @@
 before the first byte of the input is read and for the whole command, beside the bare
 interpreter (``python -c pass``) in the same run.
 
-    python bench/bench_startup.py [--runs 5] [--seconds 2] [--baseline DIR] [--bytecode as-is] [--json OUT.json]
+    python bench/bench_startup.py [--runs 5] [--seconds 2] [--compiled] [--baseline DIR] [--bytecode as-is]
+                                  [--json OUT.json]
 
 Why: a study re-processed file by file, or ``limbd info`` over a folder of sessions, pays the
 start-up once per file; on the waist host's slow core it is most of what a short command costs.
@@ -20,8 +21,11 @@ untimed). Two figures a verb, each the median of ``--runs``:
 Floors: ``import numpy`` (what ``process`` needs for the estimator, with one BLAS thread as the
 CLI sets it) and ``import matplotlib.pyplot`` (what ``report`` draws its figures with); their
 "before" figure is the CPU at the end of the import.
-``--baseline DIR``: each verb also run from another limbd source tree (``PYTHONPATH=DIR``), in the
-same rounds: the before/after of a change under the same load.
+``--compiled``: each verb also run from limbd as ``pip install .`` installs it (the hot path
+compiled by mypyc: ``bench/_common.compiled_limbd`` builds the wheel from this checkout once),
+in the same rounds: what a user's install starts in; the checkout's pure Python is what a host
+without a C compiler gets. ``--baseline DIR``: each verb also run from another limbd source tree
+(``PYTHONPATH=DIR``), in the same rounds: the before/after of a change under the same load.
 ``--bytecode``: ``cached`` (default) runs every child with a bytecode cache in the bench's temp
 folder (``PYTHONPYCACHEPREFIX``, filled by one untimed round first), as an installed limbd runs
 (pip writes the ``.pyc`` files at install); ``as-is`` keeps this environment's setting, where
@@ -36,11 +40,20 @@ import os
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import REPO, machine_info, machine_line, median, timed_subprocess, write_json
+from _common import (
+    REPO,
+    compiled_limbd,
+    installed_limbd,
+    machine_info,
+    machine_line,
+    median,
+    timed_subprocess,
+    write_json,
+)
 
 TARGET_S = 0.15
 SOURCE = REPO / "fixtures" / "straight.mtb"
@@ -82,14 +95,25 @@ def verbs(tmp: Path, mtb: Path, mcap: Path) -> dict[str, tuple[Path | None, list
     }
 
 
-def _child(args: list[str], work: Path, tree: Path | None) -> float:
-    """The child's CPU s; ``tree``: the limbd source tree it imports (default: this checkout)."""
-    if tree is None:
-        return timed_subprocess([sys.executable, *args], work, "bench_startup")[1]
+class Build(NamedTuple):
+    """Where a command runs: the interpreter, and the limbd it imports (``pythonpath``: ``None``,
+    this checkout; a tree, that tree first on the path; ``""``, the interpreter's own install)."""
+
+    python: str
+    pythonpath: Path | str | None = None
+
+
+CHECKOUT = Build(sys.executable)
+
+
+def _child(args: list[str], work: Path, build: Build) -> float:
+    """The child's CPU s, run as ``build`` says."""
+    if build.pythonpath is None:
+        return timed_subprocess([build.python, *args], work, "bench_startup")[1]
     saved = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = str(tree)  # timed_subprocess passes the environment on
+    os.environ["PYTHONPATH"] = str(build.pythonpath)  # timed_subprocess passes the environment on
     try:
-        return timed_subprocess([sys.executable, *args], work, "bench_startup")[1]
+        return timed_subprocess([build.python, *args], work, "bench_startup")[1]
     finally:
         if saved is None:
             del os.environ["PYTHONPATH"]
@@ -97,7 +121,7 @@ def _child(args: list[str], work: Path, tree: Path | None) -> float:
             os.environ["PYTHONPATH"] = saved
 
 
-def measure(cmd: tuple[Path | None, list[str]], work: Path, tree: Path | None) -> tuple[float, float, list[str]]:
+def measure(cmd: tuple[Path | None, list[str]], work: Path, tree: Build) -> tuple[float, float, list[str]]:
     """(CPU s before the first byte of the input is read, CPU s of the whole command, the watched
     libraries imported by the first read) of one command, each from its own run."""
     src, args = cmd
@@ -123,8 +147,11 @@ def _bytecode_env(mode: str, tmp: Path) -> None:
         os.environ["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
 
 
-def run(runs: int, seconds: float, baseline: Path | None = None, bytecode: str = "cached") -> dict[str, Any]:
+def run(runs: int, seconds: float, extra: dict[str, Build] | None = None, bytecode: str = "cached") -> dict[str, Any]:
+    """Every command ``runs`` times from this checkout, and each verb also as every build of
+    ``extra`` says (the floors too where its interpreter is another), interleaved in the same rounds."""
     print(machine_line())
+    extra = extra or {}
     saved_env = dict(os.environ)
     with tempfile.TemporaryDirectory(prefix="limbd-bench-startup-") as t:
         tmp = Path(t)
@@ -136,73 +163,91 @@ def run(runs: int, seconds: float, baseline: Path | None = None, bytecode: str =
             timed_subprocess([sys.executable, "-m", "limbd", "process", str(mtb), "--out", str(mcap)], tmp,
                              "bench_startup")
             cmds = verbs(tmp, mtb, mcap)
-            trees = [None, *([baseline] if baseline else [])]
+            trees: dict[str, Build] = {"checkout": CHECKOUT, **extra}
+            first = {tn: {k: [] for k in cmds if b.python != CHECKOUT.python or not k.startswith("python")
+                          or tn == "checkout"} for tn, b in trees.items()}
             for name, cmd in cmds.items():  # untimed: fills the bytecode cache (and the page cache)
-                for tree in trees if not name.startswith("python") else [None]:
-                    measure(cmd, tmp, tree)
-            first: dict[str, list[float]] = {k: [] for k in cmds}
-            whole: dict[str, list[float]] = {k: [] for k in cmds}
-            loaded: dict[str, list[str]] = {}
-            base_first: dict[str, list[float]] = {k: [] for k in cmds if baseline and not k.startswith("python")}
-            base_whole: dict[str, list[float]] = {k: [] for k in base_first}
-            base_loaded: dict[str, list[str]] = {}
+                for tn, tree in trees.items():
+                    if name in first[tn]:
+                        measure(cmd, tmp, tree)
+            whole = {tn: {k: [] for k in first[tn]} for tn in trees}
+            loaded: dict[str, dict[str, list[str]]] = {tn: {} for tn in trees}
             for _ in range(runs):  # interleaved: a busy minute of the machine weighs on every verb alike
                 for name, cmd in cmds.items():
-                    f, w, loaded[name] = measure(cmd, tmp, None)
-                    first[name].append(f)
-                    whole[name].append(w)
-                    if name in base_first:
-                        f, w, base_loaded[name] = measure(cmd, tmp, baseline)
-                        base_first[name].append(f)
-                        base_whole[name].append(w)
+                    for tn, tree in trees.items():
+                        if name in first[tn]:
+                            f, w, loaded[tn][name] = measure(cmd, tmp, tree)
+                            first[tn][name].append(f)
+                            whole[tn][name].append(w)
         finally:
             os.environ.clear()
             os.environ.update(saved_env)
-    bare = median(whole["python -c pass"])
+    bare = median(whole["checkout"]["python -c pass"])
+    builds = "".join(f"; {tn}: {b.python}" + (f" with {b.pythonpath}" if b.pythonpath else "")
+                     for tn, b in extra.items())
     print(f"first {seconds:g} s of {SOURCE.name} ({size} B); CPU s of the child, median of {runs}; bytecode {bytecode}"
-          f"{f'; baseline {baseline}' if baseline else ''}")
-    b = bool(base_first)
+          + builds)
     print("| command | CPU s before the first byte | target ≤ 0.15 s | whole CPU s | whole min | whole − bare |"
-          + (" baseline: before the first byte | baseline: whole |" if b else ""))
-    print("|---|---|---|---|---|---|" + ("---|---|" if b else ""))
+          + "".join(f" {tn}: before the first byte | {tn}: whole |" for tn in extra))
+    print("|---|---|---|---|---|---|" + "---|---|" * len(extra))
     rows = {}
     for name in cmds:
-        f_med, w_med = median(first[name]), median(whole[name])
+        f_med, w_med = median(first["checkout"][name]), median(whole["checkout"][name])
         met = "" if name.startswith("python") else ("yes" if f_med <= TARGET_S else "**no**")
-        was = (f" {median(base_first[name]):.3f} | {median(base_whole[name]):.3f} |" if name in base_first
-               else (" | |" if b else ""))
-        print(f"| `{name}` | {f_med:.3f} | {met} | {w_med:.3f} | {min(whole[name]):.3f} | {w_med - bare:+.3f} |{was}")
+        more = "".join(f" {median(first[tn][name]):.3f} | {median(whole[tn][name]):.3f} |" if name in first[tn]
+                       else " | |" for tn in extra)
+        print(f"| `{name}` | {f_med:.3f} | {met} | {w_med:.3f} | {min(whole['checkout'][name]):.3f} | "
+              f"{w_med - bare:+.3f} |{more}")
         rows[name] = {
-            "first_read_cpu_s_median": round(f_med, 4), "first_read_runs": [round(x, 4) for x in first[name]],
-            "cpu_s_median": round(w_med, 4), "cpu_s_min": round(min(whole[name]), 4),
-            "runs": [round(x, 4) for x in whole[name]],
-            **({"loaded_at_first_read": loaded[name]} if not name.startswith("python") else {}),
-            **({"baseline_first_read_cpu_s_median": round(median(base_first[name]), 4),
-                "baseline_cpu_s_median": round(median(base_whole[name]), 4),
-                "baseline_loaded_at_first_read": base_loaded[name]} if name in base_first else {}),
+            "first_read_cpu_s_median": round(f_med, 4),
+            "first_read_runs": [round(x, 4) for x in first["checkout"][name]],
+            "cpu_s_median": round(w_med, 4), "cpu_s_min": round(min(whole["checkout"][name]), 4),
+            "runs": [round(x, 4) for x in whole["checkout"][name]],
+            **({"loaded_at_first_read": loaded["checkout"][name]} if not name.startswith("python") else {}),
+            **{f"{tn}_first_read_cpu_s_median": round(median(first[tn][name]), 4) for tn in extra if name in first[tn]},
+            **{f"{tn}_cpu_s_median": round(median(whole[tn][name]), 4) for tn in extra if name in first[tn]},
+            **{f"{tn}_loaded_at_first_read": loaded[tn][name] for tn in extra if name in first[tn]},
         }
     print("imported when the input is first opened:")
     for name in cmds:
         if not name.startswith("python"):
-            was = f"  (baseline: {', '.join(base_loaded[name]) or '-'})" if name in base_loaded else ""
-            print(f"  {name:8s} {', '.join(loaded[name]) or '-'}{was}")
+            more = "".join(f"  ({tn}: {', '.join(loaded[tn][name]) or '-'})" for tn in extra)
+            print(f"  {name:8s} {', '.join(loaded['checkout'][name]) or '-'}{more}")
     verbs_only = [k for k in rows if not k.startswith("python")]
     return {"bench": "startup", "machine": machine_info(), "seconds": seconds, "runs": runs, "bytecode": bytecode,
+            "builds": {tn: {"python": b.python, "pythonpath": str(b.pythonpath)} for tn, b in extra.items()},
             "verbs": rows, "target_s": TARGET_S,
             "met": all(rows[k]["first_read_cpu_s_median"] <= TARGET_S for k in verbs_only),
-            "met_whole": all(rows[k]["cpu_s_median"] <= TARGET_S for k in verbs_only)}
+            "met_whole": all(rows[k]["cpu_s_median"] <= TARGET_S for k in verbs_only),
+            **{f"met_{tn}": all(rows[k][f"{tn}_first_read_cpu_s_median"] <= TARGET_S for k in verbs_only)
+               for tn in extra}}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=2.0, help="seconds of the fixture each verb reads")
+    ap.add_argument("--installed", action="store_true",
+                    help="also run every command in a fresh venv where the compiled wheel is installed with its "
+                         "runtime dependencies only, as a user installs it (made once, cached)")
+    ap.add_argument("--compiled", action="store_true",
+                    help="also run each verb from limbd as pip install . installs it (the hot path compiled; "
+                         "the wheel is built once from this checkout)")
     ap.add_argument("--baseline", metavar="DIR", type=Path, help="also run each verb from this limbd source tree")
     ap.add_argument("--bytecode", choices=("cached", "as-is"), default="cached",
                     help="cached: .pyc files in a cache of the bench's own (default); as-is: this environment's")
     ap.add_argument("--json", metavar="OUT.json")
     args = ap.parse_args(argv)
-    write_json(args.json, run(args.runs, args.seconds, args.baseline, args.bytecode))
+    from bench_process import cache_dir
+
+    extra: dict[str, Build] = {}
+    if args.installed:
+        extra["installed"] = Build(str(installed_limbd(cache_dir())), "")
+    if args.compiled:
+        extra["compiled"] = Build(sys.executable, compiled_limbd(cache_dir()))
+    if args.baseline:
+        extra["baseline"] = Build(sys.executable, args.baseline)
+    write_json(args.json, run(args.runs, args.seconds, extra, args.bytecode))
     return 0
 
 

@@ -22,6 +22,10 @@ from typing import Any
 
 from limbd.errors import UsageError
 
+# at the top, not in run(): the CLI imports a verb's module with the collector off
+# (limbd.host.gc_tuning), and this is most of report's start-up (numpy, the pipeline)
+from limbd.report.session import group_legs
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("files", metavar="FILE", nargs="+",
@@ -34,8 +38,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from limbd.report.session import group_legs
-
     files = list(args.files)
     configs = list(args.config or [])
     out = Path(args.out) if args.out else Path(Path(files[0]).name.split(".")[0] + ".report.html")

@@ -20,7 +20,6 @@ import contextlib
 import json
 import math
 from array import array
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,8 +41,7 @@ _SEG_BIT = {"thigh": 1, "shank": 2, "foot": 4}
 WALL_CLOCK_NS = 10**17  # stamps above this are host (Unix) time; below: offline round(t * 1e9)
 
 
-@dataclass
-class Recording:
+class Recording(msgspec.Struct):
     """One leg's session. ``poses`` holds equal-length numpy arrays (see ``Collector.arrays``)."""
 
     path: str
@@ -51,16 +49,16 @@ class Recording:
     config: Config
     strides: list[dict[str, Any]]
     poses: dict[str, np.ndarray]
-    devices: list[dict[str, Any]] = field(default_factory=list)
-    master: dict[str, Any] = field(default_factory=dict)
+    devices: list[dict[str, Any]] = msgspec.field(default_factory=list)
+    master: dict[str, Any] = msgspec.field(default_factory=dict)
     rate_hz: float | None = None
     start_ns: int | None = None  # wall clock of t = 0, if the recording has host time
     duration_s: float = 0.0
     samples: int | None = None
     lost_samples: int = 0
-    link_drops: list[dict[str, Any]] = field(default_factory=list)  # {"t_s", "outage_s", "reason"}
+    link_drops: list[dict[str, Any]] = msgspec.field(default_factory=list)  # {"t_s", "outage_s", "reason"}
     complete: bool = True
-    notes: list[str] = field(default_factory=list)
+    notes: list[str] = msgspec.field(default_factory=list)
 
     @property
     def side(self) -> str:
@@ -293,13 +291,12 @@ def _from_pipeline(src: Path, config: Config, is_mcap: bool) -> Recording:
     return rec
 
 
-@dataclass
-class _Scanned:
+class _Scanned(msgspec.Struct):
     """What the files of one session hold besides the poses and strides."""
 
-    states: list[Any] = field(default_factory=list)  # one ScanState per file
+    states: list[Any] = msgspec.field(default_factory=list)  # one ScanState per file
     last_status: model.Status | None = None
-    gaps: list[dict[str, Any]] = field(default_factory=list)
+    gaps: list[dict[str, Any]] = msgspec.field(default_factory=list)
 
 
 def _scan_results(srcs: list[Path], col: Collector) -> _Scanned:
