@@ -135,12 +135,7 @@ class ReaderStats:
     NAMES = ("frames", "bytes", "garbage_bytes", "checksum_errors", "truncated", "resyncs")
 
     def __init__(self) -> None:
-        self.frames = 0
-        self.bytes = 0
-        self.garbage_bytes = 0
-        self.checksum_errors = 0
-        self.truncated = 0
-        self.resyncs = 0
+        self.frames = self.bytes = self.garbage_bytes = self.checksum_errors = self.truncated = self.resyncs = 0
 
     def as_dict(self) -> dict[str, int]:
         return {name: getattr(self, name) for name in self.NAMES}

@@ -67,15 +67,8 @@ class StreamStats:
              "undecoded", "configurations")
 
     def __init__(self) -> None:
-        self.samples = 0
-        self.messages = 0
-        self.gaps = 0
-        self.missing = 0
-        self.duplicates = 0
-        self.length_mismatches = 0
-        self.device_errors = 0
-        self.undecoded = 0
-        self.configurations = 0
+        self.samples = self.messages = self.gaps = self.missing = self.duplicates = 0
+        self.length_mismatches = self.device_errors = self.undecoded = self.configurations = 0
 
     def as_dict(self) -> dict[str, int]:
         return {name: getattr(self, name) for name in self.NAMES}
