@@ -12,7 +12,7 @@ and the tests use. Chosen from the profile of ``limbd process --out`` on a real 
 estimator's per-sample modules, the pipeline and decoder it is fed by, the raw-frame encoder, the
 Foxglove views, the wire rounding and the recorder's pose gate (the daemon's live path runs the
 same modules).
-Left out, and why: ``estimator/config.py`` (its ranged keys are read from their annotations),
+Left out, and why: ``estimator/config.py`` (a table of keys: nothing in it runs per sample),
 ``xbus/mtdata.py`` (its decoder is generated at run time with ``exec``), the recorder (its tests
 replace its functions), ``sinks/sink.py`` (its fan-out rebinds methods per instance).
 """

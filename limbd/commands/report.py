@@ -24,7 +24,7 @@ from limbd.errors import UsageError
 
 # at the top, not in run(): the CLI imports a verb's module with the collector off
 # (limbd.host.gc_tuning), and this is most of report's start-up (numpy, the pipeline)
-from limbd.report.session import group_legs
+from limbd.report import session
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     for target in (out, args.csv, args.json):
         if target is not None and Path(target).resolve() in {Path(f).resolve() for f in files}:
             raise UsageError(f"{target}: would overwrite the input")
-    legs = group_legs(files)
+    legs = session.group_legs(files)
     if len(legs) > 2:
         raise UsageError(f"{len(legs)} sessions given: one leg, or two (the left and the right leg of one session)")
     if len(configs) > len(legs):
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
 def build(files: list[list[Path]], configs: list[str | None]) -> dict[str, Any]:
     """Everything the verb writes: {"html", "csv", "json"}; ``files``: one list per leg."""
-    from limbd.report import gait, html, plots, session
+    from limbd.report import gait, html, plots
 
     recs = [session.load(f, c) for f, c in zip(files, configs, strict=True)]
     sides = [r.side for r in recs]
